@@ -1,0 +1,1 @@
+"""The application layer: configuration, runtime, persistence and the command line."""

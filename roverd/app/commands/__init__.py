@@ -1,0 +1,1 @@
+"""Subcommands of the roverd command line, one module each."""

@@ -1,0 +1,90 @@
+"""`roverd bench [--json]`: print the performance figures the budgets are judged by."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+
+from roverd.bench.core import bench_generation, bench_vision
+
+Section = tuple[str, Callable[[], dict[str, Any]]]
+
+
+def sections() -> list[Section]:
+    """Every benchmark section, in print order."""
+    return [
+        ("vision", bench_vision),
+        ("generation", bench_generation),
+    ]
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `bench`."""
+    parser = sub.add_parser("bench", help="measure per-frame, evolution and runtime costs")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--only", action="append", default=None, help="run only this section")
+    parser.set_defaults(func=run)
+
+
+def _print_vision(result: dict[str, Any]) -> None:
+    print("Algorithm 1 per frame (30 road histograms), one core:")
+    print(f"  {'regions':<12}{'as written':>12}{'roverd':>10}{'speedup':>10}{'max diff':>10}")
+    for name, row in result.items():
+        print(
+            f"  {name:<12}{row['as_written_ms']:>10.2f}ms{row['roverd_ms']:>8.3f}ms"
+            f"{row['speedup']:>9.0f}x{row['max_abs_diff']:>10.1e}"
+        )
+
+
+def _print_generation(r: dict[str, Any]) -> None:
+    print(f"GA generation, population {r['population']}, {r['cases']} cases, 10 fixed regions:")
+    print(
+        f"  naive (Algorithm 1 per individual per case): {r['naive_generation_s']:.1f} s a generation "
+        f"(timed {r['naive_timed_individuals']} individuals, extrapolated to {r['population']})"
+    )
+    print(
+        f"  roverd: {r['roverd_generation_ms']:.3f} ms a generation ({r['generation_speedup']:,.0f}x faster)"
+    )
+    print(
+        f"  whole {r['generations']}-generation run: {r['whole_run_s']:.2f} s "
+        f"(precompute {r['precompute_s']:.2f} s + evolution {r['run_s']:.2f} s) vs "
+        f"{r['whole_run_naive_s'] / 3600:.1f} h naive: {r['whole_run_speedup']:,.0f}x"
+    )
+    print(
+        f"  (decoding the 45 stored PNG frames, done once when the daemon restores them: "
+        f"{r['decode_stored_frames_s']:.2f} s)"
+    )
+
+
+PRINTERS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "vision": _print_vision,
+    "generation": _print_generation,
+}
+
+
+def _print_generic(name: str, result: dict[str, Any]) -> None:
+    print(f"{name}:")
+    for key, value in result.items():
+        shown = f"{value:.3f}" if isinstance(value, float) else str(value)
+        print(f"  {key}: {shown}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sections and print them (or one JSON object)."""
+    cv2.setNumThreads(1)
+    chosen = [s for s in sections() if not args.only or s[0] in args.only]
+    results: dict[str, Any] = {}
+    for name, measure in chosen:
+        if not args.json:
+            print(f"[measuring {name}]", file=sys.stderr, flush=True)
+        results[name] = measure()
+        if not args.json:
+            PRINTERS.get(name, lambda r, n=name: _print_generic(n, r))(results[name])
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0

@@ -1,0 +1,305 @@
+"""Typed configuration: config.toml loaded with tomllib into frozen pydantic models.
+
+Every section rejects unknown keys. `load_config` raises ConfigError whose message lists
+every problem with its TOML key path and what is allowed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from roverd.core.vision import HistogramSpec
+from roverd.errors import ConfigError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config.toml"
+
+
+class Section(BaseModel):
+    """Base of every config section: frozen, unknown keys rejected."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VisionConfig(Section):
+    space: Literal["hsv", "bgr", "lab", "ycrcb", "hls", "rgb", "luv", "gray"] = "hsv"
+    channels: tuple[int, ...] = (0, 1)
+    bins: tuple[int, ...] = (30, 32)
+    ranges: tuple[tuple[int, int], ...] = ((0, 180), (0, 256))
+    capacity: int = Field(30, ge=1, le=1000)
+    patch: int = Field(50, ge=4, le=480)
+
+    @model_validator(mode="after")
+    def _spec_valid(self) -> VisionConfig:
+        self.spec()
+        return self
+
+    def spec(self) -> HistogramSpec:
+        """The histogram spec these settings describe (InputError when inconsistent)."""
+        return HistogramSpec(self.space, self.channels, self.bins, self.ranges)
+
+
+class CasesConfig(Section):
+    per_command: int = Field(15, ge=1, le=1000)
+    min_per_command: int = Field(10, ge=1, le=1000)
+
+
+class EvolutionConfig(Section):
+    regions: str = "fixed10"
+    population: int = Field(75, ge=4, le=10000)
+    generations: int = Field(300, ge=1, le=100000)
+    tournament: int = Field(3, ge=2, le=100)
+    mutation_rate: float = Field(0.2, ge=0.0, le=1.0)
+    mutation_step: float = Field(0.1, gt=0.0, le=10.0)
+    coordinate_step: int = Field(2, ge=1, le=31)
+    elitism: int = Field(2, ge=0, le=100)
+    weight_init: float = Field(1.0, gt=0.0, le=100.0)
+    weights: Literal["evolve", "backprop"] = "evolve"
+    backprop_iterations: int = Field(40, ge=1, le=10000)
+    backprop_rate: float = Field(0.5, gt=0.0, le=100.0)
+    chunk_generations: int = Field(10, ge=1, le=100000)
+    seed: int = Field(1, ge=0)
+
+    @field_validator("regions")
+    @classmethod
+    def _regions_known(cls, value: str) -> str:
+        from roverd.core.regions import RegionLayout
+
+        RegionLayout.parse(value)
+        return value
+
+
+class RemoteConfig(Section):
+    host: str = "0.0.0.0"
+    port: int = Field(8080, ge=0, le=65535)
+    enabled: tuple[Literal["web", "ble"], ...] = ("web",)
+    hold_timeout_s: float = Field(0.3, gt=0.0, le=5.0)
+    max_message_bytes: int = Field(1024, ge=64, le=1_048_576)
+    max_messages_per_s: float = Field(40.0, gt=0.0, le=10_000.0)
+    jpeg_quality: int = Field(70, ge=10, le=100)
+    frame_rate: float = Field(10.0, gt=0.0, le=60.0)
+    allowed_origins: tuple[str, ...] = ()
+    ble_name: str = ""
+    ble_address: str = ""
+    ble_reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)
+
+
+class CameraConfig(Section):
+    """Where frames come from: "sim", a device index ("0"), a device path or a GStreamer string."""
+
+    source: str = "sim"
+    width: int = Field(640, ge=16, le=4096)
+    height: int = Field(480, ge=16, le=4096)
+    fps: float = Field(30.0, gt=0.0, le=240.0)
+    stale_after_s: float = Field(0.5, gt=0.0, le=60.0)
+    reopen_initial_s: float = Field(0.5, gt=0.0, le=60.0)
+    reopen_max_s: float = Field(8.0, gt=0.0, le=600.0)
+
+    @model_validator(mode="after")
+    def _backoff_ordered(self) -> CameraConfig:
+        if self.reopen_max_s < self.reopen_initial_s:
+            raise ValueError(
+                f"reopen_max_s ({self.reopen_max_s}) must be >= reopen_initial_s "
+                f"({self.reopen_initial_s})"
+            )
+        return self
+
+
+WheelSpeeds = tuple[Annotated[int, Field(ge=-255, le=255)], Annotated[int, Field(ge=-255, le=255)]]
+
+
+class DriveConfig(Section):
+    """Step-wise driving: wheel speeds (left, right) per command, step length and rate."""
+
+    forward: WheelSpeeds = (160, 160)
+    left: WheelSpeeds = (-140, 140)
+    right: WheelSpeeds = (140, -140)
+    step_s: float = Field(0.3, gt=0.0, le=10.0)
+    decision_interval_s: float = Field(0.5, gt=0.0, le=10.0)
+
+    @model_validator(mode="after")
+    def _step_fits(self) -> DriveConfig:
+        if self.step_s > self.decision_interval_s:
+            raise ValueError(
+                f"step_s ({self.step_s}) must be <= decision_interval_s "
+                f"({self.decision_interval_s})"
+            )
+        return self
+
+
+class RuntimeConfig(Section):
+    """Lifecycle and supervision of the daemon's loops."""
+
+    grace_s: float = Field(3.0, gt=0.0, le=120.0)
+    watchdog_interval_s: float = Field(0.1, gt=0.0, le=10.0)
+    loop_lag_limit_s: float = Field(0.25, gt=0.0, le=10.0)
+    status_interval_s: float = Field(0.25, gt=0.0, le=60.0)
+    save_delay_s: float = Field(1.0, ge=0.0, le=600.0)
+
+
+class StateConfig(Section):
+    """The state directory; empty: $STATE_DIRECTORY (systemd) or ~/.local/state/roverd."""
+
+    dir: str = ""
+
+
+class SimConfig(Section):
+    """The simulated world, camera, rover and operator (docs/simulator.md explains every value)."""
+
+    # camera on the rover
+    camera_height_m: float = Field(0.20, gt=0.01, le=2.0)
+    camera_tilt_deg: float = Field(20.0, ge=0.0, le=89.0)
+    camera_hfov_deg: float = Field(60.0, gt=10.0, le=150.0)
+    camera_forward_m: float = Field(0.10, ge=-0.5, le=0.5)
+    exposure_s: float = Field(1.0 / 30.0, gt=0.0, le=0.5)
+    # world raster
+    raster_m_per_px: float = Field(0.005, ge=0.001, le=0.05)
+    floor_margin_m: float = Field(2.5, ge=0.0, le=20.0)
+    wall_distance_m: float = Field(4.0, gt=0.5, le=100.0)
+    light_spacing_m: tuple[float, float] = (1.2, 2.4)
+    hotspot_gain: float = Field(0.6, ge=0.0, le=3.0)
+    hotspot_radius_m: float = Field(0.6, gt=0.0, le=10.0)
+    # nuisances, each switchable and scaled
+    auto_exposure: bool = True
+    exposure_jitter: float = Field(0.05, ge=0.0, le=1.0)
+    exposure_adapt: float = Field(0.5, ge=0.0, le=1.0)
+    white_balance_drift: bool = True
+    wb_step: float = Field(0.01, ge=0.0, le=0.5)
+    wb_limit: float = Field(0.08, ge=0.0, le=0.5)
+    motion_blur: bool = True
+    blur_scale: float = Field(1.0, ge=0.0, le=10.0)
+    sensor_noise: bool = True
+    noise_sigma: float = Field(2.5, ge=0.0, le=50.0)
+    # rover kinematics
+    max_speed_mps: float = Field(0.25, gt=0.0, le=5.0)
+    track_gauge_m: float = Field(0.19, gt=0.01, le=2.0)
+    skid_factor: float = Field(1.5, ge=1.0, le=5.0)
+    slip_distance: float = Field(0.02, ge=0.0, le=1.0)
+    slip_heading_deg: float = Field(2.0, ge=0.0, le=90.0)
+    slip_turn: float = Field(0.05, ge=0.0, le=1.0)
+    forward_step_m: float = Field(0.05, gt=0.0, le=1.0)
+    turn_step_deg: float = Field(15.0, gt=0.0, le=180.0)
+    step_s: float = Field(0.3, gt=0.0, le=10.0)
+    # scripted operator
+    teacher_lookahead_m: float = Field(0.30, gt=0.0, le=5.0)
+    teacher_tolerance_deg: float = Field(10.0, ge=0.0, le=90.0)
+    teacher_noise_deg: float = Field(4.0, ge=0.0, le=90.0)
+    teacher_wrong_rate: float = Field(0.03, ge=0.0, le=1.0)
+    placement_noise_m: float = Field(0.02, ge=0.0, le=1.0)
+    placement_noise_deg: float = Field(4.0, ge=0.0, le=90.0)
+    teacher_max_steps: int = Field(3000, ge=1, le=1_000_000)
+    seed: int = Field(1, ge=0)
+
+    @model_validator(mode="after")
+    def _steps_reachable(self) -> SimConfig:
+        import math
+
+        forward = self.forward_step_m / self.step_s
+        spin_rate = math.radians(self.turn_step_deg) / self.step_s
+        spin = spin_rate * self.track_gauge_m * self.skid_factor / 2
+        for name, speed in (("forward_step_m", forward), ("turn_step_deg", spin)):
+            if speed > self.max_speed_mps:
+                raise ValueError(
+                    f"{name} needs a track speed of {speed:.3f} m/s in step_s={self.step_s} s, "
+                    f"above max_speed_mps={self.max_speed_mps}; lengthen step_s or shorten the step"
+                )
+        return self
+
+
+class LinkConfig(Section):
+    """The motor link to the Arduino: transport, timing of heartbeat and loss, reconnect backoff."""
+
+    kind: Literal["sim", "serial", "ble"] = "sim"
+    port: str = "/dev/ttyACM0"
+    baud: int = Field(115200, ge=1200, le=2_000_000)
+    ble_name: str = "roverd-motor"
+    ble_address: str = ""
+    heartbeat_s: float = Field(0.1, gt=0.0, le=0.45)
+    reply_timeout_s: float = Field(0.3, gt=0.0, le=10.0)
+    probe_interval_s: float = Field(1.0, gt=0.0, le=60.0)
+    handshake_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+    max_outstanding: int = Field(4, ge=1, le=5)
+    reconnect_initial_s: float = Field(0.2, gt=0.0, le=60.0)
+    reconnect_max_s: float = Field(5.0, gt=0.0, le=600.0)
+    connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
+
+    @model_validator(mode="after")
+    def _backoff_ordered(self) -> LinkConfig:
+        if self.reconnect_initial_s > self.reconnect_max_s:
+            raise ValueError(
+                f"reconnect_initial_s ({self.reconnect_initial_s}) must be <= "
+                f"reconnect_max_s ({self.reconnect_max_s})"
+            )
+        return self
+
+
+class RoverConfig(BaseModel):
+    """The whole configuration file."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vision: VisionConfig = VisionConfig()
+    cases: CasesConfig = CasesConfig()
+    evolution: EvolutionConfig = EvolutionConfig()
+    remote: RemoteConfig = RemoteConfig()
+    camera: CameraConfig = CameraConfig()
+    drive: DriveConfig = DriveConfig()
+    runtime: RuntimeConfig = RuntimeConfig()
+    state: StateConfig = StateConfig()
+    sim: SimConfig = SimConfig()
+    link: LinkConfig = LinkConfig()
+
+
+def _key_path(loc: tuple[int | str, ...]) -> str:
+    return ".".join(str(part) for part in loc) or "(top level)"
+
+
+def describe_errors(error: ValidationError, source: str) -> list[str]:
+    """One line per problem: `FILE: key.path: what is wrong (what is allowed)`."""
+    lines = []
+    for item in error.errors():
+        path = _key_path(item["loc"])
+        kind = item["type"]
+        if kind == "extra_forbidden":
+            parent = _key_path(item["loc"][:-1])
+            what = f"unknown key; remove it or check the spelling (section {parent})"
+        else:
+            what = item["msg"]
+            if "input" in item and kind != "missing":
+                what += f" (got {item['input']!r})"
+        lines.append(f"{source}: {path}: {what}")
+    return lines
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>") -> RoverConfig:
+    """Validate a parsed TOML document; ConfigError lists every problem."""
+    try:
+        return RoverConfig.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError("\n".join(describe_errors(error, source))) from None
+
+
+def load_config(path: Path | str | None = None) -> RoverConfig:
+    """Load and validate a config file (the shipped config.toml when path is None)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file; pass --config FILE") from None
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    return parse_config(data, str(path))

@@ -1,0 +1,1 @@
+"""The pure core of roverd: vision, regions, net, evolution, cases, modes, protocols; no I/O."""

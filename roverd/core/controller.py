@@ -1,0 +1,129 @@
+"""The evolved controller: regions + net weights + road library, deciding a command per frame.
+
+Serialised as JSON (schema-validated on the way back in), with the histograms stored as
+base64 float32 so a saved controller decides exactly like the one that was evolved.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from roverd.core.commands import Command
+from roverd.core.net import forward_one, n_weights
+from roverd.core.regions import Boxes, RegionLayout
+from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
+from roverd.errors import InputError, RoverError, StateError
+
+FORMAT = "roverd-controller"
+VERSION = 1
+
+
+class _SpecModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    space: str
+    channels: list[int]
+    bins: list[int]
+    ranges: list[tuple[int, int]]
+
+
+class _ControllerModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["roverd-controller"]
+    version: Literal[1]
+    layout: str
+    coords: list[int]
+    weights: list[float]
+    fitness: float
+    spec: _SpecModel
+    capacity: int = Field(ge=1)
+    histograms_shape: list[int]
+    histograms_b64: str
+    provenance: dict[str, Any] = {}
+
+
+@dataclass
+class Controller:
+    """Everything needed to drive: which boxes to look at, the net, and the road models."""
+
+    layout: RegionLayout
+    coords: npt.NDArray[np.int64]
+    weights: npt.NDArray[np.float64]
+    library: RoadLibrary
+    fitness: float
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.coords = np.asarray(self.coords, dtype=np.int64)
+        self.weights = np.asarray(self.weights, dtype=np.float64)
+        if self.weights.shape != (n_weights(self.layout.n),):
+            raise InputError(
+                f"weights: layout {self.layout.name} needs {n_weights(self.layout.n)} weights, "
+                f"got shape {self.weights.shape}"
+            )
+        self.boxes: Boxes = self.layout.boxes(self.coords)
+        if len(self.library) == 0:
+            raise InputError("library: a controller needs at least one road histogram")
+
+    def region_values(self, frame_bgr: ImageArray) -> npt.NDArray[np.float32]:
+        """Algorithm 1 over this controller's regions."""
+        return self.library.region_probabilities(frame_bgr, self.boxes)
+
+    def outputs(self, frame_bgr: ImageArray) -> npt.NDArray[np.float64]:
+        """Net outputs (forward, left, right) for one frame."""
+        return np.asarray(forward_one(self.weights, self.region_values(frame_bgr)), dtype=np.float64)
+
+    def decide(self, frame_bgr: ImageArray) -> Command:
+        """The command with the largest output."""
+        return Command(int(np.argmax(self.outputs(frame_bgr))))
+
+    def to_json(self) -> str:
+        """JSON text that `from_json` reads back to an identical controller."""
+        hists = np.ascontiguousarray(self.library.histograms, dtype="<f4")
+        return json.dumps(
+            {
+                "format": FORMAT,
+                "version": VERSION,
+                "layout": self.layout.name,
+                "coords": [int(c) for c in self.coords],
+                "weights": [float(w) for w in self.weights],
+                "fitness": float(self.fitness),
+                "spec": self.library.spec.to_dict(),
+                "capacity": self.library.capacity,
+                "histograms_shape": list(hists.shape),
+                "histograms_b64": base64.b64encode(hists.tobytes()).decode("ascii"),
+                "provenance": self.provenance,
+            }
+        )
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "controller") -> Controller:
+        """Parse and validate; StateError names the source and the bad field."""
+        try:
+            model = _ControllerModel.model_validate_json(text)
+        except ValidationError as error:
+            first = error.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+            raise StateError(f"{source}: {where}: {first['msg']}") from None
+        try:
+            spec = HistogramSpec.from_dict(model.spec.model_dump())
+            shape = tuple(model.histograms_shape)
+            raw = base64.b64decode(model.histograms_b64, validate=True)
+            hists = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
+            library = RoadLibrary.from_histograms(spec, hists, model.capacity)
+            return cls(
+                RegionLayout.parse(model.layout),
+                np.array(model.coords, dtype=np.int64),
+                np.array(model.weights, dtype=np.float64),
+                library,
+                model.fitness,
+                model.provenance,
+            )
+        except (RoverError, ValueError) as error:
+            raise StateError(f"{source}: {error}") from None

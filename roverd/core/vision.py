@@ -1,0 +1,312 @@
+"""Road vision, Algorithm 1 of the thesis: a library of road colour histograms and region probabilities.
+
+The mean of a histogram backprojection over a box equals the box's own colour histogram
+dotted with the model histogram, divided by the pixel count. roverd therefore never
+backprojects a frame: it bins pixels once and takes dot products (exact, see DESIGN.md).
+Model histograms are quantised to 1/255 exactly as `cv2.calcBackProject` does with a
+`hist * 255` model, so the fast path and the as-written reference agree to float rounding.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from roverd.core.regions import CELL, clip_boxes
+from roverd.errors import InputError
+
+ColourSpace = Literal["hsv", "bgr", "lab", "ycrcb", "hls", "rgb", "luv", "gray"]
+FloatArray = npt.NDArray[np.float32]
+ImageArray = npt.NDArray[np.uint8]
+
+_CONVERSIONS: dict[str, int | None] = {
+    "bgr": None,
+    "hsv": cv2.COLOR_BGR2HSV,
+    "hls": cv2.COLOR_BGR2HLS,
+    "lab": cv2.COLOR_BGR2Lab,
+    "luv": cv2.COLOR_BGR2Luv,
+    "ycrcb": cv2.COLOR_BGR2YCrCb,
+    "rgb": cv2.COLOR_BGR2RGB,
+    "gray": cv2.COLOR_BGR2GRAY,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class HistogramSpec:
+    """Which colour space, channels, bin counts and value ranges a road histogram uses."""
+
+    space: ColourSpace = "hsv"
+    channels: tuple[int, ...] = (0, 1)
+    bins: tuple[int, ...] = (30, 32)
+    ranges: tuple[tuple[int, int], ...] = ((0, 180), (0, 256))
+
+    def __post_init__(self) -> None:
+        if self.space not in _CONVERSIONS:
+            raise InputError(f"space {self.space!r} unknown: use one of {sorted(_CONVERSIONS)}")
+        depth = 1 if self.space == "gray" else 3
+        if not 1 <= len(self.channels) <= depth:
+            raise InputError(
+                f"channels {self.channels}: {self.space} has {depth} channel(s), pick 1..{depth}"
+            )
+        if len(set(self.channels)) != len(self.channels) or any(not 0 <= c < depth for c in self.channels):
+            raise InputError(f"channels {self.channels}: each must be distinct and in 0..{depth - 1}")
+        if len(self.bins) != len(self.channels) or len(self.ranges) != len(self.channels):
+            raise InputError(
+                f"bins {self.bins} and ranges {self.ranges} need one entry per channel {self.channels}"
+            )
+        if any(not 1 <= b <= 256 for b in self.bins):
+            raise InputError(f"bins {self.bins}: each bin count must be in 1..256")
+        if any(not 0 <= lo < hi <= 256 for lo, hi in self.ranges):
+            raise InputError(f"ranges {self.ranges}: each must be (lo, hi) with 0 <= lo < hi <= 256")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> HistogramSpec:
+        """Build from a config section or JSON object (lists become tuples)."""
+        return cls(
+            space=data.get("space", "hsv"),
+            channels=tuple(int(c) for c in data.get("channels", (0, 1))),
+            bins=tuple(int(b) for b in data.get("bins", (30, 32))),
+            ranges=tuple((int(lo), int(hi)) for lo, hi in data.get("ranges", ((0, 180), (0, 256)))),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready form."""
+        return {
+            "space": self.space,
+            "channels": list(self.channels),
+            "bins": list(self.bins),
+            "ranges": [list(r) for r in self.ranges],
+        }
+
+    @property
+    def total_bins(self) -> int:
+        """Number of bins of the joint histogram."""
+        return int(np.prod(self.bins))
+
+    @property
+    def flat_ranges(self) -> list[int]:
+        """Ranges as OpenCV wants them: `[lo0, hi0, lo1, hi1, ...]`."""
+        return [v for r in self.ranges for v in r]
+
+    def convert(self, image_bgr: ImageArray) -> ImageArray:
+        """The image in this spec's colour space, always H x W x C."""
+        code = _CONVERSIONS[self.space]
+        out = image_bgr if code is None else cv2.cvtColor(image_bgr, code)
+        return np.asarray(out[:, :, None] if out.ndim == 2 else out, dtype=np.uint8)
+
+    def histogram(self, image_bgr: ImageArray) -> FloatArray:
+        """Pixel counts per bin of a BGR image, shape `bins`."""
+        converted = self.convert(image_bgr)
+        hist = cv2.calcHist([converted], list(self.channels), None, list(self.bins), self.flat_ranges)
+        return hist.reshape(self.bins).astype(np.float32)
+
+    def bin_lut(self) -> npt.NDArray[np.int64]:
+        """Per channel, a 256-entry table from pixel value to flat-bin contribution.
+
+        Values outside a channel's range map to `total_bins` or more, so the summed
+        index of such a pixel is at least `total_bins` (the "no bin" slot). The bin of a
+        value is floor((v - lo) * bins / (hi - lo)), OpenCV's rule for uniform bins.
+        """
+        strides = np.cumprod((1, *self.bins[::-1]))[:-1][::-1]
+        lut = np.empty((len(self.channels), 256), dtype=np.int64)
+        values = np.arange(256, dtype=np.float64)
+        for i, ((lo, hi), nbins, stride) in enumerate(zip(self.ranges, self.bins, strides, strict=True)):
+            idx = np.floor((values - lo) * nbins / (hi - lo)).astype(np.int64)
+            valid = (values >= lo) & (values < hi) & (idx >= 0) & (idx < nbins)
+            lut[i] = np.where(valid, idx * stride, self.total_bins)
+        return lut
+
+    def bin_index(self, image_bgr: ImageArray) -> npt.NDArray[np.int64]:
+        """Flat bin index of every pixel (H x W); `total_bins` for pixels outside the ranges."""
+        converted = self.convert(image_bgr)
+        lut = self.bin_lut()
+        index = np.zeros(converted.shape[:2], dtype=np.int64)
+        for i, channel in enumerate(self.channels):
+            index += lut[i][converted[:, :, channel]]
+        return np.minimum(index, self.total_bins)
+
+
+def _check_frame(frame: object, name: str = "frame_bgr") -> ImageArray:
+    if not isinstance(frame, np.ndarray):
+        raise InputError(f"{name}: expected a numpy array, got {type(frame).__name__}")
+    if frame.dtype != np.uint8:
+        raise InputError(f"{name}: expected dtype uint8 (a BGR camera image), got {frame.dtype}")
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.shape[0] < 1 or frame.shape[1] < 1:
+        raise InputError(f"{name}: expected shape (H, W, 3) BGR, got {frame.shape}")
+    return frame
+
+
+def sample_box(height: int, width: int, patch: int = 50) -> tuple[int, int, int, int]:
+    """The `patch` x `patch` box at the bottom centre of a frame: `x0, y0, x1, y1`."""
+    if patch > height or patch > width:
+        raise InputError(f"patch {patch} px does not fit a {width}x{height} frame")
+    x0 = (width - patch) // 2
+    return x0, height - patch, x0 + patch, height
+
+
+def quantise_model(histogram: FloatArray) -> FloatArray:
+    """The model as backprojection sees it: round(255 * h) / 255, saturated to [0, 1]."""
+    quantised: FloatArray = (np.clip(np.rint(histogram * 255.0), 0, 255) / 255.0).astype(np.float32)
+    return quantised
+
+
+@dataclass
+class RoadLibrary:
+    """A bounded library of max-normalised road colour histograms (oldest goes when full)."""
+
+    spec: HistogramSpec = field(default_factory=HistogramSpec)
+    capacity: int = 30
+    _hists: deque[FloatArray] = field(init=False, repr=False)
+    _version: int = field(init=False, default=0, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.capacity < 1:
+            raise InputError(f"capacity {self.capacity}: a road library holds at least 1 histogram")
+        self._hists = deque(maxlen=self.capacity)
+
+    @classmethod
+    def from_histograms(
+        cls, spec: HistogramSpec, histograms: npt.ArrayLike, capacity: int = 30
+    ) -> RoadLibrary:
+        """A library holding the given (k, *bins) histograms (the newest `capacity`)."""
+        hists = np.asarray(histograms, dtype=np.float32)
+        if hists.ndim != 1 + len(spec.bins) or tuple(hists.shape[1:]) != spec.bins:
+            raise InputError(f"histograms: expected shape (k, {spec.bins}), got {hists.shape}")
+        if not np.all(np.isfinite(hists)) or np.any(hists < 0) or np.any(hists > 1):
+            raise InputError("histograms: values must be finite and in [0, 1] (max-normalised)")
+        library = cls(spec, capacity)
+        for h in hists:
+            library._hists.append(h.copy())
+        library._version += 1
+        return library
+
+    def __len__(self) -> int:
+        return len(self._hists)
+
+    def copy(self) -> RoadLibrary:
+        """An independent library with the same histograms."""
+        return RoadLibrary.from_histograms(self.spec, self.histograms, self.capacity)
+
+    @property
+    def version(self) -> int:
+        """Increases with every change; lets caches know when to recompute."""
+        return self._version
+
+    def fingerprint(self) -> str:
+        """A digest of the spec and histograms: equal digests, equal region values."""
+        digest = hashlib.blake2b(repr(self.spec).encode(), digest_size=16)
+        digest.update(self.histograms.tobytes())
+        return digest.hexdigest()
+
+    @property
+    def histograms(self) -> FloatArray:
+        """All histograms, oldest first: (k, *bins) float32."""
+        if not self._hists:
+            return np.zeros((0, *self.spec.bins), dtype=np.float32)
+        return np.stack(list(self._hists))
+
+    def models(self) -> FloatArray:
+        """Quantised models flattened to (k, total_bins + 1); the last column is the no-bin slot (0)."""
+        self._require_samples()
+        flat = quantise_model(self.histograms.reshape(len(self), -1))
+        return np.concatenate([flat, np.zeros((len(self), 1), np.float32)], axis=1)
+
+    def add_sample(self, frame_bgr: ImageArray, patch: int = 50) -> FloatArray:
+        """Sample the road patch at the bottom centre of a frame; returns its histogram."""
+        frame = _check_frame(frame_bgr)
+        x0, y0, x1, y1 = sample_box(frame.shape[0], frame.shape[1], patch)
+        return self.add_patch(frame[y0:y1, x0:x1])
+
+    def add_patch(self, patch_bgr: ImageArray) -> FloatArray:
+        """Add the max-normalised histogram of any BGR patch; returns it."""
+        patch = _check_frame(patch_bgr, "patch_bgr")
+        hist = self.spec.histogram(patch)
+        peak = float(hist.max())
+        if peak <= 0:
+            raise InputError("patch_bgr: no pixel of the patch falls inside the histogram ranges")
+        normalised = (hist / peak).astype(np.float32)
+        self._hists.append(normalised)
+        self._version += 1
+        return normalised
+
+    def _require_samples(self) -> None:
+        if not self._hists:
+            raise InputError("road library is empty: sample the road in Train Vision mode first")
+
+    def region_probabilities(self, frame_bgr: ImageArray, boxes: npt.ArrayLike) -> FloatArray:
+        """For each box, the max over road histograms of the mean road probability inside it."""
+        frame = _check_frame(frame_bgr)
+        clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
+        models = self.models()[:, :-1]
+        counts = np.empty((len(clipped), self.spec.total_bins), dtype=np.float32)
+        areas = np.empty(len(clipped), dtype=np.float32)
+        for i, (x0, y0, x1, y1) in enumerate(clipped):
+            counts[i] = self.spec.histogram(frame[y0:y1, x0:x1]).ravel()
+            areas[i] = (x1 - x0) * (y1 - y0)
+        scores = (counts @ models.T) / areas[:, None]
+        return np.asarray(scores.max(axis=1), dtype=np.float32)
+
+    def cell_integrals(self, frames_bgr: list[ImageArray]) -> FloatArray:
+        """Per frame, the integral image over 20 px cells of each model's summed road probability.
+
+        Shape (F, rows + 1, cols + 1, k) float32. The summed probability of any grid-aligned
+        box is then four lookups; divided by the pixel count it is Algorithm 1's region value.
+        """
+        models = self.models()
+        out: list[FloatArray] = []
+        for j, raw in enumerate(frames_bgr):
+            frame = _check_frame(raw, f"frames_bgr[{j}]")
+            h, w = frame.shape[:2]
+            if h % CELL or w % CELL:
+                raise InputError(f"frames_bgr[{j}]: size {w}x{h} is not a multiple of the {CELL} px grid")
+            rows, cols = h // CELL, w // CELL
+            converted = self.spec.convert(frame)
+            cell_hist = np.empty((rows * cols, self.spec.total_bins), dtype=np.float32)
+            channels, bins, ranges = list(self.spec.channels), list(self.spec.bins), self.spec.flat_ranges
+            for r in range(rows):
+                band = converted[r * CELL : (r + 1) * CELL]
+                for c in range(cols):
+                    cell_hist[r * cols + c] = cv2.calcHist(
+                        [band[:, c * CELL : (c + 1) * CELL]], channels, None, bins, ranges
+                    ).ravel()
+            sums = (cell_hist @ models[:, :-1].T).reshape(rows, cols, -1)
+            integral = np.zeros((rows + 1, cols + 1, sums.shape[2]), dtype=np.float64)
+            integral[1:, 1:] = sums.cumsum(axis=0, dtype=np.float64).cumsum(axis=1)
+            out.append(integral.astype(np.float32))
+        return np.stack(out) if out else np.zeros((0, 1, 1, len(self)), np.float32)
+
+
+def region_probabilities_as_written(
+    library: RoadLibrary, frame_bgr: ImageArray, boxes: npt.ArrayLike
+) -> FloatArray:
+    """Algorithm 1 as the thesis wrote it: backproject every histogram over the whole frame.
+
+    The reference for tests and the baseline for `roverd bench`. For 3-channel specs
+    OpenCV's Python binding misreads a 3-D histogram, so the backprojection is the
+    per-pixel bin lookup `round(255 * hist[bin(pixel)])` instead.
+    """
+    frame = _check_frame(frame_bgr)
+    clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
+    library._require_samples()
+    spec = library.spec
+    converted = spec.convert(frame)
+    best = np.zeros(len(clipped), dtype=np.float32)
+    bins = spec.bin_index(frame) if len(spec.channels) == 3 else None
+    for hist in library.histograms:
+        if bins is None:
+            backprojection = cv2.calcBackProject(
+                [converted], list(spec.channels), hist * 255.0, spec.flat_ranges, 1
+            )
+        else:
+            lut = np.append(np.clip(np.rint(hist.ravel() * 255.0), 0, 255), 0).astype(np.uint8)
+            backprojection = lut[bins]
+        for i, (x0, y0, x1, y1) in enumerate(clipped):
+            value = float(backprojection[y0:y1, x0:x1].mean()) / 255.0
+            best[i] = max(best[i], value)
+    return best

@@ -1,0 +1,39 @@
+"""The one exception tree of roverd: every error a user can meet derives from RoverError."""
+
+from __future__ import annotations
+
+
+class RoverError(Exception):
+    """Base of every roverd error; the message says what was wrong and how to fix it."""
+
+
+class InputError(RoverError, ValueError):
+    """A function was given an argument of the wrong type, shape or range."""
+
+
+class ConfigError(RoverError):
+    """A configuration file is missing, unreadable or invalid."""
+
+
+class StateError(RoverError):
+    """A state file (library, cases, controller) is corrupt or incompatible."""
+
+
+class TrackError(RoverError):
+    """A simulator track file is invalid."""
+
+
+class LinkError(RoverError):
+    """The motor link failed: port missing, wrong firmware, no reply."""
+
+
+class ProtocolError(RoverError):
+    """A message on the motor link or the remote channel was malformed."""
+
+
+class CameraError(RoverError):
+    """The camera could not be opened or stopped delivering frames."""
+
+
+class ToolMissingError(RoverError):
+    """An external tool (avr-gcc, avrdude, simavr) is not installed."""

@@ -1,0 +1,106 @@
+"""The interfaces between the runtime and the outside world: camera, motor link, remote, clock.
+
+Each has a real adapter (roverd.adapters) and a simulated one (roverd.sim); the runtime
+is given instances chosen by configuration and never imports a backend directly.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+FrameArray = npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One camera image (BGR uint8, H x W x 3) with its capture time and sequence number."""
+
+    image: FrameArray
+    t: float
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class LinkHealth:
+    """What the motor link reports about itself."""
+
+    connected: bool
+    firmware: str | None = None
+    last_reply_age: float | None = None
+    detail: str = ""
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """Monotonic time and sleeping; the simulator can run it faster than the wall."""
+
+    def now(self) -> float: ...
+
+    async def sleep(self, seconds: float) -> None: ...
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """A source of frames that keeps only the newest one."""
+
+    async def start(self) -> None: ...
+
+    async def close(self) -> None: ...
+
+    def latest(self) -> Frame | None:
+        """The newest frame, or None before the first one arrives."""
+        ...
+
+    async def next_frame(self, after_seq: int) -> Frame:
+        """Wait for a frame newer than `after_seq` (use -1 for any)."""
+        ...
+
+    @property
+    def fps(self) -> float: ...
+
+
+@runtime_checkable
+class MotorLink(Protocol):
+    """The link to the motor board: wheel speeds in -255..255, stop, health."""
+
+    async def run(self) -> None:
+        """Keep the link alive (connect, reconnect, heartbeat) until cancelled; stops on exit."""
+        ...
+
+    async def drive(self, left: int, right: int) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    def emergency_stop(self) -> None:
+        """Stop at once without waiting (sends the out-of-band stop byte where possible)."""
+        ...
+
+    @property
+    def health(self) -> LinkHealth: ...
+
+
+@runtime_checkable
+class RemoteChannel(Protocol):
+    """A source of operator messages (web socket clients, BLE remote) as raw text lines."""
+
+    def messages(self) -> AsyncIterator[str]: ...
+
+    async def send(self, text: str) -> None: ...
+
+
+class MonotonicClock:
+    """The wall clock: time.monotonic and asyncio.sleep."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep(self, seconds: float) -> None:
+        import asyncio
+
+        await asyncio.sleep(seconds)
