@@ -13,6 +13,11 @@ from roverd.errors import RoverError
 COMMAND_MODULES: tuple[str, ...] = (
     "roverd.app.commands.config_cmd",
     "roverd.app.commands.bench_cmd",
+    "roverd.app.commands.token_cmd",
+    "roverd.app.commands.run_cmd",
+    "roverd.app.commands.sim_cmd",
+    "roverd.app.commands.experiment_cmd",
+    "roverd.app.commands.firmware_cmd",
 )
 
 

@@ -80,6 +80,8 @@ class EvolutionConfig(Section):
 
 
 class RemoteConfig(Section):
+    """The phone page and websocket, the BLE remote, pairing and dead-man limits (docs/remote.md)."""
+
     host: str = "0.0.0.0"
     port: int = Field(8080, ge=0, le=65535)
     enabled: tuple[Literal["web", "ble"], ...] = ("web",)
@@ -109,8 +111,7 @@ class CameraConfig(Section):
     def _backoff_ordered(self) -> CameraConfig:
         if self.reopen_max_s < self.reopen_initial_s:
             raise ValueError(
-                f"reopen_max_s ({self.reopen_max_s}) must be >= reopen_initial_s "
-                f"({self.reopen_initial_s})"
+                f"reopen_max_s ({self.reopen_max_s}) must be >= reopen_initial_s ({self.reopen_initial_s})"
             )
         return self
 
@@ -131,8 +132,7 @@ class DriveConfig(Section):
     def _step_fits(self) -> DriveConfig:
         if self.step_s > self.decision_interval_s:
             raise ValueError(
-                f"step_s ({self.step_s}) must be <= decision_interval_s "
-                f"({self.decision_interval_s})"
+                f"step_s ({self.step_s}) must be <= decision_interval_s ({self.decision_interval_s})"
             )
         return self
 
@@ -161,7 +161,7 @@ class SimConfig(Section):
     camera_tilt_deg: float = Field(20.0, ge=0.0, le=89.0)
     camera_hfov_deg: float = Field(60.0, gt=10.0, le=150.0)
     camera_forward_m: float = Field(0.10, ge=-0.5, le=0.5)
-    exposure_s: float = Field(1.0 / 30.0, gt=0.0, le=0.5)
+    exposure_s: float = Field(0.0333, gt=0.0, le=0.5)
     # world raster
     raster_m_per_px: float = Field(0.005, ge=0.001, le=0.05)
     floor_margin_m: float = Field(2.5, ge=0.0, le=20.0)
@@ -194,6 +194,7 @@ class SimConfig(Section):
     teacher_lookahead_m: float = Field(0.30, gt=0.0, le=5.0)
     teacher_tolerance_deg: float = Field(10.0, ge=0.0, le=90.0)
     teacher_noise_deg: float = Field(4.0, ge=0.0, le=90.0)
+    teacher_noise_corr: float = Field(0.9, ge=0.0, lt=1.0)
     teacher_wrong_rate: float = Field(0.03, ge=0.0, le=1.0)
     placement_noise_m: float = Field(0.02, ge=0.0, le=1.0)
     placement_noise_deg: float = Field(4.0, ge=0.0, le=90.0)

@@ -102,13 +102,17 @@ def coverage(boxes: npt.ArrayLike, width: int = FRAME_W, height: int = FRAME_H) 
 
 
 def middle_third_share(boxes: npt.ArrayLike, width: int = FRAME_W, height: int = FRAME_H) -> float:
-    """Share of the boxes' total area that lies in the middle third of the image's width."""
+    """Share of the boxes' total area inside the middle horizontal third of the image.
+
+    The thesis (4.3.3, Figure 4.7) finds evolved regions in the "median one-third horizontal
+    strip": rows height/3 .. 2*height/3.
+    """
     b = clip_boxes(boxes, width, height).astype(np.int64)
-    left, right = width // 3, 2 * width // 3
-    inside = np.clip(np.minimum(b[:, 2], right) - np.maximum(b[:, 0], left), 0, None)
-    heights = b[:, 3] - b[:, 1]
-    total = float(np.sum((b[:, 2] - b[:, 0]) * heights))
-    return float(np.sum(inside * heights)) / total
+    top, bottom = height // 3, 2 * height // 3
+    inside = np.clip(np.minimum(b[:, 3], bottom) - np.maximum(b[:, 1], top), 0, None)
+    widths = b[:, 2] - b[:, 0]
+    total = float(np.sum((b[:, 3] - b[:, 1]) * widths))
+    return float(np.sum(inside * widths)) / total
 
 
 _LAYOUT_NAME = re.compile(r"^(static|fixed|variable)(\d+)$")

@@ -53,10 +53,11 @@ def test_coverage_counts_the_union_once() -> None:
     assert 0 < coverage(ten) < 10 * 120 * 80 / (640 * 480)
 
 
-def test_middle_third_share() -> None:
-    assert middle_third_share([[213, 0, 426, 480]]) == pytest.approx(1.0)
+def test_middle_third_share_is_the_middle_horizontal_strip() -> None:
+    assert middle_third_share([[0, 160, 640, 320]]) == pytest.approx(1.0)
     assert middle_third_share([[0, 0, 100, 100]]) == 0.0
-    assert middle_third_share([[0, 0, 640, 10]]) == pytest.approx(213 / 640)
+    assert middle_third_share([[300, 0, 310, 480]]) == pytest.approx(1 / 3)
+    assert middle_third_share([[0, 0, 10, 160], [0, 200, 10, 240]]) == pytest.approx(40 / 200)
 
 
 def test_clip_rejects_zero_area_and_names_the_box() -> None:

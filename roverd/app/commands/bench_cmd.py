@@ -10,7 +10,10 @@ from typing import Any
 
 import cv2
 
+from roverd.app.evolution_supervisor import bench_loop_lag
+from roverd.app.runtime import bench_memory
 from roverd.bench.core import bench_generation, bench_vision
+from roverd.sim.render import bench_render
 
 Section = tuple[str, Callable[[], dict[str, Any]]]
 
@@ -20,6 +23,9 @@ def sections() -> list[Section]:
     return [
         ("vision", bench_vision),
         ("generation", bench_generation),
+        ("render", bench_render),
+        ("loop_lag", bench_loop_lag),
+        ("memory", bench_memory),
     ]
 
 

@@ -1,0 +1,1 @@
+"""The real things behind roverd.ports: camera, motor link transports, remote channels."""

@@ -1,0 +1,208 @@
+"""The real camera: cv2.VideoCapture in a worker thread, newest frame only, reopen with backoff.
+
+The source is a device index ("0"), a device path (/dev/video0), a video file, or a
+GStreamer pipeline (any string containing "!"). Frames are never queued: a frame the
+event loop did not take before the next one arrived is dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from roverd.app.logs import EventLog
+from roverd.errors import CameraError
+from roverd.ports import Frame
+
+
+class Capture(Protocol):
+    """The part of cv2.VideoCapture the adapter uses."""
+
+    def isOpened(self) -> bool: ...
+
+    def read(self) -> tuple[bool, Any]: ...
+
+    def release(self) -> None: ...
+
+    def set(self, prop: int, value: float) -> bool: ...
+
+
+def parse_source(source: str) -> int | str:
+    """A device index for a plain number, else the string (path, file, pipeline)."""
+    text = source.strip()
+    if not text:
+        raise CameraError("[camera] source is empty: use a device index, a path or a pipeline")
+    if text.isdigit():
+        return int(text)
+    return text
+
+
+def open_capture(source: str, width: int, height: int, fps: float) -> Capture:
+    """Open `source` with OpenCV (GStreamer for pipelines, V4L2 for devices when available)."""
+    import cv2
+
+    parsed = parse_source(source)
+    if isinstance(parsed, int):
+        capture = cv2.VideoCapture(parsed)
+    elif "!" in parsed:
+        capture = cv2.VideoCapture(parsed, cv2.CAP_GSTREAMER)
+    else:
+        capture = cv2.VideoCapture(parsed)
+    if capture.isOpened() and not (isinstance(parsed, str) and "!" in parsed):
+        capture.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+        capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
+        capture.set(cv2.CAP_PROP_FPS, fps)
+    return capture
+
+
+class CvCamera:
+    """A Camera (roverd.ports) over OpenCV; `opener` is injectable for tests."""
+
+    def __init__(
+        self,
+        source: str,
+        *,
+        width: int = 640,
+        height: int = 480,
+        fps: float = 30.0,
+        stale_after_s: float = 0.5,
+        reopen_initial_s: float = 0.5,
+        reopen_max_s: float = 8.0,
+        log: EventLog | None = None,
+        opener: Callable[[], Capture] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.source = source
+        self.size = (width, height)
+        self.stale_after_s = stale_after_s
+        self.reopen_initial_s = reopen_initial_s
+        self.reopen_max_s = reopen_max_s
+        self.log = log or EventLog()
+        self._opener = opener or (lambda: open_capture(source, width, height, fps))
+        self._clock = clock
+        self._latest: Frame | None = None
+        self._seq = -1
+        self._times: deque[float] = deque(maxlen=31)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._waiters: list[asyncio.Future[None]] = []
+        self.reopens = 0
+        self.detail = "not started"
+
+    # ------------------------------------------------------------------ Camera port
+
+    async def start(self) -> None:
+        """Start the reader thread (returns at once; frames follow when the device opens)."""
+        if self._thread is not None:
+            return
+        self._loop = asyncio.get_running_loop()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._reader, name="camera-reader", daemon=True)
+        self._thread.start()
+
+    async def close(self) -> None:
+        """Stop the reader thread and release the device."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            await asyncio.to_thread(thread.join, 5.0)
+        for waiter in self._waiters:
+            if not waiter.done():
+                waiter.set_exception(CameraError(f"camera {self.source}: closed"))
+        self._waiters.clear()
+
+    def latest(self) -> Frame | None:
+        """The newest frame, or None before the first one."""
+        return self._latest
+
+    async def next_frame(self, after_seq: int) -> Frame:
+        """Wait for a frame newer than `after_seq`."""
+        while True:
+            frame = self._latest
+            if frame is not None and frame.seq > after_seq:
+                return frame
+            if self._thread is None:
+                raise CameraError(f"camera {self.source}: not started; call start() first")
+            waiter = asyncio.get_running_loop().create_future()
+            self._waiters.append(waiter)
+            try:
+                await waiter
+            finally:
+                if waiter in self._waiters:
+                    self._waiters.remove(waiter)
+
+    @property
+    def fps(self) -> float:
+        """Frames per second over the last 30 frames (0 when stale)."""
+        if len(self._times) < 2 or self.stale:
+            return 0.0
+        span = self._times[-1] - self._times[0]
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+    @property
+    def stale(self) -> bool:
+        """True when no frame arrived for `stale_after_s`."""
+        frame = self._latest
+        return frame is None or self._clock() - frame.t > self.stale_after_s
+
+    # ------------------------------------------------------------------ the reader thread
+
+    def _reader(self) -> None:
+        backoff = self.reopen_initial_s
+        while not self._stop.is_set():
+            capture: Capture | None = None
+            try:
+                capture = self._opener()
+                if not capture.isOpened():
+                    raise CameraError(f"camera {self.source}: cannot open")
+                self.detail = "open"
+                self.log("camera_open", source=self.source)
+                while not self._stop.is_set():
+                    ok, image = capture.read()
+                    if not ok or image is None:
+                        raise CameraError(f"camera {self.source}: read failed")
+                    backoff = self.reopen_initial_s
+                    self._deliver(np.ascontiguousarray(image, dtype=np.uint8))
+            except Exception as error:  # any device failure: release and reopen with backoff
+                self.detail = str(error)
+                self.reopens += 1
+                self.log(
+                    "camera_reopen",
+                    level="warning",
+                    source=self.source,
+                    error=str(error),
+                    retry_in_s=backoff,
+                )
+                if self._stop.wait(backoff):
+                    break
+                backoff = min(backoff * 2.0, self.reopen_max_s)
+            finally:
+                if capture is not None:
+                    capture.release()
+        self.detail = "closed"
+
+    def _deliver(self, image: np.ndarray[Any, np.dtype[np.uint8]]) -> None:
+        now = self._clock()
+        self._seq += 1
+        frame = Frame(image=image, t=now, seq=self._seq)
+        self._times.append(now)
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is shutting down
+            loop.call_soon_threadsafe(self._publish, frame)
+
+    def _publish(self, frame: Frame) -> None:
+        self._latest = frame  # only the newest is kept; an untaken older frame is dropped
+        waiters, self._waiters = self._waiters, []
+        for waiter in waiters:
+            if not waiter.done():
+                waiter.set_result(None)

@@ -1,0 +1,433 @@
+"""The phone remote: the page over HTTP and the websocket on one port (websockets' asyncio server).
+
+Security: every request needs the pairing token (`?token=` or the cookie set after the first
+valid request), compared in constant time; a websocket handshake also needs an acceptable
+Origin. Safety: one driver at a time, and a held drive command expires `hold_timeout_s` after
+its last repeat (the dead-man rule of roverd.core.remote.DriverArbiter).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import itertools
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from http.cookies import CookieError, SimpleCookie
+from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
+
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from roverd.app.config import RemoteConfig
+from roverd.core.remote import (
+    ClaimMessage,
+    DriveMessage,
+    DriverArbiter,
+    ErrorReply,
+    FrameNotice,
+    ModeMessage,
+    PingMessage,
+    PongMessage,
+    RateLimiter,
+    ReleaseMessage,
+    RemoteEvent,
+    Reset,
+    ResetMessage,
+    Role,
+    RoleChange,
+    RoleMessage,
+    SetMode,
+    Stop,
+    StopMessage,
+    encode,
+    encode_status,
+    parse_client_message,
+)
+
+log = logging.getLogger(__name__)
+
+WEB_DIR = Path(__file__).resolve().parents[1] / "web"
+"""The static files of the phone page."""
+
+COOKIE_NAME = "roverd_token"
+FRAME_SLACK = 0.8
+"""A frame may come this share of a period early: a camera at exactly `frame_rate` with jitter
+must not lose every other frame."""
+WS_PATH = "/ws"
+
+_CONTENT_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".svg": "image/svg+xml",
+    ".png": "image/png",
+    ".ico": "image/x-icon",
+    ".webmanifest": "application/manifest+json",
+}
+_PUBLIC_FILES = {"/": "index.html"}
+_PAIRING_PAGE = "pairing.html"
+_CSP = (
+    "default-src 'self'; img-src 'self' blob: data:; connect-src 'self'; "
+    "style-src 'self' 'unsafe-inline'; frame-ancestors 'none'"
+)
+
+
+def token_matches(given: str | None, token: str) -> bool:
+    """Constant-time comparison of a presented token with the real one."""
+    if not given:
+        return False
+    return hmac.compare_digest(given.encode("utf-8", "replace"), token.encode("utf-8"))
+
+
+def presented_token(request: Request) -> tuple[str | None, bool]:
+    """The token a request carries and whether it came in the query (then a cookie is set)."""
+    query = parse_qs(urlsplit(request.path).query)
+    values = query.get("token")
+    if values:
+        return values[0], True
+    header = request.headers.get("Cookie")
+    if header:
+        cookie = SimpleCookie()
+        with contextlib.suppress(CookieError):
+            cookie.load(header)
+        morsel = cookie.get(COOKIE_NAME)
+        if morsel is not None:
+            return morsel.value, False
+    return None, False
+
+
+def origin_allowed(origin: str | None, host: str | None, allowed: tuple[str, ...]) -> bool:
+    """True when the Origin is this server itself (`http://<Host>`) or listed in the config.
+
+    A request without Origin comes from a non-browser client (no cross-site risk); it still
+    needs the token.
+    """
+    if origin is None:
+        return True
+    origin = origin.rstrip("/").lower()
+    if origin in (o.rstrip("/").lower() for o in allowed):
+        return True
+    if host is None:
+        return False
+    return origin in (f"http://{host.lower()}", f"https://{host.lower()}")
+
+
+@dataclass(eq=False)
+class _Client:
+    """One connected page: its socket, newest-only outboxes and counters."""
+
+    id: str
+    ws: ServerConnection
+    limiter: RateLimiter
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+    status: dict[str, object] | None = None
+    frame: bytes | None = None
+    frame_seq: int = 0
+    notices: list[str] = field(default_factory=list)
+    frame_in_flight: bool = False
+    frames_sent: int = 0
+    frames_dropped: int = 0
+    refused: int = 0
+
+
+class WebRemote:
+    """Serve the phone page and its websocket until cancelled; see roverd.core.remote.Remote."""
+
+    def __init__(
+        self,
+        config: RemoteConfig,
+        token: str,
+        web_dir: Path = WEB_DIR,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config
+        self._token = token
+        self.web_dir = web_dir
+        self._now = now
+        self.arbiter = DriverArbiter(config.hold_timeout_s)
+        self.clients: dict[str, _Client] = {}
+        self.ready = asyncio.Event()
+        self.port: int | None = None
+        self._ids = itertools.count(1)
+        self._status: dict[str, object] = {}
+        self._frame_seq = 0
+        self._last_frame_at: float | None = None
+        self._deadline_changed = asyncio.Event()
+        self._events: asyncio.Queue[RemoteEvent] | None = None
+        self._files = self._load_files()
+
+    # ------------------------------------------------------------------ runtime side
+
+    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
+        """Listen on the configured host and port; serve until cancelled."""
+        self._events = events
+        server: Server
+        async with serve(
+            self._handle,
+            self.config.host,
+            self.config.port,
+            process_request=self._process_request,
+            max_size=self.config.max_message_bytes,
+            max_queue=4,
+            write_limit=2**16,
+            compression=None,
+            ping_interval=5,
+            ping_timeout=10,
+            close_timeout=2,
+            server_header="roverd",
+        ) as server:
+            sockets = list(server.sockets)
+            self.port = int(sockets[0].getsockname()[1]) if sockets else self.config.port
+            self.ready.set()
+            log.info("phone remote listening on %s:%s", self.config.host, self.port)
+            try:
+                await self._dead_man()
+            finally:
+                self.ready.clear()
+
+    def publish_status(self, status: dict[str, object]) -> None:
+        """Queue `status` for every client (a newer status replaces one not yet sent)."""
+        self._status = dict(status)
+        for client in self.clients.values():
+            client.status = self._status
+            client.wake.set()
+
+    def publish_frame(self, jpeg: bytes) -> None:
+        """Offer a JPEG to every client; one still sending the last frame skips this one."""
+        now = self._now()
+        if (
+            self._last_frame_at is not None
+            and now - self._last_frame_at < FRAME_SLACK / self.config.frame_rate
+        ):
+            return
+        self._last_frame_at = now
+        self._frame_seq += 1
+        for client in self.clients.values():
+            if client.frame is not None:
+                client.frames_dropped += 1
+            client.frame = jpeg
+            client.frame_seq = self._frame_seq
+            client.wake.set()
+
+    # ------------------------------------------------------------------ HTTP
+
+    def _load_files(self) -> dict[str, tuple[bytes, str]]:
+        files: dict[str, tuple[bytes, str]] = {}
+        if not self.web_dir.is_dir():
+            return files
+        for path in sorted(self.web_dir.iterdir()):
+            kind = _CONTENT_TYPES.get(path.suffix)
+            if path.is_file() and kind is not None:
+                files[path.name] = (path.read_bytes(), kind)
+        return files
+
+    def _file_response(self, connection: ServerConnection, status: HTTPStatus, name: str) -> Response:
+        body, kind = self._files.get(name, (f"{name} is missing".encode(), "text/plain"))
+        response = connection.respond(status, "")
+        response.body = body
+        headers = response.headers
+        del headers["Content-Length"], headers["Content-Type"]
+        headers["Content-Length"] = str(len(body))
+        headers["Content-Type"] = kind
+        headers["Cache-Control"] = "no-store"
+        headers["X-Content-Type-Options"] = "nosniff"
+        headers["Referrer-Policy"] = "no-referrer"
+        headers["Content-Security-Policy"] = _CSP
+        return response
+
+    def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        given, in_query = presented_token(request)
+        valid = token_matches(given, self._token)
+        path = urlsplit(request.path).path
+        upgrade = "websocket" in request.headers.get("Upgrade", "").lower()
+        if upgrade:
+            if not valid:
+                return connection.respond(HTTPStatus.UNAUTHORIZED, "pairing token required\n")
+            if path != WS_PATH:
+                return connection.respond(HTTPStatus.NOT_FOUND, f"the websocket is at {WS_PATH}\n")
+            origin = request.headers.get("Origin")
+            if not origin_allowed(origin, request.headers.get("Host"), self.config.allowed_origins):
+                log.warning("refused websocket from origin %r", origin)
+                return connection.respond(HTTPStatus.FORBIDDEN, f"origin {origin} not allowed\n")
+            return None
+        if not valid:
+            return self._file_response(connection, HTTPStatus.UNAUTHORIZED, _PAIRING_PAGE)
+        name = _PUBLIC_FILES.get(path, path.lstrip("/"))
+        if "/" in name or name == _PAIRING_PAGE or name not in self._files:
+            return connection.respond(HTTPStatus.NOT_FOUND, "not found\n")
+        response = self._file_response(connection, HTTPStatus.OK, name)
+        if in_query:
+            response.headers["Set-Cookie"] = (
+                f"{COOKIE_NAME}={self._token}; Path=/; HttpOnly; SameSite=Strict; Max-Age=31536000"
+            )
+        return response
+
+    # ------------------------------------------------------------------ websocket
+
+    async def _handle(self, ws: ServerConnection) -> None:
+        client = _Client(
+            id=f"web-{next(self._ids)}",
+            ws=ws,
+            limiter=RateLimiter(self.config.max_messages_per_s),
+        )
+        self.clients[client.id] = client
+        client.status = self._status
+        client.notices.append(encode(RoleMessage(role="watcher", reason="connected")))
+        self._announce_roles()
+        sender = asyncio.create_task(self._send_loop(client), name=f"{client.id}-send")
+        try:
+            async for raw in ws:
+                await self._receive(client, raw)
+        except ConnectionClosed:
+            pass
+        finally:
+            sender.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await sender
+            del self.clients[client.id]
+            await self._emit(self.arbiter.disconnect(client.id))
+            self._deadline_changed.set()
+            self._announce_roles()
+
+    async def _receive(self, client: _Client, raw: str | bytes) -> None:
+        message = parse_client_message(raw, self.config.max_message_bytes)
+        if isinstance(message, ErrorReply):
+            self._notify(client, encode(message))
+            return
+        if isinstance(message, StopMessage):  # safety first: never rate-limited, anyone may stop
+            await self._emit([Stop(client.id)])
+            return
+        if not client.limiter.allow(self._now()):
+            client.refused += 1
+            if client.refused == 1 or client.refused % 50 == 0:
+                self._notify(
+                    client,
+                    encode(
+                        ErrorReply(
+                            field="(rate)",
+                            message=f"over {self.config.max_messages_per_s:g} messages a second;"
+                            " message dropped",
+                        )
+                    ),
+                )
+            return
+        if isinstance(message, PingMessage):
+            self._notify(client, encode(PongMessage(id=message.id)))
+            return
+        if isinstance(message, ClaimMessage):
+            events, changes = self.arbiter.claim(client.id)
+            await self._emit(events)
+            self._deadline_changed.set()
+            self._apply_roles(changes)
+            return
+        if client.id != self.arbiter.driver:
+            self._notify(
+                client,
+                encode(
+                    ErrorReply(
+                        field="type",
+                        message=f"{message.type}: you are watching; send claim to drive",
+                    )
+                ),
+            )
+            return
+        if isinstance(message, DriveMessage):
+            await self._emit(self.arbiter.drive(client.id, message.drive_command, self._now()))
+            self._deadline_changed.set()
+        elif isinstance(message, ReleaseMessage):
+            await self._emit(self.arbiter.release(client.id))
+            self._deadline_changed.set()
+        elif isinstance(message, ResetMessage):
+            await self._emit([Reset(client.id)])
+        elif isinstance(message, ModeMessage):
+            await self._emit([SetMode(message.mode, client.id)])
+
+    async def _emit(self, events: list[RemoteEvent]) -> None:
+        if self._events is None:
+            return
+        for event in events:
+            await self._events.put(event)
+
+    def _notify(self, client: _Client, text: str) -> None:
+        if len(client.notices) < 32:  # bounded: a client that never reads loses replies
+            client.notices.append(text)
+        client.wake.set()
+
+    def _role(self, client_id: str) -> Role:
+        return "driver" if client_id == self.arbiter.driver else "watcher"
+
+    def _apply_roles(self, changes: list[RoleChange]) -> None:
+        for change in changes:
+            target = self.clients.get(change.client)
+            if target is not None:
+                self._notify(target, encode(RoleMessage(role=change.role, reason=change.reason)))
+        self._announce_roles()
+
+    def _announce_roles(self) -> None:
+        """Everyone's status shows the new driver / client count soon."""
+        for client in self.clients.values():
+            client.status = self._status
+            client.wake.set()
+
+    async def _send_loop(self, client: _Client) -> None:
+        ws = client.ws
+        try:
+            while True:
+                await client.wake.wait()
+                client.wake.clear()
+                while client.notices:
+                    await ws.send(client.notices.pop(0))
+                if client.status is not None:
+                    status, client.status = client.status, None
+                    await ws.send(
+                        encode_status(
+                            status,
+                            role=self._role(client.id),
+                            has_driver=self.arbiter.driver is not None,
+                            clients=len(self.clients),
+                        )
+                    )
+                if client.frame is not None:
+                    jpeg, client.frame = client.frame, None
+                    client.frame_in_flight = True
+                    await ws.send(encode(FrameNotice(seq=client.frame_seq, size=len(jpeg))))
+                    await ws.send(jpeg)
+                    client.frame_in_flight = False
+                    client.frames_sent += 1
+        except ConnectionClosed:
+            return
+
+    async def _dead_man(self) -> None:
+        """Release a held command whose repeat is late; sleeps until the next deadline."""
+        while True:
+            deadline = self.arbiter.deadline
+            self._deadline_changed.clear()
+            if deadline is None:
+                await self._deadline_changed.wait()
+                continue
+            delay = deadline - self._now()
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._deadline_changed.wait(), delay)
+                continue
+            await self._emit(self.arbiter.tick(self._now()))
+
+
+def encode_jpeg(image_bgr: object, quality: int) -> bytes:
+    """A BGR frame as JPEG bytes at `quality` (the runtime calls this before publish_frame)."""
+    import cv2
+    import numpy as np
+
+    ok, data = cv2.imencode(".jpg", np.asarray(image_bgr), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        from roverd.errors import InputError
+
+        raise InputError("cannot encode the frame as JPEG: expected an H x W x 3 uint8 image")
+    return bytes(data.tobytes())

@@ -1,0 +1,161 @@
+"""`roverd run [--config FILE] [--sim] [--state-dir DIR] [--port N]`: the daemon."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.app.logs import EventLog
+from roverd.app.persistence import StateStore, default_state_dir
+from roverd.app.runtime import Devices, Runtime
+from roverd.app.sdnotify import Notifier
+from roverd.errors import ConfigError
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `run`."""
+    parser = sub.add_parser(
+        "run",
+        help="run the rover daemon (camera, remote, learning, driving)",
+        description="Run the daemon until SIGTERM/SIGINT. --sim uses the simulated camera and "
+        "motor link; --state-dir and --port override the config file (--port 0 picks a free "
+        "port; the log line event=listening says which).",
+    )
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="configuration file")
+    parser.add_argument("--sim", action="store_true", help="simulated camera and motor link")
+    parser.add_argument("--state-dir", default=None, help="state directory (default: config)")
+    parser.add_argument("--port", type=int, default=None, help="remote port (0: pick a free one)")
+    parser.set_defaults(func=run_daemon)
+
+
+def effective_config(args: argparse.Namespace) -> RoverConfig:
+    """The config file with the command-line overrides applied."""
+    config = load_config(args.config)
+    updates: dict[str, Any] = {}
+    if args.sim:
+        updates["camera"] = config.camera.model_copy(update={"source": "sim"})
+        updates["link"] = config.link.model_copy(update={"kind": "sim"})
+    if args.port is not None:
+        if not 0 <= args.port <= 65535:
+            raise ConfigError(f"--port {args.port}: use 0..65535 (0 picks a free port)")
+        updates["remote"] = config.remote.model_copy(update={"port": args.port})
+    return config.model_copy(update=updates) if updates else config
+
+
+def state_dir_of(args_dir: str | None, config: RoverConfig) -> Path:
+    """--state-dir, else [state] dir, else $STATE_DIRECTORY or ~/.local/state/roverd."""
+    if args_dir:
+        return Path(args_dir).expanduser()
+    if config.state.dir:
+        return Path(config.state.dir).expanduser()
+    return default_state_dir()
+
+
+def build_devices(config: RoverConfig, log: EventLog) -> Devices:
+    """Camera and motor link as the config names them (remotes are added by the caller)."""
+    sim_needed = config.camera.source == "sim" or config.link.kind == "sim"
+    sim_camera = sim_link = None
+    if sim_needed:
+        from roverd.sim.devices import ScaledClock, sim_devices
+
+        sim_camera, sim_link, _ = sim_devices(config.sim, ScaledClock(1.0), config.camera.fps)
+    if config.camera.source == "sim":
+        camera: Any = sim_camera
+    else:
+        from roverd.adapters.camera import CvCamera
+
+        c = config.camera
+        camera = CvCamera(
+            c.source,
+            width=c.width,
+            height=c.height,
+            fps=c.fps,
+            stale_after_s=c.stale_after_s,
+            reopen_initial_s=c.reopen_initial_s,
+            reopen_max_s=c.reopen_max_s,
+            log=log,
+        )
+    if config.link.kind == "sim":
+        link: Any = sim_link
+    elif config.link.kind == "serial":
+        from roverd.adapters.serial_link import SerialMotorLink
+
+        link = SerialMotorLink(config.link)
+    else:
+        from roverd.adapters.ble_link import BleMotorLink
+
+        link = BleMotorLink(config.link)
+    log("devices", camera=config.camera.source, link=config.link.kind)
+    return Devices(camera=camera, link=link)
+
+
+def run_daemon(args: argparse.Namespace) -> int:
+    """Build everything from the config and serve until a signal."""
+    log = EventLog()
+    config = effective_config(args)
+    state_dir = state_dir_of(args.state_dir, config)
+    store = StateStore(state_dir, log)
+    devices = build_devices(config, log)
+    store.prepare()
+    from roverd.app.pairing import load_or_create_token, pairing_url, remotes_from_config, show_pairing
+
+    token = load_or_create_token(state_dir)
+    remotes = remotes_from_config(config.remote, token)
+    devices.remotes = remotes
+
+    async def announce() -> None:
+        for remote in remotes:
+            ready = getattr(remote, "ready", None)
+            if isinstance(ready, asyncio.Event):
+                await ready.wait()
+                port = getattr(remote, "port", config.remote.port)
+                url = pairing_url(config.remote.host, int(port), token)
+                log("listening", kind=type(remote).__name__, host=config.remote.host, port=port, url=url)
+                # For the person at the terminal: stdout stays one logfmt line per event.
+                show_pairing(url, sys.stderr, qr=sys.stderr.isatty())
+
+    def force() -> None:
+        sys.stdout.flush()
+        os._exit(1)
+
+    runtime = Runtime(
+        config,
+        devices,
+        store,
+        log=log,
+        notifier=Notifier.from_environment(),
+        on_force=force,
+        side_tasks=[announce],
+    )
+    runtime.restore()
+
+    async def main() -> int:
+        loop = asyncio.get_running_loop()
+        signals = {"count": 0}
+
+        def on_signal(name: str) -> None:
+            signals["count"] += 1
+            if signals["count"] > 1:
+                log("shutdown_forced", level="error", reason=f"second {name}")
+                runtime._emergency(f"second {name}")
+                force()
+            runtime.request_stop(name)
+
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, on_signal, sig.name)
+        return await runtime.run()
+
+    log("starting", state_dir=str(state_dir), config=str(args.config), pid=os.getpid())
+    try:
+        return asyncio.run(main())
+    except ExceptionGroup as group:
+        # The runtime stopped the motors and logged each error (event=crashed); say it plainly.
+        for error in group.exceptions:
+            print(f"roverd: error: {type(error).__name__}: {error}", file=sys.stderr)
+        return 1

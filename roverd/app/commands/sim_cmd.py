@@ -1,0 +1,132 @@
+"""`roverd sim`: the whole story on the simulated rover — teach, evolve, test, report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.core.controller import Controller
+from roverd.core.regions import RegionLayout
+from roverd.errors import InputError
+
+
+def _regions(value: str) -> str:
+    try:
+        return RegionLayout.parse(value).name
+    except InputError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _positive(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return number
+
+
+def _seed(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if number < 0:
+        raise argparse.ArgumentTypeError(f"seed {value} must be >= 0")
+    return number
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `sim`."""
+    parser = sub.add_parser(
+        "sim",
+        help="teach, evolve and test on the simulated rover; writes a report",
+        description=(
+            "Train Vision (30 road samples) and Training (45 cases) with a scripted operator on "
+            "the training track; evolution in a process pool from 10 cases per command on; then "
+            "the clockwise and counter-clockwise test laps (thesis 4.2.3). Progress on stderr."
+        ),
+    )
+    parser.add_argument("--track", default="testing",
+                        help="test track: testing (built in) or a track JSON file")
+    parser.add_argument("--regions", type=_regions, default=None,
+                        help="static32, fixedN or variableN (default: [evolution] regions)")
+    parser.add_argument("--generations", type=_positive, default=None,
+                        help="generations to evolve (default: [evolution] generations)")
+    parser.add_argument("--weights", choices=("evolve", "backprop"), default=None,
+                        help="how the net's weights are found (default: [evolution] weights)")
+    parser.add_argument("--seed", type=_seed, default=1, help="training set seed (default 1)")
+    parser.add_argument("--out", default="sim-report", help="report directory (default sim-report)")
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="configuration file")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object with the numbers on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.set_defaults(func=run)
+
+
+def _load(path: str) -> RoverConfig:
+    if Path(path) == DEFAULT_CONFIG and not DEFAULT_CONFIG.exists():
+        return RoverConfig()
+    return load_config(path)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run one training set and write its report."""
+    from roverd.sim.report import write_report
+    from roverd.sim.session import (
+        PoolEvolution,
+        SessionSpec,
+        first_frame,
+        load_track,
+        run_session,
+    )
+
+    config = _load(args.config)
+    evo = config.evolution
+    spec = SessionSpec(
+        regions=args.regions or evo.regions,
+        generations=args.generations or evo.generations,
+        weights=args.weights or evo.weights,
+        seed=args.seed,
+        track=args.track,
+    )
+    track = load_track(spec.track)  # a bad track file fails before any driving
+
+    def say(line: str) -> None:
+        if not args.quiet:
+            print(f"roverd sim: {line}", file=sys.stderr, flush=True)
+
+    best = [1.0]
+
+    def hot_swap(controller: Controller) -> None:
+        # The newest best of each chunk replaces the controller the rover would drive with.
+        if controller.fitness < best[0]:
+            best[0] = controller.fitness
+            say(f"controller hot-swapped: fitness {controller.fitness:.4f}, "
+                f"generation {controller.provenance.get('generation')}")
+
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        result = run_session(
+            spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap
+        )
+    frame, _pose = first_frame(spec, config)
+    controller = Controller.from_json(result.controller_json)
+    report = write_report(result, args.out, track, frame, controller.region_values(frame).tolist())
+    say(f"report written to {report}")
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    else:
+        print(
+            f"{result.corners_passed} of {result.corners_total} corners "
+            f"({100 * result.success:.2f} %) with {result.regions}, {result.generations} "
+            f"generations, seed {result.seed}; coverage {100 * result.coverage:.1f} %, "
+            f"best fitness {result.best_fitness:.4f}; report: {report}"
+        )
+    return 0

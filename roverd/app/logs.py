@@ -1,0 +1,90 @@
+"""Event logs: one logfmt line per event (`event=name key=value`) on stdout; journald adds time."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import threading
+from collections.abc import Callable
+from typing import IO
+
+_BARE = re.compile(r"^[A-Za-z0-9_.:/@+\-,\[\]]+$")
+_PAIR = re.compile(r'([A-Za-z0-9_.]+)=("(?:[^"\\]|\\.)*"|\S*)')
+
+
+def format_value(value: object) -> str:
+    """A logfmt value: bare when safe, else a JSON-quoted string."""
+    if value is None:
+        text = ""
+    elif isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        text = f"{value:.6g}"
+    elif isinstance(value, int | str):
+        text = str(value)
+    elif isinstance(value, list | tuple | dict):
+        text = json.dumps(value, separators=(",", ":"), default=str)
+    else:
+        text = str(value)
+    if text and _BARE.match(text):
+        return text
+    return json.dumps(text)
+
+
+def format_event(event: str, fields: dict[str, object]) -> str:
+    """`event=<event> k=v ...` with keys in the given order."""
+    parts = [f"event={format_value(event)}"]
+    parts.extend(f"{key}={format_value(value)}" for key, value in fields.items())
+    return " ".join(parts)
+
+
+def parse_line(line: str) -> dict[str, str]:
+    """The fields of one logfmt line (quoted values unquoted); the inverse of format_event."""
+    fields: dict[str, str] = {}
+    for key, raw in _PAIR.findall(line):
+        fields[key] = json.loads(raw) if raw.startswith('"') else raw
+    return fields
+
+
+class EventLog:
+    """Writes one line per event; thread-safe; `sink` sees every line (for tests and status)."""
+
+    def __init__(
+        self,
+        stream: IO[str] | None = None,
+        sink: Callable[[str], None] | None = None,
+        *,
+        echo: bool = True,
+    ) -> None:
+        self._stream = stream
+        self._echo = echo
+        self._sink = sink
+        self._lock = threading.Lock()
+
+    def __call__(self, event: str, **fields: object) -> None:
+        """Log `event` with `fields`."""
+        line = format_event(event, fields)
+        with self._lock:
+            if self._echo:
+                stream = self._stream if self._stream is not None else sys.stdout
+                try:
+                    stream.write(line + "\n")
+                    stream.flush()
+                except (OSError, ValueError):
+                    pass  # stdout gone (closed pipe at shutdown); the sink still sees it
+            if self._sink is not None:
+                self._sink(line)
+
+
+class MemoryLog(EventLog):
+    """An EventLog that keeps its lines (used by tests and tools); echoes to `stream` if given."""
+
+    def __init__(self, stream: IO[str] | None = None) -> None:
+        self.lines: list[str] = []
+        super().__init__(stream, self.lines.append, echo=stream is not None)
+
+    def events(self, name: str) -> list[dict[str, str]]:
+        """The parsed fields of every line of event `name`."""
+        parsed = (parse_line(line) for line in self.lines)
+        return [fields for fields in parsed if fields.get("event") == name]

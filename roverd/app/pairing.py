@@ -1,0 +1,144 @@
+"""Pairing a phone: the secret token in the state directory, the URL with it, and its QR code."""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import secrets
+import socket
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO
+
+import segno
+
+from roverd.app.config import RemoteConfig
+from roverd.core.remote import Remote
+from roverd.errors import ConfigError, StateError
+
+TOKEN_FILE = "remote_token"
+"""The token's file name inside the state directory (mode 0600)."""
+
+TOKEN_BYTES = 24
+"""Random bytes in a token: 192 bits, 32 URL-safe characters."""
+
+_TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{16,128}$")
+
+
+def token_path(state_dir: Path) -> Path:
+    """Where the pairing token of this state directory lives."""
+    return Path(state_dir) / TOKEN_FILE
+
+
+def new_token() -> str:
+    """A fresh random token (URL-safe, from the OS's cryptographic random source)."""
+    return secrets.token_urlsafe(TOKEN_BYTES)
+
+
+def _write_private(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, text.encode("ascii"))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
+def read_token(state_dir: Path) -> str | None:
+    """The stored token, or None when there is none yet; StateError when it is unreadable."""
+    path = token_path(state_dir)
+    try:
+        text = path.read_text(encoding="ascii").strip()
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as error:
+        raise StateError(
+            f"{path}: cannot read the pairing token ({error}); run `roverd token --rotate`"
+        ) from None
+    if not _TOKEN_RE.match(text):
+        raise StateError(
+            f"{path}: not a pairing token (16-128 URL-safe characters expected); "
+            "run `roverd token --rotate` to make a new one"
+        )
+    if path.stat().st_mode & 0o077:
+        os.chmod(path, 0o600)  # never leave the secret readable by others
+    return text
+
+
+def load_or_create_token(state_dir: Path, rotate: bool = False) -> str:
+    """The pairing token of `state_dir`, created at first use (or replaced when `rotate`)."""
+    if not rotate:
+        existing = read_token(state_dir)
+        if existing is not None:
+            return existing
+    token = new_token()
+    try:
+        _write_private(token_path(state_dir), token + "\n")
+    except OSError as error:
+        raise StateError(
+            f"{token_path(state_dir)}: cannot write the pairing token ({error.strerror}); "
+            "pass a writable --state-dir"
+        ) from None
+    return token
+
+
+def lan_address() -> str:
+    """This machine's address on the local network (no packet is sent), else 127.0.0.1."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect(("10.255.255.255", 1))
+        address: str = probe.getsockname()[0]
+    except OSError:
+        address = "127.0.0.1"
+    finally:
+        probe.close()
+    return address
+
+
+def pairing_url(host: str, port: int, token: str) -> str:
+    """`http://<host>:<port>/?token=<token>`; a wildcard host becomes the LAN address."""
+    if host in ("", "0.0.0.0", "::"):
+        host = lan_address()
+    if ":" in host and not host.startswith("["):
+        host = f"[{host}]"
+    return f"http://{host}:{port}/?token={token}"
+
+
+def qr_text(url: str) -> str:
+    """The URL as a QR code drawn with terminal colours (scan it with the phone's camera)."""
+    buffer = io.StringIO()
+    segno.make(url, error="m").terminal(out=buffer, compact=True)
+    return buffer.getvalue()
+
+
+def show_pairing(url: str, out: TextIO, qr: bool = True) -> None:
+    """Print the pairing URL and, when `qr`, its QR code."""
+    print(f"Open on the phone: {url}", file=out)
+    if qr:
+        out.write(qr_text(url))
+    out.flush()
+
+
+def remotes_from_config(config: RemoteConfig, token: str) -> list[Remote]:
+    """The remotes named in `config.enabled`, ready for the runtime to run."""
+    remotes: list[Remote] = []
+    enabled: Sequence[str] = config.enabled
+    if "web" in enabled:
+        from roverd.adapters.web_remote import WebRemote
+
+        remotes.append(WebRemote(config, token))
+    if "ble" in enabled:
+        if not (config.ble_name or config.ble_address):
+            raise ConfigError(
+                "remote.enabled includes 'ble' but neither remote.ble_name nor "
+                "remote.ble_address is set; set one of them or remove 'ble'"
+            )
+        from roverd.adapters.ble_remote import BleRemote
+
+        remotes.append(BleRemote.from_config(config))
+    return remotes

@@ -1,0 +1,312 @@
+"""The state directory: road library, training cases (frames PNG-compressed), controller, history.
+
+Every write is atomic: the bytes go to a temporary file in the same directory, which is
+fsynced, renamed over the target and the directory fsynced, so a crash at any point leaves
+either the old file or the new one. At start every file is restored; one that is corrupt or
+incompatible with the configuration is moved aside (`<name>.corrupt-<time>`) with a log line
+and the daemon starts without it. Nothing is ever overwritten silently.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from roverd.app.logs import EventLog
+from roverd.errors import RoverError, StateError
+
+if TYPE_CHECKING:
+    from roverd.core.cases import TrainingCases
+    from roverd.core.controller import Controller
+    from roverd.core.vision import HistogramSpec, RoadLibrary
+
+LIBRARY_FILE = "road_library.npz"
+CASES_FILE = "cases.npz"
+CONTROLLER_FILE = "controller.json"
+HISTORY_FILE = "history.json"
+FORMAT_VERSION = 1
+HISTORY_LIMIT = 5000  # best-fitness points kept; a long session is thinned, never unbounded
+
+
+def default_state_dir(environ: dict[str, str] | None = None) -> Path:
+    """$STATE_DIRECTORY (set by systemd's StateDirectory=) or ~/.local/state/roverd."""
+    env = dict(os.environ) if environ is None else environ
+    given = env.get("STATE_DIRECTORY", "").split(":")[0]
+    if given:
+        return Path(given)
+    base = env.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "roverd"
+
+
+def fsync_dir(directory: Path) -> None:
+    """Make a rename in `directory` durable."""
+    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, data: bytes, before_rename: Callable[[Path], None] | None = None) -> None:
+    """Write `data` to `path` atomically (temp file, fsync, rename, fsync of the directory)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    if before_rename is not None:
+        before_rename(tmp)
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+# --------------------------------------------------------------------------- encodings
+
+
+def _meta_array(meta: dict[str, Any]) -> np.ndarray[Any, np.dtype[np.uint8]]:
+    return np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray[Any, Any]]) -> bytes:
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)  # type: ignore[arg-type]
+    return buffer.getvalue()
+
+
+def _read_npz(path: Path, kind: str) -> tuple[dict[str, Any], dict[str, np.ndarray[Any, Any]]]:
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, EOFError) as error:
+        raise StateError(f"not a readable npz archive ({error})") from None
+    if "meta" not in arrays:
+        raise StateError("no meta record; not written by roverd")
+    try:
+        meta = json.loads(arrays.pop("meta").tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as error:
+        raise StateError(f"meta record unreadable ({error})") from None
+    if not isinstance(meta, dict) or meta.get("format") != kind:
+        raise StateError(f"meta format is not {kind!r}")
+    if meta.get("version") != FORMAT_VERSION:
+        raise StateError(
+            f"format version {meta.get('version')!r} is not {FORMAT_VERSION} (written by "
+            "another roverd version)"
+        )
+    return meta, arrays
+
+
+def encode_library(library: RoadLibrary) -> bytes:
+    """The npz bytes of a road library."""
+    meta = {
+        "format": "roverd.road_library",
+        "version": FORMAT_VERSION,
+        "spec": library.spec.to_dict(),
+        "capacity": library.capacity,
+    }
+    return _npz_bytes({"meta": _meta_array(meta), "histograms": library.histograms})
+
+
+def encode_cases(encoded: list[tuple[bytes, int]]) -> bytes:
+    """The npz bytes of training cases given as (PNG bytes, command), oldest first."""
+    sizes = np.array([len(png) for png, _ in encoded], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    blob = np.frombuffer(b"".join(png for png, _ in encoded), dtype=np.uint8)
+    commands = np.array([int(command) for _, command in encoded], dtype=np.int8)
+    meta = {"format": "roverd.cases", "version": FORMAT_VERSION, "count": len(encoded)}
+    return _npz_bytes({"meta": _meta_array(meta), "frames": blob, "offsets": offsets, "commands": commands})
+
+
+def encode_history(history: dict[str, Any]) -> bytes:
+    """The JSON bytes of the controller history."""
+    body = {"format": "roverd.history", "version": FORMAT_VERSION, **history}
+    fitness = body.get("fitness", [])
+    if isinstance(fitness, list) and len(fitness) > HISTORY_LIMIT:
+        body["fitness"] = fitness[:: max(2, len(fitness) // HISTORY_LIMIT + 1)]
+    return json.dumps(body, separators=(",", ":")).encode("utf-8")
+
+
+# --------------------------------------------------------------------------- the store
+
+
+@dataclass
+class Restored:
+    """What the state directory held at start."""
+
+    library: RoadLibrary | None = None
+    cases: TrainingCases | None = None
+    controller: Controller | None = None
+    history: dict[str, Any] = field(default_factory=dict)
+    quarantined: list[Path] = field(default_factory=list)
+
+
+class StateStore:
+    """Reads and writes the files of one state directory."""
+
+    def __init__(
+        self,
+        directory: Path,
+        log: EventLog,
+        before_rename: Callable[[Path], None] | None = None,
+    ) -> None:
+        self.directory = Path(directory)
+        self.log = log
+        self.before_rename = before_rename
+
+    def prepare(self) -> None:
+        """Create the directory and remove temporary files of interrupted writes."""
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise StateError(
+                f"{self.directory}: cannot create the state directory ({error.strerror}); "
+                "pass --state-dir DIR or set [state] dir"
+            ) from None
+        if not os.access(self.directory, os.W_OK):
+            raise StateError(
+                f"{self.directory}: state directory is not writable; fix its owner or pass --state-dir DIR"
+            )
+        for tmp in sorted(self.directory.glob(".*.tmp")):
+            # A temp file is an unfinished write; the file it was meant to replace is intact.
+            self.log("state_tmp_removed", file=str(tmp), reason="write interrupted before rename")
+            tmp.unlink(missing_ok=True)
+
+    def path(self, name: str) -> Path:
+        """The path of a state file."""
+        return self.directory / name
+
+    def write(self, name: str, data: bytes) -> None:
+        """Atomically replace the state file `name`."""
+        atomic_write(self.path(name), data, self.before_rename)
+        self.log("state_saved", file=name, bytes=len(data))
+
+    def quarantine(self, name: str, reason: str) -> Path:
+        """Move a bad state file aside under a name that does not exist yet; log it."""
+        source = self.path(name)
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        target = source.with_name(f"{name}.corrupt-{stamp}")
+        n = 1
+        while target.exists():
+            n += 1
+            target = source.with_name(f"{name}.corrupt-{stamp}-{n}")
+        os.replace(source, target)
+        fsync_dir(self.directory)
+        self.log(
+            "state_quarantined",
+            level="warning",
+            file=str(source),
+            moved_to=str(target),
+            reason=reason,
+            fix="the daemon starts without it; delete the moved file once inspected",
+        )
+        return target
+
+    # ------------------------------------------------------------------ loading
+
+    def load_library(self, spec: HistogramSpec, capacity: int) -> RoadLibrary:
+        """The stored road library; StateError when unreadable or for another spec."""
+        from roverd.core.vision import HistogramSpec, RoadLibrary
+
+        meta, arrays = _read_npz(self.path(LIBRARY_FILE), "roverd.road_library")
+        try:
+            stored = HistogramSpec.from_dict(meta["spec"])
+        except (KeyError, TypeError, ValueError, RoverError) as error:
+            raise StateError(f"histogram spec unreadable ({error})") from None
+        if stored != spec:
+            raise StateError(f"histogram spec {stored} differs from the configured [vision] {spec}")
+        if "histograms" not in arrays:
+            raise StateError("no histograms array")
+        try:
+            return RoadLibrary.from_histograms(spec, arrays["histograms"], capacity)
+        except RoverError as error:
+            raise StateError(str(error)) from None
+
+    def load_cases(self, per_command: int, min_per_command: int) -> TrainingCases:
+        """The stored training cases; StateError when unreadable."""
+        from roverd.core.cases import TrainingCases
+
+        _, arrays = _read_npz(self.path(CASES_FILE), "roverd.cases")
+        try:
+            blob, offsets, commands = arrays["frames"], arrays["offsets"], arrays["commands"]
+        except KeyError as error:
+            raise StateError(f"array {error} missing") from None
+        if offsets.ndim != 1 or len(offsets) != len(commands) + 1 or offsets[-1] != len(blob):
+            raise StateError("frame offsets do not match the frame data")
+        if np.any(np.diff(offsets) <= 0) or np.any((commands < 0) | (commands > 2)):
+            raise StateError("frame offsets or commands out of range")
+        data = blob.tobytes()
+        encoded = [
+            (data[int(offsets[i]) : int(offsets[i + 1])], int(commands[i])) for i in range(len(commands))
+        ]
+        try:
+            return TrainingCases.from_encoded(encoded, per_command, min_per_command)
+        except RoverError as error:
+            raise StateError(str(error)) from None
+
+    def load_controller(self) -> Controller:
+        """The stored controller; StateError when unreadable."""
+        from roverd.core.controller import Controller
+
+        try:
+            text = self.path(CONTROLLER_FILE).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as error:
+            raise StateError(f"unreadable ({error})") from None
+        try:
+            return Controller.from_json(text)
+        except RoverError as error:
+            raise StateError(str(error)) from None
+        except (ValueError, KeyError, TypeError) as error:
+            raise StateError(f"not a controller ({type(error).__name__}: {error})") from None
+
+    def load_history(self) -> dict[str, Any]:
+        """The stored history; StateError when unreadable."""
+        try:
+            body = json.loads(self.path(HISTORY_FILE).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as error:
+            raise StateError(f"unreadable ({error})") from None
+        if not isinstance(body, dict) or body.get("format") != "roverd.history":
+            raise StateError("not a roverd history file")
+        if body.get("version") != FORMAT_VERSION:
+            raise StateError(f"format version {body.get('version')!r} is not {FORMAT_VERSION}")
+        fitness = body.get("fitness", [])
+        if not isinstance(fitness, list) or not all(isinstance(v, int | float) for v in fitness):
+            raise StateError("fitness is not a list of numbers")
+        return {k: v for k, v in body.items() if k not in ("format", "version")}
+
+    def restore(self, spec: HistogramSpec, capacity: int, per_command: int, min_per_command: int) -> Restored:
+        """Load every state file; a bad one is quarantined and left out."""
+        restored = Restored()
+        loaders: list[tuple[str, Callable[[], Any], str]] = [
+            (LIBRARY_FILE, lambda: self.load_library(spec, capacity), "library"),
+            (CASES_FILE, lambda: self.load_cases(per_command, min_per_command), "cases"),
+            (CONTROLLER_FILE, self.load_controller, "controller"),
+            (HISTORY_FILE, self.load_history, "history"),
+        ]
+        for name, load, attribute in loaders:
+            if not self.path(name).exists():
+                continue
+            try:
+                value = load()
+            except StateError as error:
+                restored.quarantined.append(self.quarantine(name, str(error)))
+                continue
+            except Exception as error:  # a file must never stop the daemon from starting
+                restored.quarantined.append(self.quarantine(name, f"{type(error).__name__}: {error}"))
+                continue
+            setattr(restored, attribute, value)
+        self.log(
+            "state_restored",
+            dir=str(self.directory),
+            road=len(restored.library) if restored.library is not None else 0,
+            cases=list(restored.cases.counts) if restored.cases is not None else [0, 0, 0],
+            controller=restored.controller is not None,
+            quarantined=len(restored.quarantined),
+        )
+        return restored

@@ -1,0 +1,815 @@
+"""The daemon's lifecycle: one TaskGroup owns every loop, one stop Event ends them all.
+
+Loops: camera (fresh frames, staleness, video to the remotes), control (the only consumer
+of the event queue; feeds the mode machine and carries out its effects), each remote, the
+motor link's run(), the evolution supervisor, safety (loop lag and link health), status
+(remotes, sd_notify STATUS and WATCHDOG) and persistence (coalesced atomic saves).
+
+Every path out stops the motors first. A stop request runs in two stages: stop the motors
+and the evolution, save, then cancel the loops and wait up to `grace_s`; if that is not
+enough, the motors get the out-of-band stop and `on_force` ends the process.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from roverd.app.evolution_supervisor import (
+    CaseSnapshot,
+    ChunkResult,
+    EvolutionSupervisor,
+    Progress,
+    snapshot_of,
+    spawn_pool,
+)
+from roverd.app.logs import EventLog
+from roverd.app.persistence import (
+    CASES_FILE,
+    CONTROLLER_FILE,
+    HISTORY_FILE,
+    LIBRARY_FILE,
+    StateStore,
+    encode_cases,
+    encode_history,
+    encode_library,
+)
+from roverd.app.sdnotify import Notifier
+from roverd.core import modes
+from roverd.core import remote as remote_events
+from roverd.core.commands import Command
+from roverd.errors import RoverError
+from roverd.ports import Camera, Frame, MonotonicClock, MotorLink
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
+    from roverd.app.config import RoverConfig
+    from roverd.core.cases import TrainingCases
+    from roverd.core.controller import Controller
+    from roverd.core.remote import Remote
+    from roverd.core.vision import RoadLibrary
+
+LINK_CALL_TIMEOUT_S = 0.5  # a drive/stop call that takes longer counts as a link fault
+
+
+@dataclass
+class Devices:
+    """The outside world as the runtime sees it, chosen by configuration."""
+
+    camera: Camera
+    link: MotorLink
+    remotes: Sequence[Remote] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class _Beat:
+    """Liveness probe sent through the event queue by the status loop."""
+
+    sent: float
+
+
+@dataclass
+class Session:
+    """The mutable state the runtime owns (changed only on the event loop)."""
+
+    library: RoadLibrary
+    cases: TrainingCases
+    controller: Controller | None = None
+    history: dict[str, Any] = field(default_factory=dict)
+    decision: Command | None = None
+    outputs: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    notice: str = ""
+
+
+class _Shutdown(Exception):
+    """Raised inside the TaskGroup to end it after a clean stop."""
+
+
+def translate(item: object) -> modes.Event | _Beat | None:
+    """A remote event (roverd.core.remote) or an internal event as a mode-machine event."""
+    if isinstance(item, remote_events.Drive):
+        return modes.DriveHeld(item.command)
+    if isinstance(item, remote_events.Release):
+        return modes.Released(item.reason)
+    if isinstance(item, remote_events.Stop):
+        return modes.StopPressed(item.client)
+    if isinstance(item, remote_events.Reset):
+        return modes.ResetPressed(item.client)
+    if isinstance(item, remote_events.SetMode):
+        return modes.ModeRequested(modes.Mode(item.mode))
+    if isinstance(item, _Beat):
+        return item
+    if isinstance(item, modes.Event):  # type: ignore[misc, arg-type]
+        return item
+    return None
+
+
+class Runtime:
+    """Runs the daemon until `request_stop` (or a signal handler calling it)."""
+
+    def __init__(
+        self,
+        config: RoverConfig,
+        devices: Devices,
+        store: StateStore,
+        *,
+        log: EventLog | None = None,
+        notifier: Notifier | None = None,
+        clock: MonotonicClock | None = None,
+        executor_factory: Callable[[], Executor] = spawn_pool,
+        on_force: Callable[[], None] | None = None,
+        side_tasks: Sequence[Callable[[], Coroutine[Any, Any, None]]] = (),
+    ) -> None:
+        from roverd.core.cases import TrainingCases
+        from roverd.core.vision import HistogramSpec, RoadLibrary
+
+        self.config = config
+        self.devices = devices
+        self.store = store
+        self.log = log or EventLog()
+        self.notifier = notifier or Notifier(None)
+        self.clock = clock or MonotonicClock()
+        self.on_force = on_force
+        self.side_tasks = tuple(side_tasks)
+        v = config.vision
+        self.spec = HistogramSpec(v.space, v.channels, v.bins, v.ranges)
+        self.session = Session(
+            library=RoadLibrary(self.spec, v.capacity),
+            cases=TrainingCases(config.cases.per_command, config.cases.min_per_command),
+        )
+        self.machine = modes.ModeMachine(
+            modes.DriveTiming(config.drive.step_s, config.drive.decision_interval_s)
+        )
+        self.events: asyncio.Queue[Any] = asyncio.Queue()
+        self.stop_event = asyncio.Event()
+        self.stop_reason = ""
+        self.ready = asyncio.Event()
+        self.supervisor = EvolutionSupervisor(
+            config.evolution,
+            self._snapshot,
+            self._hot_swap,
+            on_progress=self._progress,
+            reference_fitness=self._reference_fitness,
+            log=self.log,
+            executor_factory=executor_factory,
+        )
+        self._cases_lock = asyncio.Lock()
+        self._save_lock = asyncio.Lock()
+        self._dirty: set[str] = set()
+        self._dirty_event = asyncio.Event()
+        self._beats: dict[str, float] = {}
+        self._camera_stale = False
+        self._last_frame_rx: float | None = None
+        self._last_decided_seq = -1
+        self._last_status_text = ""
+        self._tasks: dict[str, asyncio.Task[Any]] = {}
+        self.motor_log: list[tuple[str, int, int]] = []  # (action, left, right), newest last
+        self.exit_code = 0
+        self._stopping = False
+        self._group: asyncio.TaskGroup | None = None
+
+    # ------------------------------------------------------------------ public
+
+    def request_stop(self, reason: str) -> None:
+        """Begin the two-stage stop (safe to call more than once)."""
+        if not self.stop_event.is_set():
+            self.stop_reason = reason
+            self.log("shutdown_requested", reason=reason)
+            self.stop_event.set()
+
+    def restore(self) -> None:
+        """Load the state directory into the session (bad files are quarantined)."""
+        self.store.prepare()
+        c = self.config
+        restored = self.store.restore(
+            self.spec, c.vision.capacity, c.cases.per_command, c.cases.min_per_command
+        )
+        if restored.library is not None:
+            self.session.library = restored.library
+        if restored.cases is not None:
+            self.session.cases = restored.cases
+        if restored.controller is not None:
+            self.session.controller = restored.controller
+        self.session.history = restored.history or {"fitness": [], "swaps": []}
+        self.machine.cases_ready = self.session.cases.ready
+        self.machine.has_controller = self.session.controller is not None
+
+    async def run(self) -> int:
+        """Serve until stopped; returns the exit code (0 after a clean stop)."""
+        try:
+            async with asyncio.TaskGroup() as group:
+                self._group = group
+                self._start(group, "stopper", self._stopper())
+                self._start(group, "link", self.devices.link.run())
+                self._start(group, "camera", self._camera_loop())
+                self._start(group, "control", self._control_loop())
+                self._start(group, "safety", self._safety_loop())
+                self._start(group, "status", self._status_loop())
+                self._start(group, "persist", self._persist_loop())
+                self._start(group, "evolution", self.supervisor.run())
+                for i, remote in enumerate(self.devices.remotes):
+                    self._start(group, f"remote{i}", remote.run(self.events))
+                for i, side in enumerate(self.side_tasks):
+                    self._start(group, f"side{i}", side())
+                self.ready.set()
+                self.notifier.ready(self._status_text())
+                self.log("ready", mode=self.machine.mode.value, remotes=len(self.devices.remotes))
+        except* _Shutdown:
+            pass
+        except* BaseException as group_error:
+            self._emergency("crash")
+            for error in group_error.exceptions:
+                self.log("crashed", level="error", error=f"{type(error).__name__}: {error}")
+            raise
+        finally:
+            self.notifier.close()
+        self.log("stopped", reason=self.stop_reason, code=self.exit_code)
+        return self.exit_code
+
+    def _start(self, group: asyncio.TaskGroup, name: str, coro: Any) -> None:
+        self._tasks[name] = group.create_task(coro, name=name)
+
+    # ------------------------------------------------------------------ stopping
+
+    async def _stopper(self) -> None:
+        await self.stop_event.wait()
+        self._stopping = True
+        self.notifier.stopping()
+        # Stage 1: motors first, then evolution; then save what there is.
+        await self._motor_stop(f"shutdown: {self.stop_reason}")
+        self.supervisor.stop("shutdown")
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.runtime.grace_s
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(self.config.runtime.grace_s / 2):
+                await self._save(set(self._dirty))
+        # Stage 2: every loop but the link ends, the final stop goes out, then the link ends.
+        others = [t for n, t in self._tasks.items() if n not in ("stopper", "link")]
+        for task in others:
+            task.cancel()
+        _, pending = await asyncio.wait(others, timeout=max(0.1, deadline - loop.time()))
+        if pending:
+            self._force([t.get_name() for t in pending])
+        await self._motor_stop("final")
+        link = self._tasks["link"]
+        link.cancel()
+        _, pending = await asyncio.wait([link], timeout=max(0.1, deadline - loop.time()))
+        if pending:
+            self._force(["link"])
+        raise _Shutdown
+
+    def _force(self, names: list[str]) -> None:
+        self._emergency("forced")
+        self.exit_code = 1
+        self.log("shutdown_forced", level="error", pending=",".join(names))
+        if self.on_force is not None:
+            self.on_force()
+
+    def _emergency(self, reason: str) -> None:
+        with contextlib.suppress(Exception):
+            self.devices.link.emergency_stop()
+        self.motor_log.append(("estop", 0, 0))
+        self.log("motor", action="estop", reason=reason)
+
+    # ------------------------------------------------------------------ motors
+
+    async def _motor_stop(self, reason: str) -> None:
+        self.motor_log.append(("stop", 0, 0))
+        self.log("motor", action="stop", reason=reason)
+        try:
+            async with asyncio.timeout(LINK_CALL_TIMEOUT_S):
+                await self.devices.link.stop()
+        except (TimeoutError, RoverError, OSError) as error:
+            self._emergency(f"stop failed: {error or type(error).__name__}")
+            self.events.put_nowait(modes.FaultRaised("link", f"stop failed: {error}"))
+
+    async def _motor_drive(self, command: Command) -> None:
+        if self._stopping:
+            return  # once a stop began nothing drives again
+        left, right = getattr(self.config.drive, command.name.lower())
+        self.motor_log.append(("drive", left, right))
+        self.log("motor", action="drive", command=command.letter, left=left, right=right)
+        try:
+            async with asyncio.timeout(LINK_CALL_TIMEOUT_S):
+                await self.devices.link.drive(left, right)
+        except (TimeoutError, RoverError, OSError) as error:
+            self._emergency(f"drive failed: {error or type(error).__name__}")
+            self.events.put_nowait(modes.FaultRaised("link", f"drive failed: {error}"))
+
+    # ------------------------------------------------------------------ control
+
+    async def _control_loop(self) -> None:
+        while True:
+            deadline = self.machine.next_deadline()
+            item: Any = None
+            if deadline is None:
+                item = await self.events.get()
+            else:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout_at(self._loop_time_of(deadline)):
+                        item = await self.events.get()
+            now = self.clock.now()
+            if item is None:
+                await self._apply(self.machine.tick(now))
+                continue
+            event = translate(item)
+            if isinstance(event, _Beat):
+                self._beats["control"] = now
+                continue
+            if event is None:
+                self.log("event_ignored", level="warning", item=type(item).__name__)
+                continue
+            await self._apply(self.machine.handle(event, now))
+            await self._apply(self.machine.tick(self.clock.now()))
+
+    def _loop_time_of(self, clock_time: float) -> float:
+        loop = asyncio.get_running_loop()
+        return loop.time() + (clock_time - self.clock.now())
+
+    async def _apply(self, effects: list[modes.Effect]) -> None:
+        for effect in effects:
+            if isinstance(effect, modes.Drive):
+                await self._motor_drive(effect.command)
+            elif isinstance(effect, modes.StopMotors):
+                await self._motor_stop(effect.reason)
+            elif isinstance(effect, modes.EmergencyStop):
+                self._emergency(effect.reason)
+                await self._motor_stop(effect.reason)
+            elif isinstance(effect, modes.TakeRoadSample):
+                self._take_sample()
+            elif isinstance(effect, modes.RecordCase):
+                await self._record_case(effect.command)
+            elif isinstance(effect, modes.RequestDecision):
+                self._start_decision()
+            elif isinstance(effect, modes.StartEvolution):
+                self.supervisor.start()
+            elif isinstance(effect, modes.StopEvolution):
+                self.supervisor.stop(effect.reason)
+            elif isinstance(effect, modes.ModeChanged):
+                self.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
+                self.session.notice = f"mode {effect.new.value}: {effect.reason}"
+            elif isinstance(effect, modes.Rejected):
+                self.log("rejected", request=effect.request, reason=effect.reason)
+                self.session.notice = f"{effect.request}: {effect.reason}"
+
+    def _fresh_frame(self, what: str) -> Frame | None:
+        frame = self.devices.camera.latest()
+        if frame is None or self._camera_stale:
+            self.session.notice = f"{what}: no fresh camera frame"
+            self.log("rejected", request=what, reason="no fresh camera frame")
+            return None
+        return frame
+
+    def _take_sample(self) -> None:
+        frame = self._fresh_frame("road sample")
+        if frame is None:
+            return
+        try:
+            self.session.library.add_sample(frame.image, self.config.vision.patch)
+        except RoverError as error:
+            self.log("rejected", request="road sample", reason=str(error))
+            return
+        self.log("road_sample", road=len(self.session.library))
+        self._mark_dirty(LIBRARY_FILE)
+        self.supervisor.data_changed()
+
+    async def _record_case(self, command: Command) -> None:
+        frame = self._fresh_frame("training case")
+        if frame is None:
+            return
+        cases = self.session.cases
+        try:
+            async with self._cases_lock:
+                # PNG compression releases the GIL; off the loop it costs the loop nothing.
+                await asyncio.to_thread(cases.add, frame.image, command)
+        except RoverError as error:
+            self.log("rejected", request="training case", reason=str(error))
+            return
+        counts = cases.counts
+        self.log("case", command=command.letter, F=counts[0], L=counts[1], R=counts[2])
+        self._mark_dirty(CASES_FILE)
+        self.supervisor.data_changed()
+        await self._apply(self.machine.handle(modes.CasesChanged(counts, cases.ready), self.clock.now()))
+
+    def _start_decision(self) -> None:
+        if self._group is not None:
+            self._start(self._group, "decision", self._decide())
+
+    async def _decide(self) -> None:
+        command: Command | None = None
+        try:
+            async with asyncio.timeout(self.config.camera.stale_after_s):
+                frame = await self.devices.camera.next_frame(self._last_decided_seq)
+            controller = self.session.controller
+            if controller is not None:
+                outputs = controller.outputs(frame.image)
+                command = Command(int(outputs.argmax()))
+                self._last_decided_seq = frame.seq
+                self.session.outputs = [float(x) for x in outputs]
+                self.session.decision = command
+        except (TimeoutError, RoverError) as error:
+            self.log("decision_skipped", reason=str(error) or "no fresh frame in time")
+        self.events.put_nowait(modes.Decided(command))
+
+    # ------------------------------------------------------------------ evolution
+
+    async def _snapshot(self, version: int) -> CaseSnapshot:
+        async with self._cases_lock:
+            # The table build decodes new frames and sums their cells: off the loop. The lock
+            # keeps RecordCase from changing the cases meanwhile; the library changes only in
+            # Train Vision, where no evolution runs, and is copied first anyway.
+            library = self.session.library.copy()
+            return await asyncio.to_thread(snapshot_of, version, self.session.cases, library)
+
+    def _reference_fitness(self) -> float:
+        controller = self.session.controller
+        return controller.fitness if controller is not None else float("inf")
+
+    def _hot_swap(self, controller: Controller, result: ChunkResult) -> None:
+        previous = self.session.controller
+        self.session.controller = controller  # one assignment on the loop: atomic for readers
+        self.events.put_nowait(modes.ControllerChanged(True))
+        swaps = self.session.history.setdefault("swaps", [])
+        swaps.append({"generation": result.generation, "fitness": result.best_fitness, "t": time.time()})
+        del swaps[:-200]
+        self.log(
+            "controller_swapped",
+            generation=result.generation,
+            fitness=result.best_fitness,
+            previous=previous.fitness if previous is not None else None,
+        )
+        self.session.notice = (
+            f"new controller: generation {result.generation}, fitness {result.best_fitness:.4f}"
+        )
+        self._mark_dirty(CONTROLLER_FILE)
+
+    def _progress(self, progress: Progress) -> None:
+        if progress.history:
+            self.session.history["fitness"] = list(progress.history)
+            self._mark_dirty(HISTORY_FILE)
+
+    # ------------------------------------------------------------------ camera
+
+    async def _camera_loop(self) -> None:
+        camera = self.devices.camera
+        await camera.start()
+        loop = asyncio.get_running_loop()
+        stale_after = self.config.camera.stale_after_s
+        seq = -1
+        started = loop.time()
+        frame_period = 1.0 / self.config.remote.frame_rate
+        next_video = 0.0
+        try:
+            while True:
+                self._beats["camera"] = loop.time()
+                since = self._last_frame_rx if self._last_frame_rx is not None else started
+                if self._camera_stale:
+                    frame = await camera.next_frame(seq)
+                else:
+                    try:
+                        async with asyncio.timeout_at(since + stale_after):
+                            frame = await camera.next_frame(seq)
+                    except TimeoutError:
+                        self._camera_stale = True
+                        detail = f"no frame for {stale_after:g} s"
+                        self.log("camera_stale", level="warning", detail=detail)
+                        self.events.put_nowait(modes.FaultRaised("camera", detail))
+                        continue
+                seq = frame.seq
+                self._last_frame_rx = loop.time()
+                if self._camera_stale:
+                    self._camera_stale = False
+                    self.log("camera_fresh", seq=seq)
+                    self.events.put_nowait(modes.FaultCleared("camera"))
+                if self.devices.remotes and self._last_frame_rx >= next_video:
+                    next_video = self._last_frame_rx + frame_period
+                    await self._publish_video(frame)
+        finally:
+            with contextlib.suppress(Exception):
+                await camera.close()
+
+    async def _publish_video(self, frame: Frame) -> None:
+        from roverd.adapters.web_remote import encode_jpeg
+
+        jpeg = await asyncio.to_thread(encode_jpeg, frame.image, self.config.remote.jpeg_quality)
+        for remote in self.devices.remotes:
+            remote.publish_frame(jpeg)
+
+    # ------------------------------------------------------------------ safety
+
+    async def _safety_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        interval = self.config.runtime.watchdog_interval_s
+        limit = self.config.runtime.loop_lag_limit_s
+        lagging = False
+        link_down = False
+        while True:
+            due = loop.time() + interval
+            await asyncio.sleep(interval)
+            lag = loop.time() - due
+            self._beats["safety"] = loop.time()
+            if lag > limit and not lagging:
+                lagging = True
+                self.log("watchdog_miss", level="warning", lag_s=lag)
+                self.events.put_nowait(modes.FaultRaised("watchdog", f"loop stalled {lag:.3f} s"))
+            elif lag <= limit and lagging:
+                lagging = False
+                self.events.put_nowait(modes.FaultCleared("watchdog"))
+            # The MotorLink port reports health as a property, not an event: it is read here.
+            health = self.devices.link.health
+            if not health.connected and not link_down:
+                link_down = True
+                self.log("link_lost", level="warning", detail=health.detail)
+                self.events.put_nowait(modes.FaultRaised("link", health.detail or "disconnected"))
+            elif health.connected and link_down:
+                link_down = False
+                self.log("link_up", detail=health.detail, firmware=health.firmware)
+                self.events.put_nowait(modes.FaultCleared("link"))
+
+    # ------------------------------------------------------------------ status
+
+    def status(self) -> dict[str, object]:
+        """The status dict published to the remotes (keys in roverd.core.remote.STATUS_KEYS)."""
+        from roverd.core.vision import sample_box
+
+        s, m = self.session, self.machine
+        camera = self.devices.camera
+        health = self.devices.link.health
+        frame = camera.latest()
+        h, w = (frame.image.shape[:2]) if frame is not None else (480, 640)
+        counts = s.cases.counts
+        return {
+            "mode": m.mode.value,
+            "estop": m.estop,
+            "road": len(s.library),
+            "road_capacity": s.library.capacity,
+            "cases": {"F": counts[0], "L": counts[1], "R": counts[2]},
+            "cases_capacity": s.cases.per_command,
+            "evolution": {
+                **self.supervisor.progress.as_status(),
+                "error": self.supervisor.last_error,
+            },
+            "decision": s.decision.letter if s.decision is not None else None,
+            "outputs": list(s.outputs),
+            "link": {"connected": health.connected, "detail": health.detail},
+            "camera": {"fps": round(float(camera.fps), 1), "stale": self._camera_stale},
+            "regions": s.controller.boxes.tolist() if s.controller is not None else [],
+            "sample_box": list(sample_box(h, w, self.config.vision.patch)),
+            "faults": dict(m.faults),
+            "notice": s.notice,
+        }
+
+    def _status_text(self) -> str:
+        road = len(self.session.library)
+        f, left, right = self.session.cases.counts
+        progress = self.supervisor.progress
+        text = (
+            f"mode={self.machine.mode.value} road={road}/{self.session.library.capacity} "
+            f"cases={f}/{left}/{right}"
+        )
+        if progress.running or progress.generation:
+            text += f" generation={progress.generation}"
+        if self.machine.faults:
+            text += " faults=" + ",".join(sorted(self.machine.faults))
+        return text
+
+    def healthy(self) -> bool:
+        """True while the control, camera and safety loops are alive and answering."""
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        period = self.config.runtime.status_interval_s
+        limit = 3 * max(period, self.config.runtime.watchdog_interval_s) + 0.5
+        control = self._beats.get("control")
+        if control is None or self.clock.now() - control > limit:
+            return False
+        if now - self._beats.get("safety", now) > limit:
+            return False
+        wanted = ("control", "camera", "safety", "status", "link")
+        return all(name in self._tasks and not self._tasks[name].done() for name in wanted)
+
+    async def _status_loop(self) -> None:
+        interval = self.config.runtime.status_interval_s
+        self._beats["control"] = self.clock.now()
+        while True:
+            self.events.put_nowait(_Beat(self.clock.now()))
+            status = self.status()
+            for remote in self.devices.remotes:
+                remote.publish_status(status)
+            text = self._status_text()
+            if text != self._last_status_text:
+                self._last_status_text = text
+                self.notifier.status(text)
+            if self.healthy():
+                self.notifier.watchdog()
+            await asyncio.sleep(interval)
+
+    # ------------------------------------------------------------------ persistence
+
+    def _mark_dirty(self, name: str) -> None:
+        self._dirty.add(name)
+        self._dirty_event.set()
+
+    async def _persist_loop(self) -> None:
+        while True:
+            await self._dirty_event.wait()
+            await asyncio.sleep(self.config.runtime.save_delay_s)  # coalesce a burst of changes
+            self._dirty_event.clear()
+            names, self._dirty = set(self._dirty), set()
+            await self._save(names)
+
+    def _write(self, name: str, encode: Callable[[], bytes]) -> None:
+        self.store.write(name, encode())
+
+    async def _save(self, names: set[str]) -> None:
+        async with self._save_lock:  # one writer at a time: the persist loop or the stopper
+            await self._save_unlocked(names)
+
+    async def _save_unlocked(self, names: set[str]) -> None:
+        jobs: list[tuple[str, Callable[[], bytes]]] = []
+        s = self.session
+        if LIBRARY_FILE in names:
+            library = s.library.copy()
+            jobs.append((LIBRARY_FILE, lambda: encode_library(library)))
+        if CASES_FILE in names:
+            async with self._cases_lock:
+                encoded = [(png, int(c)) for png, c in s.cases.encoded()]
+            jobs.append((CASES_FILE, lambda: encode_cases(encoded)))
+        if CONTROLLER_FILE in names and s.controller is not None:
+            text = s.controller.to_json()
+            jobs.append((CONTROLLER_FILE, lambda: text.encode("utf-8")))
+        if HISTORY_FILE in names:
+            history = {
+                "fitness": list(s.history.get("fitness", [])),
+                "swaps": list(s.history.get("swaps", [])),
+            }
+            jobs.append((HISTORY_FILE, lambda: encode_history(history)))
+        for name, encode in jobs:
+            try:
+                await asyncio.to_thread(self._write, name, encode)
+            except OSError as error:
+                self._mark_dirty(name)
+                self.log(
+                    "state_save_failed",
+                    level="error",
+                    file=name,
+                    error=str(error),
+                    fix="check free space and permissions of the state directory",
+                )
+            else:
+                self._dirty.discard(name)
+
+
+# --------------------------------------------------------------------------- the benchmark
+
+
+def _rss_mb(pid: int) -> float:
+    """Resident set size of a process in MB (Linux /proc), 0 when it is gone."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as handle:
+            for line in handle:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def _children(pid: int) -> list[int]:
+    """Child processes of every thread of `pid` (a pool spawned from a thread is its child)."""
+    import os
+
+    found: list[int] = []
+    try:
+        threads = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return found
+    for tid in threads:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children", encoding="ascii") as handle:
+                found.extend(int(p) for p in handle.read().split())
+        except OSError:
+            continue
+    return found
+
+
+def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
+    """Resident memory of `roverd run` with full libraries while evolution runs (MB).
+
+    The state directory holds 30 road samples, 45 training cases with their frames, a
+    controller and its history; a websocket client switches to Training so that evolution
+    runs in its worker process while the daemon's and the worker's RSS are sampled. With
+    `sim` the daemon runs `--sim` (the simulated world is in memory too); without, it reads
+    a video file through the OpenCV camera adapter and drives a serial link that is absent
+    (it keeps reconnecting): the memory of the product on the rover.
+    """
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    import numpy as np
+
+    from roverd.app.evolution_supervisor import synthetic_training
+    from roverd.app.logs import parse_line
+    from roverd.core.evolve import Evolution, GAParams
+    from roverd.core.regions import RegionLayout
+
+    with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
+        state = Path(tmp)
+        cases, library = synthetic_training(seed=11, n_cases=45, n_samples=30)
+        evolution = Evolution(
+            RegionLayout.parse("fixed10"), GAParams(), cases.table(library), np.random.default_rng(2)
+        )
+        evolution.run(20)
+        store = StateStore(state, EventLog(echo=False))
+        store.prepare()
+        store.write(LIBRARY_FILE, encode_library(library))
+        store.write(CASES_FILE, encode_cases([(png, int(c)) for png, c in cases.encoded()]))
+        store.write(CONTROLLER_FILE, evolution.controller(library).to_json().encode("utf-8"))
+        store.write(HISTORY_FILE, encode_history({"fitness": evolution.history, "swaps": []}))
+        case_bytes = sum(len(png) for png, _ in cases.encoded())
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop("NOTIFY_SOCKET", None)
+        command = [sys.executable, "-m", "roverd.app.cli", "run"]
+        command += ["--state-dir", str(state), "--port", "0"]
+        if sim:
+            command.append("--sim")
+        else:
+            command += ["--config", str(_bench_device_config(state))]
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
+        )
+        assert process.stdout is not None
+        url = ""
+        try:
+            for line in process.stdout:
+                if line.startswith("event=listening"):
+                    url = parse_line(line)["url"]
+                    break
+            if not url:
+                raise RoverError("bench_memory: the daemon did not start listening")
+            idle = _rss_mb(process.pid)
+
+            async def drive_training() -> tuple[float, float]:
+                from websockets.asyncio.client import connect
+
+                port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
+                token = url.split("token=", 1)[1]
+                peak_main = peak_worker = 0.0
+                uri = f"ws://127.0.0.1:{port}/ws?token={token}"
+                async with connect(uri) as ws:
+                    await ws.send(json.dumps({"v": 1, "type": "claim"}))
+                    await ws.send(json.dumps({"v": 1, "type": "mode", "mode": "training"}))
+                    end = asyncio.get_running_loop().time() + seconds
+                    while asyncio.get_running_loop().time() < end:
+                        peak_main = max(peak_main, _rss_mb(process.pid))
+                        workers = _children(process.pid)
+                        peak_worker = max([peak_worker] + [_rss_mb(p) for p in workers])
+                        await asyncio.sleep(0.1)
+                return peak_main, peak_worker
+
+            peak_main, peak_worker = asyncio.run(drive_training())
+            process.send_signal(signal.SIGTERM)
+            out, _ = process.communicate(timeout=30)
+            ended = [parse_line(x) for x in out.splitlines() if x.startswith("event=evolution_")]
+            generations = max([int(e.get("generation", 0) or 0) for e in ended] + [0])
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    return {
+        "rss_idle_mb": idle,
+        "rss_peak_mb": peak_main,
+        "worker_rss_peak_mb": peak_worker,
+        "rss_total_peak_mb": peak_main + peak_worker,
+        "case_frames_mb": case_bytes / 1e6,
+        "exit_code": float(process.returncode),
+        "evolution_generations": float(generations),
+    }
+
+
+def _bench_device_config(directory: Path) -> Path:
+    """A config file for the real adapters: a video file as camera, an absent serial port."""
+    import cv2
+    import numpy as np
+
+    video = directory / "bench.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (640, 480))
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        writer.write(rng.integers(0, 255, size=(480, 640, 3), dtype=np.uint8))
+    writer.release()
+    config = directory / "bench.toml"
+    config.write_text(
+        f'[camera]\nsource = "{video}"\n[link]\nkind = "serial"\nport = "{directory / "no-such-port"}"\n',
+        encoding="utf-8",
+    )
+    return config

@@ -1,0 +1,458 @@
+"""The operating-mode state machine: events in, effects out; pure, time is a parameter.
+
+Modes: Idle (plain remote control), TrainVision (each drive step samples road), Training
+(each drive step records a training case; evolution runs once every command has enough
+cases), Autonomous (the controller picks each step) and a latched EStop that only an
+explicit reset clears.
+
+Driving is step-wise as on the thesis robot: a step drives one command for `step_s`, then
+the motors stop; the next step starts `interval_s` after the previous one began. A held
+manual command repeats steps; in Autonomous the machine asks for a decision each interval.
+Safety wins every race: a fault (link, camera, watchdog) stops the motors and blocks
+driving until it clears; a release in a manual mode stops the motors; a stop latches.
+
+The runtime feeds events with the current time to `handle`, calls `tick` at
+`next_deadline()`, and carries out the returned effects in order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import TypeAlias
+
+from roverd.core.commands import Command
+from roverd.errors import InputError
+
+
+class Mode(StrEnum):
+    """An operating mode; the value is the name used on the remote channel."""
+
+    IDLE = "idle"
+    TRAIN_VISION = "train_vision"
+    TRAINING = "training"
+    AUTONOMOUS = "autonomous"
+    ESTOP = "estop"
+
+    @property
+    def manual(self) -> bool:
+        """True for the modes in which the operator drives."""
+        return self in (Mode.IDLE, Mode.TRAIN_VISION, Mode.TRAINING)
+
+
+@dataclass(frozen=True, slots=True)
+class DriveTiming:
+    """Step-wise driving: each step drives `step_s`, steps start `interval_s` apart."""
+
+    step_s: float
+    interval_s: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.step_s <= self.interval_s:
+            raise InputError(
+                f"drive timing: need 0 < step_s <= interval_s, got step_s={self.step_s} "
+                f"interval_s={self.interval_s}; set [drive] step_s and decision_interval_s"
+            )
+
+
+# --------------------------------------------------------------------------- events
+
+
+@dataclass(frozen=True, slots=True)
+class DriveHeld:
+    """The operator holds `command` (repeats of the same command change nothing)."""
+
+    command: Command
+
+
+@dataclass(frozen=True, slots=True)
+class Released:
+    """Nothing is held any more (button let go, dead-man expiry, driver gone)."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class StopPressed:
+    """Emergency stop: latches EStop."""
+
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class ResetPressed:
+    """Clear a latched EStop (back to Idle)."""
+
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class ModeRequested:
+    """The operator asks for `mode`."""
+
+    mode: Mode
+
+
+@dataclass(frozen=True, slots=True)
+class Decided:
+    """The controller's choice on a fresh frame (None: no fresh frame, try next interval)."""
+
+    command: Command | None
+
+
+@dataclass(frozen=True, slots=True)
+class CasesChanged:
+    """The training-case library changed; `ready` when every command has enough cases."""
+
+    counts: tuple[int, int, int]
+    ready: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerChanged:
+    """Whether a controller is available for Autonomous."""
+
+    available: bool
+
+
+@dataclass(frozen=True, slots=True)
+class FaultRaised:
+    """A safety fault (`link`, `camera`, `watchdog`, ...) became active."""
+
+    kind: str
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class FaultCleared:
+    """A safety fault is over."""
+
+    kind: str
+
+
+Event: TypeAlias = (
+    DriveHeld
+    | Released
+    | StopPressed
+    | ResetPressed
+    | ModeRequested
+    | Decided
+    | CasesChanged
+    | ControllerChanged
+    | FaultRaised
+    | FaultCleared
+)
+
+
+# --------------------------------------------------------------------------- effects
+
+
+@dataclass(frozen=True, slots=True)
+class Drive:
+    """Drive the motors with `command` (wheel speeds come from the drive config)."""
+
+    command: Command
+
+
+@dataclass(frozen=True, slots=True)
+class StopMotors:
+    """Stop the motors."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class EmergencyStop:
+    """Stop the motors at once, out of band."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class TakeRoadSample:
+    """Add the bottom-centre patch of the newest frame to the road library."""
+
+
+@dataclass(frozen=True, slots=True)
+class RecordCase:
+    """Store (newest frame, `command`) as a training case."""
+
+    command: Command
+
+
+@dataclass(frozen=True, slots=True)
+class RequestDecision:
+    """Run the controller on the next fresh frame and answer with Decided."""
+
+
+@dataclass(frozen=True, slots=True)
+class StartEvolution:
+    """Start (or keep) the evolution supervisor running on the current cases."""
+
+
+@dataclass(frozen=True, slots=True)
+class StopEvolution:
+    """Cancel a running evolution."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class ModeChanged:
+    """The mode changed; announce it."""
+
+    old: Mode
+    new: Mode
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Rejected:
+    """An operator request was refused; tell the operator why."""
+
+    request: str
+    reason: str
+
+
+Effect: TypeAlias = (
+    Drive
+    | StopMotors
+    | EmergencyStop
+    | TakeRoadSample
+    | RecordCase
+    | RequestDecision
+    | StartEvolution
+    | StopEvolution
+    | ModeChanged
+    | Rejected
+)
+
+
+# --------------------------------------------------------------------------- the machine
+
+
+class ModeMachine:
+    """The mode state; `handle(event, now)` and `tick(now)` return the effects to carry out."""
+
+    def __init__(
+        self,
+        timing: DriveTiming,
+        *,
+        cases_ready: bool = False,
+        has_controller: bool = False,
+    ) -> None:
+        self.timing = timing
+        self.mode = Mode.IDLE
+        self.held: Command | None = None
+        self.motion: Command | None = None
+        self.faults: dict[str, str] = {}
+        self.evolving = False
+        self.cases_ready = cases_ready
+        self.has_controller = has_controller
+        self.awaiting_decision = False
+        self._step_ends_at: float | None = None
+        self._next_step_at: float | None = None
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def estop(self) -> bool:
+        """True while the e-stop is latched."""
+        return self.mode is Mode.ESTOP
+
+    def next_deadline(self) -> float | None:
+        """The time at which `tick` has something to do (None: nothing scheduled)."""
+        deadlines = []
+        if self._step_ends_at is not None:
+            deadlines.append(self._step_ends_at)
+        if self._wants_step() and self._next_step_at is not None:
+            deadlines.append(self._next_step_at)
+        return min(deadlines) if deadlines else None
+
+    # ------------------------------------------------------------------ inputs
+
+    def handle(self, event: Event, now: float) -> list[Effect]:
+        """Apply one event at time `now`; the effects to carry out, in order."""
+        if isinstance(event, DriveHeld):
+            return self._drive_held(event.command, now)
+        if isinstance(event, Released):
+            return self._released(event.reason)
+        if isinstance(event, StopPressed):
+            return self._estop(f"stop from {event.source}")
+        if isinstance(event, ResetPressed):
+            return self._reset(event.source)
+        if isinstance(event, ModeRequested):
+            return self._set_mode(event.mode, now, "operator")
+        if isinstance(event, Decided):
+            return self._decided(event.command, now)
+        if isinstance(event, CasesChanged):
+            self.cases_ready = event.ready
+            return self._maybe_start_evolution()
+        if isinstance(event, ControllerChanged):
+            self.has_controller = event.available
+            return []
+        if isinstance(event, FaultRaised):
+            return self._fault(event.kind, event.detail)
+        if isinstance(event, FaultCleared):
+            return self._fault_cleared(event.kind, now)
+        raise InputError(f"mode machine: unknown event {event!r}")
+
+    def tick(self, now: float) -> list[Effect]:
+        """Advance time to `now`: end a drive step, start the next one, ask for a decision."""
+        effects: list[Effect] = []
+        if self._step_ends_at is not None and now >= self._step_ends_at:
+            self._step_ends_at = None
+            ending = self.motion
+            self.motion = None
+            continuing = (
+                ending is not None
+                and self.mode.manual
+                and self.held == ending
+                and self._next_step_at is not None
+                and now >= self._next_step_at
+                and not self.faults
+            )
+            if not continuing:
+                effects.append(StopMotors("step end"))
+        if self._wants_step() and self._next_step_at is not None and now >= self._next_step_at:
+            if self.mode.manual and self.held is not None:
+                effects.extend(self._begin_step(self.held, now))
+            elif self.mode is Mode.AUTONOMOUS:
+                self.awaiting_decision = True
+                effects.append(RequestDecision())
+        return effects
+
+    # ------------------------------------------------------------------ handlers
+
+    def _wants_step(self) -> bool:
+        if self.faults or self._step_ends_at is not None:
+            return False
+        if self.mode.manual:
+            return self.held is not None
+        return self.mode is Mode.AUTONOMOUS and not self.awaiting_decision
+
+    def _begin_step(self, command: Command, now: float) -> list[Effect]:
+        effects: list[Effect] = []
+        if self.mode is Mode.TRAIN_VISION:
+            effects.append(TakeRoadSample())
+        elif self.mode is Mode.TRAINING:
+            effects.append(RecordCase(command))
+        effects.append(Drive(command))
+        self.motion = command
+        self._step_ends_at = now + self.timing.step_s
+        self._next_step_at = now + self.timing.interval_s
+        return effects
+
+    def _drive_held(self, command: Command, now: float) -> list[Effect]:
+        if self.mode is Mode.ESTOP:
+            return [Rejected(f"drive {command.letter}", "e-stop latched; reset first")]
+        effects: list[Effect] = []
+        if self.mode is Mode.AUTONOMOUS:
+            effects.extend(self._set_mode(Mode.IDLE, now, "manual takeover"))
+        if self.held == command:
+            return effects  # a repeat: the step schedule carries on in tick()
+        self.held = command
+        if self.faults:
+            effects.append(Rejected(f"drive {command.letter}", self._fault_text()))
+            return effects
+        if self.motion is not None or (self._step_ends_at is None and self._due(now)):
+            # A new command takes effect at once, even in the middle of a step.
+            self._step_ends_at = None
+            effects.extend(self._begin_step(command, now))
+        return effects
+
+    def _due(self, now: float) -> bool:
+        return self._next_step_at is None or now >= self._next_step_at
+
+    def _released(self, reason: str) -> list[Effect]:
+        self.held = None
+        if not self.mode.manual:
+            return []
+        self.motion = None
+        self._step_ends_at = None
+        return [StopMotors(f"released: {reason}")]
+
+    def _estop(self, reason: str) -> list[Effect]:
+        effects: list[Effect] = [EmergencyStop(reason)]
+        self._halt()
+        if self.evolving:
+            self.evolving = False
+            effects.append(StopEvolution("e-stop"))
+        if self.mode is not Mode.ESTOP:
+            effects.append(ModeChanged(self.mode, Mode.ESTOP, reason))
+            self.mode = Mode.ESTOP
+        return effects
+
+    def _reset(self, source: str) -> list[Effect]:
+        if self.mode is not Mode.ESTOP:
+            return []
+        self.mode = Mode.IDLE
+        return [ModeChanged(Mode.ESTOP, Mode.IDLE, f"reset from {source}")]
+
+    def _set_mode(self, mode: Mode, now: float, reason: str) -> list[Effect]:
+        if mode is Mode.ESTOP:
+            return self._estop(f"mode estop from {reason}")
+        if self.mode is Mode.ESTOP:
+            return [Rejected(f"mode {mode.value}", "e-stop latched; reset first")]
+        if mode is self.mode:
+            return []
+        if mode is Mode.AUTONOMOUS and not self.has_controller:
+            return [
+                Rejected(
+                    "mode autonomous",
+                    "no controller yet; train first (Training mode until evolution has run)",
+                )
+            ]
+        effects: list[Effect] = [StopMotors(f"mode {mode.value}")]
+        self._halt()
+        if self.evolving and mode is not Mode.TRAINING:
+            self.evolving = False
+            effects.append(StopEvolution(f"mode {mode.value}"))
+        effects.append(ModeChanged(self.mode, mode, reason))
+        self.mode = mode
+        if mode is Mode.AUTONOMOUS:
+            self._next_step_at = now
+            effects.extend(self.tick(now))
+        effects.extend(self._maybe_start_evolution())
+        return effects
+
+    def _halt(self) -> None:
+        self.held = None
+        self.motion = None
+        self.awaiting_decision = False
+        self._step_ends_at = None
+        self._next_step_at = None
+
+    def _decided(self, command: Command | None, now: float) -> list[Effect]:
+        if self.mode is not Mode.AUTONOMOUS or not self.awaiting_decision:
+            return []
+        self.awaiting_decision = False
+        if self.faults:
+            return []
+        if command is None:
+            self._next_step_at = now + self.timing.interval_s
+            return []
+        return self._begin_step(command, now)
+
+    def _maybe_start_evolution(self) -> list[Effect]:
+        if self.mode is Mode.TRAINING and self.cases_ready and not self.evolving:
+            self.evolving = True
+            return [StartEvolution()]
+        return []
+
+    def _fault(self, kind: str, detail: str) -> list[Effect]:
+        new = kind not in self.faults
+        self.faults[kind] = detail
+        self.motion = None
+        self.awaiting_decision = False
+        self._step_ends_at = None
+        return [StopMotors(f"fault {kind}: {detail}")] if new else []
+
+    def _fault_cleared(self, kind: str, now: float) -> list[Effect]:
+        if self.faults.pop(kind, None) is None or self.faults:
+            return []
+        self._next_step_at = now
+        return self.tick(now)
+
+    def _fault_text(self) -> str:
+        return "; ".join(f"{kind}: {detail}" for kind, detail in sorted(self.faults.items()))

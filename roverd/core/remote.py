@@ -1,0 +1,441 @@
+"""The remote protocol: JSON messages (pydantic), the events a remote puts on the runtime's queue.
+
+Client -> server (text frames, JSON, every message carries `"v": 1` and a `"type"`):
+
+    {"v": 1, "type": "drive", "command": "F" | "L" | "R"}   repeated while held (~every 100 ms)
+    {"v": 1, "type": "release"}                             the finger left the button
+    {"v": 1, "type": "stop"}                                latches the e-stop (anyone may send it)
+    {"v": 1, "type": "reset"}                               clears the e-stop
+    {"v": 1, "type": "mode", "mode": "idle" | "train_vision" | "training" | "autonomous"}
+    {"v": 1, "type": "claim"}                               become the driver (latest asker wins)
+    {"v": 1, "type": "ping", "id": 7}
+
+Server -> client:
+
+    {"v": 1, "type": "status", "status": {...}, "role": "driver" | "watcher", "has_driver": bool,
+     "clients": int}
+    {"v": 1, "type": "frame", "seq": int, "size": int}      followed by one binary frame (the JPEG)
+    {"v": 1, "type": "role", "role": "driver" | "watcher", "reason": str}
+    {"v": 1, "type": "error", "field": "command", "message": str}
+    {"v": 1, "type": "pong", "id": 7}
+
+Everything here is pure: `parse_client_message` never raises, `DriverArbiter` and `RateLimiter`
+take the time as a parameter. The adapters (roverd.adapters.web_remote, ble_remote) do the I/O.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Annotated, Literal, Protocol, TypeAlias
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from roverd.core.commands import Command
+
+if TYPE_CHECKING:
+    import asyncio
+
+PROTOCOL_VERSION = 1
+"""The `v` field every message carries; a client speaking another version gets an error."""
+
+ModeName = Literal["idle", "train_vision", "training", "autonomous"]
+"""The modes an operator can ask for (the e-stop is not a mode one sets; `stop` latches it)."""
+
+MODE_NAMES: tuple[ModeName, ...] = ("idle", "train_vision", "training", "autonomous")
+
+Role = Literal["driver", "watcher"]
+
+STATUS_KEYS: tuple[str, ...] = (
+    "mode",
+    "estop",
+    "road",
+    "road_capacity",
+    "cases",
+    "cases_capacity",
+    "evolution",
+    "decision",
+    "outputs",
+    "link",
+    "camera",
+    "regions",
+    "sample_box",
+)
+"""The keys of the status dict the runtime publishes (see docs/remote.md for their types)."""
+
+
+# --------------------------------------------------------------------------- messages
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    v: Literal[1] = 1
+
+
+class DriveMessage(_Message):
+    """Drive this command while held; the client repeats it faster than the hold timeout."""
+
+    type: Literal["drive"] = "drive"
+    command: Literal["F", "L", "R"]
+
+    @property
+    def drive_command(self) -> Command:
+        """The command as the Command enum."""
+        return Command.from_letter(self.command)
+
+
+class ReleaseMessage(_Message):
+    """The held drive button was let go: stop now instead of waiting for the hold timeout."""
+
+    type: Literal["release"] = "release"
+
+
+class StopMessage(_Message):
+    """Emergency stop: latches until a reset."""
+
+    type: Literal["stop"] = "stop"
+
+
+class ResetMessage(_Message):
+    """Clear a latched emergency stop."""
+
+    type: Literal["reset"] = "reset"
+
+
+class ModeMessage(_Message):
+    """Switch the operating mode."""
+
+    type: Literal["mode"] = "mode"
+    mode: ModeName
+
+
+class ClaimMessage(_Message):
+    """Ask to become the driver; the previous driver becomes a watcher."""
+
+    type: Literal["claim"] = "claim"
+
+
+class PingMessage(_Message):
+    """Round-trip probe; answered with a pong carrying the same id."""
+
+    type: Literal["ping"] = "ping"
+    id: int = Field(0, ge=0, le=2**53)
+
+
+ClientMessage: TypeAlias = Annotated[
+    DriveMessage | ReleaseMessage | StopMessage | ResetMessage | ModeMessage | ClaimMessage | PingMessage,
+    Field(discriminator="type"),
+]
+
+CLIENT_TYPES: tuple[str, ...] = ("drive", "release", "stop", "reset", "mode", "claim", "ping")
+
+
+class StatusMessage(_Message):
+    """The runtime's status plus what this client is (driver or watcher)."""
+
+    type: Literal["status"] = "status"
+    status: dict[str, object]
+    role: Role
+    has_driver: bool
+    clients: int = Field(ge=0)
+
+
+class FrameNotice(_Message):
+    """Announces the binary message that follows: one JPEG of `size` bytes."""
+
+    type: Literal["frame"] = "frame"
+    seq: int = Field(ge=0)
+    size: int = Field(ge=0)
+
+
+class RoleMessage(_Message):
+    """Tells a client it became the driver or a watcher, and why."""
+
+    type: Literal["role"] = "role"
+    role: Role
+    reason: str = ""
+
+
+class ErrorReply(_Message):
+    """A message was refused; `field` names the offending field (or `(json)`, `(message)`)."""
+
+    type: Literal["error"] = "error"
+    field: str
+    message: str
+
+
+class PongMessage(_Message):
+    """Answer to a ping."""
+
+    type: Literal["pong"] = "pong"
+    id: int = Field(0, ge=0, le=2**53)
+
+
+ServerMessage: TypeAlias = Annotated[
+    StatusMessage | FrameNotice | RoleMessage | ErrorReply | PongMessage,
+    Field(discriminator="type"),
+]
+
+_CLIENT_ADAPTER: TypeAdapter[ClientMessage] = TypeAdapter(ClientMessage)
+_SERVER_ADAPTER: TypeAdapter[ServerMessage] = TypeAdapter(ServerMessage)
+
+
+def jsonable(value: object, depth: int = 0) -> object:
+    """`value` as plain JSON data: numpy scalars and arrays become numbers and lists, NaN and
+    infinities become None (JavaScript's JSON.parse rejects them), unknown objects their str."""
+    if depth > 16:
+        return None
+    if value is None or isinstance(value, bool | str | int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(key): jsonable(item, depth + 1) for key, item in value.items()}
+    if isinstance(value, list | tuple | set | frozenset):
+        return [jsonable(item, depth + 1) for item in value]
+    tolist = getattr(value, "tolist", None)  # numpy arrays and scalars
+    if callable(tolist):
+        return jsonable(tolist(), depth + 1)
+    return str(value)
+
+
+def encode_status(status: Mapping[str, object], role: Role, has_driver: bool, clients: int) -> str:
+    """The status message for one client, safe for any numbers the runtime put in `status`."""
+    return json.dumps(
+        {
+            "v": PROTOCOL_VERSION,
+            "type": "status",
+            "status": jsonable(status),
+            "role": role,
+            "has_driver": has_driver,
+            "clients": clients,
+        },
+        separators=(",", ":"),
+        allow_nan=False,
+    )
+
+
+def encode(message: BaseModel) -> str:
+    """The compact JSON text of a message."""
+    return message.model_dump_json()
+
+
+def parse_client_message(raw: str | bytes, max_bytes: int = 1024) -> ClientMessage | ErrorReply:
+    """Validate one client message; a bad one gives an ErrorReply naming the field. Never raises."""
+    try:
+        if isinstance(raw, bytes | bytearray | memoryview):
+            return ErrorReply(field="(message)", message="binary messages are not accepted; send JSON text")
+        if len(raw) > max_bytes:
+            return ErrorReply(
+                field="(message)",
+                message=f"message of {len(raw)} characters is over the limit of {max_bytes}",
+            )
+        try:
+            data = json.loads(raw)
+        except (ValueError, RecursionError) as error:
+            return ErrorReply(field="(json)", message=f"not valid JSON: {error}"[:200])
+        if not isinstance(data, dict):
+            return ErrorReply(field="(json)", message="a message is a JSON object with v and type")
+        return _validate(data)
+    except Exception as error:  # the contract: never raise out of the handler
+        return ErrorReply(field="(message)", message=f"unreadable message: {type(error).__name__}")
+
+
+def _validate(data: Mapping[str, object]) -> ClientMessage | ErrorReply:
+    version = data.get("v")
+    if version != PROTOCOL_VERSION or isinstance(version, bool):
+        return ErrorReply(
+            field="v",
+            message=f"protocol version {version!r} is not supported; send v={PROTOCOL_VERSION}",
+        )
+    kind = data.get("type")
+    if kind not in CLIENT_TYPES:
+        return ErrorReply(
+            field="type", message=f"unknown type {kind!r}; one of {', '.join(CLIENT_TYPES)}"[:300]
+        )
+    try:
+        return _CLIENT_ADAPTER.validate_python(data)
+    except ValidationError as error:
+        first = error.errors()[0]
+        # The discriminator tag comes first in the location; the field is what follows it.
+        loc = [str(part) for part in first["loc"]]
+        if loc and loc[0] == kind:
+            loc = loc[1:]
+        field = ".".join(loc) or "type"
+        detail = first["msg"]
+        if first["type"] == "extra_forbidden":
+            detail = "unknown field; remove it"
+        return ErrorReply(field=field, message=f"{field}: {detail}"[:300])
+
+
+def parse_server_message(raw: str) -> ServerMessage:
+    """Validate one server message (used by tests and tools); raises ProtocolError when bad."""
+    from roverd.errors import ProtocolError
+
+    try:
+        return _SERVER_ADAPTER.validate_json(raw)
+    except ValidationError as error:
+        raise ProtocolError(f"bad server message {raw[:80]!r}: {error.errors()[0]['msg']}") from None
+
+
+# --------------------------------------------------------------------------- events
+
+
+@dataclass(frozen=True, slots=True)
+class Drive:
+    """Drive `command` now; repeated for every accepted repeat while the driver holds it."""
+
+    command: Command
+    client: str
+
+
+@dataclass(frozen=True, slots=True)
+class Release:
+    """Nothing is held any more: the driver let go, the repeat was late, or the driver left."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """Latch the emergency stop (any client may send it, driver or not)."""
+
+    client: str
+
+
+@dataclass(frozen=True, slots=True)
+class Reset:
+    """Clear the emergency stop."""
+
+    client: str
+
+
+@dataclass(frozen=True, slots=True)
+class SetMode:
+    """Switch to `mode`."""
+
+    mode: ModeName
+    client: str
+
+
+RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode
+"""What a remote puts on the runtime's queue."""
+
+
+class Remote(Protocol):
+    """A remote channel (phone page, BLE button box) as the runtime sees it."""
+
+    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
+        """Serve until cancelled, putting RemoteEvents on `events`."""
+        ...
+
+    def publish_status(self, status: dict[str, object]) -> None:
+        """Send this status to every client soon; never blocks."""
+        ...
+
+    def publish_frame(self, jpeg: bytes) -> None:
+        """Offer the newest JPEG to every client; a client still busy with the last one skips it."""
+        ...
+
+
+# --------------------------------------------------------------------------- pure logic
+
+
+class RateLimiter:
+    """A token bucket: `rate` messages a second on average, bursts up to `burst`."""
+
+    def __init__(self, rate: float, burst: float | None = None) -> None:
+        self.rate = float(rate)
+        self.burst = float(burst if burst is not None else max(rate, 1.0))
+        self._tokens = self.burst
+        self._last: float | None = None
+
+    def allow(self, now: float) -> bool:
+        """Take one token if there is one; False means the message must be refused."""
+        if self._last is not None:
+            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
+        self._last = now
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+
+@dataclass(frozen=True, slots=True)
+class RoleChange:
+    """A client's role changed; the adapter tells that client."""
+
+    client: str
+    role: Role
+    reason: str
+
+
+class DriverArbiter:
+    """Who drives, and the dead-man rule: a held command expires `hold_timeout` after a repeat.
+
+    Every method takes the current time and returns what must happen: events for the runtime's
+    queue and role changes to tell clients. No I/O, no clock of its own.
+    """
+
+    def __init__(self, hold_timeout: float) -> None:
+        self.hold_timeout = float(hold_timeout)
+        self.driver: str | None = None
+        self.held: Command | None = None
+        self._deadline: float | None = None
+
+    def claim(self, client: str) -> tuple[list[RemoteEvent], list[RoleChange]]:
+        """`client` becomes the driver; a held command of the previous driver is released."""
+        if self.driver == client:
+            return [], [RoleChange(client, "driver", "you are the driver")]
+        events: list[RemoteEvent] = []
+        changes: list[RoleChange] = []
+        if self.driver is not None:
+            changes.append(RoleChange(self.driver, "watcher", f"{client} took over driving"))
+            if self.held is not None:
+                events.append(Release("driver changed"))
+        self._clear()
+        self.driver = client
+        changes.append(RoleChange(client, "driver", "you are the driver"))
+        return events, changes
+
+    def drive(self, client: str, command: Command, now: float) -> list[RemoteEvent]:
+        """A drive repeat from `client`; only the driver's count. Returns Drive or nothing."""
+        if client != self.driver:
+            return []
+        self.held = command
+        self._deadline = now + self.hold_timeout
+        return [Drive(command, client)]
+
+    def release(self, client: str, reason: str = "released") -> list[RemoteEvent]:
+        """The driver let go of the button."""
+        if client != self.driver or self.held is None:
+            return []
+        self._clear()
+        return [Release(reason)]
+
+    def disconnect(self, client: str) -> list[RemoteEvent]:
+        """`client` is gone; if it was the driver, Release (always) and nobody drives."""
+        if client != self.driver:
+            return []
+        self._clear()
+        self.driver = None
+        return [Release("driver disconnected")]
+
+    def tick(self, now: float) -> list[RemoteEvent]:
+        """Release a held command whose repeat is late."""
+        if self._deadline is not None and now >= self._deadline:
+            self._clear()
+            return [Release("hold timeout: drive repeat late")]
+        return []
+
+    @property
+    def deadline(self) -> float | None:
+        """When the held command expires unless repeated (None when nothing is held)."""
+        return self._deadline
+
+    def _clear(self) -> None:
+        self.held = None
+        self._deadline = None

@@ -1,0 +1,250 @@
+"""Simulated camera and motor link for `roverd run --sim`, sharing one simulated chassis and clock."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+
+import numpy as np
+
+from roverd.app.config import SimConfig
+from roverd.errors import CameraError, InputError
+from roverd.ports import Clock, Frame, LinkHealth
+from roverd.sim.render import Renderer
+from roverd.sim.rover import SimRover, rover_from_config
+from roverd.sim.track import Pose, Track, builtin_track
+from roverd.sim.world import World
+
+# The firmware stops the motors when no valid line came for this long (DESIGN.md).
+WATCHDOG_S = 0.5
+# Longest integration step of the chassis between two events.
+SUBSTEP_S = 0.01
+# How often the simulated link's keep-alive loop advances the chassis.
+LINK_TICK_S = 0.02
+FIRMWARE = "roverd-motor sim"
+
+
+class ScaledClock:
+    """Simulated time running `rate` times faster than the wall (rate 1: real time)."""
+
+    def __init__(self, rate: float = 1.0) -> None:
+        if not (rate > 0 and math.isfinite(rate)):
+            raise InputError(f"clock rate must be a finite number > 0 (got {rate})")
+        self.rate = rate
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self.rate
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds) / self.rate)
+
+
+class SimBody:
+    """The chassis on the floor, moved by the wheel speeds last commanded, up to clock time.
+
+    Every reader calls `advance()` first, so the camera and the link always see the pose at
+    the current clock time whatever order their tasks run in. Like the firmware, the wheels
+    stop `watchdog_s` after the last valid command.
+    """
+
+    def __init__(self, rover: SimRover, clock: Clock, watchdog_s: float = WATCHDOG_S) -> None:
+        self.rover = rover
+        self.clock = clock
+        self.watchdog_s = watchdog_s
+        self._t = clock.now()
+        self._wheels = (0.0, 0.0)
+        self.last_command_t: float | None = None
+        self.watchdog_stops = 0
+
+    @property
+    def wheels(self) -> tuple[float, float]:
+        return self._wheels
+
+    def advance(self) -> Pose:
+        """Integrate the chassis to the clock's present; returns the pose."""
+        now = self.clock.now()
+        if self._wheels != (0.0, 0.0) and self.last_command_t is not None:
+            deadline = self.last_command_t + self.watchdog_s
+            if deadline < now:
+                self._integrate(deadline)
+                self._wheels = (0.0, 0.0)
+                self.watchdog_stops += 1
+        self._integrate(now)
+        return self.rover.pose
+
+    def _integrate(self, until: float) -> None:
+        left, right = self._wheels
+        while self._t < until - 1e-12:
+            dt = min(SUBSTEP_S, until - self._t)
+            self.rover.apply(left, right, dt)
+            self._t += dt
+        self._t = max(self._t, until)
+        if self._wheels == (0.0, 0.0):
+            self.rover.apply(0.0, 0.0, 0.0)
+
+    def command(self, left: float, right: float) -> None:
+        """A valid line arrived: drive at (left, right) from now on and refresh the watchdog."""
+        self.advance()
+        self._wheels = (float(left), float(right))
+        self.last_command_t = self.clock.now()
+
+    def stop(self) -> None:
+        """Stop the tracks now (a stop line also refreshes the watchdog)."""
+        self.advance()
+        self._wheels = (0.0, 0.0)
+        self.rover.apply(0.0, 0.0, 0.0)
+        self.last_command_t = self.clock.now()
+
+    def place(self, pose: Pose) -> None:
+        """Pick the rover up and put it down at `pose`, wheels stopped."""
+        self.advance()
+        self._wheels = (0.0, 0.0)
+        self.rover.place(pose)
+
+
+class SimCamera:
+    """A Camera that renders the simulated rover's view at `fps` and keeps only the newest frame."""
+
+    def __init__(
+        self,
+        body: SimBody,
+        renderer: Renderer,
+        fps: float,
+        rng: np.random.Generator,
+    ) -> None:
+        if not (fps > 0 and math.isfinite(fps)):
+            raise InputError(f"camera fps must be a finite number > 0 (got {fps})")
+        self.body = body
+        self.renderer = renderer
+        self._fps = float(fps)
+        self.rng = rng
+        self._latest: Frame | None = None
+        self._seq = -1
+        self._task: asyncio.Task[None] | None = None
+        self._new_frame: asyncio.Event | None = None
+        self._closed = False
+
+    @property
+    def fps(self) -> float:
+        return self._fps
+
+    async def start(self) -> None:
+        if self._task is not None:
+            return
+        self._closed = False
+        self._new_frame = asyncio.Event()
+        self.capture()
+        self._task = asyncio.create_task(self._loop(), name="sim-camera")
+
+    def capture(self) -> Frame:
+        """Render one frame at the clock's present and make it the newest."""
+        pose = self.body.advance()
+        image = self.renderer.render(pose, self.rng, yaw_rate=self.body.rover.yaw_rate)
+        self._seq += 1
+        frame = Frame(image=image, t=self.body.clock.now(), seq=self._seq)
+        self._latest = frame
+        if self._new_frame is not None:
+            self._new_frame.set()
+            self._new_frame = asyncio.Event()
+        return frame
+
+    async def _loop(self) -> None:
+        clock = self.body.clock
+        period = 1.0 / self._fps
+        next_t = clock.now() + period
+        while True:
+            await clock.sleep(next_t - clock.now())
+            self.capture()
+            # frames that could not be rendered in time are skipped, never queued
+            next_t = max(next_t + period, clock.now())
+
+    async def close(self) -> None:
+        self._closed = True
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self._new_frame is not None:
+            self._new_frame.set()
+
+    def latest(self) -> Frame | None:
+        return self._latest
+
+    async def next_frame(self, after_seq: int) -> Frame:
+        while True:
+            frame = self._latest
+            if frame is not None and frame.seq > after_seq:
+                return frame
+            if self._closed or self._new_frame is None:
+                raise CameraError("the simulated camera is not running; call start() first")
+            await self._new_frame.wait()
+
+
+class SimMotorLink:
+    """A MotorLink whose 'board' is the simulated chassis; the firmware's watchdog included."""
+
+    def __init__(self, body: SimBody, tick_s: float = LINK_TICK_S) -> None:
+        self.body = body
+        self.tick_s = tick_s
+        self._connected = False
+        self.commands = 0
+
+    async def run(self) -> None:
+        """Advance the chassis until cancelled; the motors stop on the way out."""
+        self._connected = True
+        try:
+            while True:
+                self.body.advance()
+                await self.body.clock.sleep(self.tick_s)
+        finally:
+            self.body.stop()
+            self._connected = False
+
+    async def drive(self, left: int, right: int) -> None:
+        for name, value in (("left", left), ("right", right)):
+            if isinstance(value, bool) or not isinstance(value, int) or not -255 <= value <= 255:
+                raise InputError(f"{name} wheel speed must be an integer in -255..255 (got {value!r})")
+        self.body.command(left, right)
+        self.commands += 1
+
+    async def stop(self) -> None:
+        self.body.stop()
+
+    def emergency_stop(self) -> None:
+        self.body.stop()
+
+    @property
+    def health(self) -> LinkHealth:
+        last = self.body.last_command_t
+        age = None if last is None else max(0.0, self.body.clock.now() - last)
+        return LinkHealth(
+            connected=self._connected,
+            firmware=FIRMWARE if self._connected else None,
+            last_reply_age=age,
+            detail="simulated chassis",
+        )
+
+
+def sim_devices(
+    config: SimConfig,
+    clock: Clock,
+    fps: float,
+    track: Track | None = None,
+    seed: int | None = None,
+) -> tuple[SimCamera, SimMotorLink, SimBody]:
+    """Camera, motor link and chassis for the daemon, on `track` (default: training).
+
+    The rover starts centred on the first stretch, heading along it.
+    """
+    track = track if track is not None else builtin_track("training")
+    seed = config.seed if seed is None else seed
+    world = World(track, config, seed)
+    rover_rng, camera_rng = np.random.default_rng([seed, 0xD3]).spawn(2)
+    rover = rover_from_config(track.pose_on_stretch(1, 1, 0.2), config, rover_rng)
+    body = SimBody(rover, clock)
+    camera = SimCamera(body, Renderer(world, config), fps, camera_rng)
+    return camera, SimMotorLink(body), body

@@ -1,0 +1,306 @@
+"""The thesis experiment (Tables 4.2, 4.4-4.9): configurations x training sets on any Executor.
+
+One run = one training set = one seed: a fresh teacher drive (Train Vision, Training),
+evolution, and the two test laps (`roverd.sim.session`). Runs are independent, so they go
+to a `concurrent.futures.Executor`: a local process pool by default, or a Dask distributed
+client's executor — the same code path either way.
+
+Set k uses seed k for every configuration, so configurations are compared on the same
+teacher drives (a paired comparison); the thesis drove new sets for each table.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import re
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from roverd.app.config import RoverConfig
+from roverd.core.regions import RegionLayout
+from roverd.errors import InputError, ToolMissingError
+from roverd.sim.session import SessionSpec, run_session
+
+Weights = Literal["evolve", "backprop"]
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """One row of the thesis's results: regions, generations, how weights are found, its numbers."""
+
+    name: str
+    regions: str
+    generations: int
+    weights: Weights = "evolve"
+    label: str = ""
+    table: str | None = None
+    thesis_success: float | None = None
+    thesis_best_set: float | None = None
+    thesis_coverage: float | None = None  # of the best set's regions, where the thesis gives it
+
+    @property
+    def generations_label(self) -> str:
+        """`200`, or `75 + 40 it.` for the backprop variant."""
+        return f"{self.generations} + bp" if self.weights == "backprop" else str(self.generations)
+
+
+THESIS: tuple[Configuration, ...] = (
+    Configuration("static32", "static32", 200, "evolve", "32 static regions", "4.2",
+                  0.8667, 0.9167, 1.0),
+    Configuration("fixed2", "fixed2", 200, "evolve", "2 fixed regions", "4.4", 0.575, 0.7083),
+    Configuration("fixed3", "fixed3", 200, "evolve", "3 fixed regions", "4.5", 0.7833, 0.8333,
+                  0.08),
+    Configuration("fixed5", "fixed5", 200, "evolve", "5 fixed regions", "4.6", 0.7083, 0.7917),
+    Configuration("fixed10", "fixed10", 200, "evolve", "10 fixed regions", "4.7", 0.775, 0.8333),
+    Configuration("fixed10@300", "fixed10", 300, "evolve", "10 fixed regions", "4.8", 0.8167,
+                  0.9167, 0.26),
+    Configuration("variable10@300", "variable10", 300, "evolve", "10 variable regions", "4.9",
+                  0.75, 0.875, 0.64),
+    Configuration("backprop10", "fixed10", 75, "backprop", "10 fixed regions, backprop weights",
+                  "4.3.5", 0.0, 0.0),
+)
+CONFIG_NAMES: tuple[str, ...] = tuple(c.name for c in THESIS)
+
+_CUSTOM = re.compile(r"^(?P<bp>backprop)?(?P<regions>(static|fixed|variable)?\d+)(@(?P<gen>\d+))?$")
+
+
+def configuration(name: str) -> Configuration:
+    """A thesis configuration by name, or a custom `REGIONS@GENERATIONS` (e.g. `variable5@100`)."""
+    for known in THESIS:
+        if name == known.name or (name == f"{known.regions}@{known.generations}" and (
+            known.weights == "evolve"
+        )):
+            return known
+    match = _CUSTOM.match(name)
+    if match is None:
+        raise InputError(
+            f"unknown configuration {name!r}: use one of {', '.join(CONFIG_NAMES)} "
+            "or REGIONS@GENERATIONS such as fixed4@150"
+        )
+    backprop = match.group("bp") is not None
+    regions = match.group("regions")
+    if regions[0].isdigit():
+        regions = f"fixed{regions}"
+    RegionLayout.parse(regions)
+    generations = int(match.group("gen") or (75 if backprop else 200))
+    if generations < 1:
+        raise InputError(f"configuration {name!r}: generations must be >= 1")
+    return Configuration(name, regions, generations, "backprop" if backprop else "evolve", name)
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """Everything one worker needs for one training set (picklable)."""
+
+    config: Configuration
+    set_number: int
+    seed: int
+    track: str
+    rover_config: RoverConfig | None = None
+
+
+@dataclass(frozen=True)
+class SetResult:
+    """The numbers of one training set."""
+
+    config: str
+    set_number: int
+    seed: int
+    corners_passed: int
+    corners_total: int
+    coverage: float
+    middle_third: float
+    best_fitness: float
+    failed: dict[str, list[int]]
+    seconds: float
+
+    @property
+    def success(self) -> float:
+        """Share of corners passed (0..1)."""
+        return self.corners_passed / self.corners_total if self.corners_total else 0.0
+
+
+def run_set(task: RunTask) -> SetResult:
+    """Run one training set (in a worker process or thread); the result is small and picklable."""
+    c = task.config
+    spec = SessionSpec(
+        regions=c.regions, generations=c.generations, weights=c.weights, seed=task.seed,
+        track=task.track,
+    )
+    result = run_session(spec, task.rover_config)
+    return SetResult(
+        config=c.name,
+        set_number=task.set_number,
+        seed=task.seed,
+        corners_passed=result.corners_passed,
+        corners_total=result.corners_total,
+        coverage=result.coverage,
+        middle_third=result.middle_third,
+        best_fitness=result.best_fitness,
+        failed={lap.direction: [corner for corner, _ in lap.failed] for lap in result.laps},
+        seconds=result.seconds,
+    )
+
+
+@dataclass(frozen=True)
+class ConfigurationResult:
+    """One row of our table: the sets of a configuration summed up, beside the thesis's row."""
+
+    config: Configuration
+    sets: tuple[SetResult, ...]
+
+    @property
+    def corners_passed(self) -> int:
+        return sum(s.corners_passed for s in self.sets)
+
+    @property
+    def corners_total(self) -> int:
+        return sum(s.corners_total for s in self.sets)
+
+    @property
+    def success(self) -> float:
+        """Corners passed over corners tried, all sets together (the thesis's "Total")."""
+        return self.corners_passed / self.corners_total if self.corners_total else 0.0
+
+    @property
+    def best(self) -> SetResult:
+        """The best set (most corners; the first of equals)."""
+        return max(self.sets, key=lambda s: (s.success, -s.set_number))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of `roverd experiment --json`."""
+        c, best = self.config, self.best
+        return {
+            "config": c.name,
+            "regions": c.regions,
+            "weights": c.weights,
+            "generations": c.generations,
+            "sets": len(self.sets),
+            "corners_passed": self.corners_passed,
+            "corners_total": self.corners_total,
+            "success": self.success,
+            "best_set": best.success,
+            "best_set_number": best.set_number,
+            "coverage": best.coverage,
+            "middle_third": best.middle_third,
+            "middle_third_mean": sum(s.middle_third for s in self.sets) / len(self.sets),
+            "best_fitness_mean": sum(s.best_fitness for s in self.sets) / len(self.sets),
+            "thesis_table": c.table,
+            "thesis_success": c.thesis_success,
+            "thesis_best_set": c.thesis_best_set,
+            "thesis_coverage": c.thesis_coverage,
+            "per_set": [asdict(s) | {"success": s.success} for s in self.sets],
+        }
+
+
+def local_executor(workers: int | None = None) -> ProcessPoolExecutor:
+    """A process pool with the spawn start method (safe with OpenCV and threads)."""
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    return ProcessPoolExecutor(max_workers=max(1, n), mp_context=multiprocessing.get_context("spawn"))
+
+
+@contextmanager
+def open_executor(scheduler: str | None = None, workers: int | None = None) -> Iterator[Executor]:
+    """The executor runs go to: a local process pool, or the Dask cluster at `scheduler`."""
+    if scheduler is None:
+        with local_executor(workers) as pool:
+            yield pool
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ToolMissingError(
+            "--scheduler needs Dask distributed: install the cluster extra (pip install 'roverd[cluster]')"
+        ) from None
+    try:
+        client = Client(scheduler, timeout="10s")  # type: ignore[no-untyped-call]
+    except OSError as error:
+        raise InputError(
+            f"cannot reach the Dask scheduler at {scheduler}: {error}; start one with `dask scheduler`"
+        ) from None
+    try:
+        with client.get_executor(pure=False) as executor:  # type: ignore[no-untyped-call]
+            yield executor
+    finally:
+        client.close()  # type: ignore[no-untyped-call]
+
+
+def tasks_for(
+    configs: Sequence[Configuration], sets: int, track: str = "testing",
+    rover_config: RoverConfig | None = None, first_seed: int = 1,
+) -> list[RunTask]:
+    """Every (configuration, set) run; set k uses seed first_seed + k - 1."""
+    if sets < 1:
+        raise InputError(f"--sets {sets}: need at least one training set")
+    return [
+        RunTask(c, k, first_seed + k - 1, track, rover_config)
+        for c in configs
+        for k in range(1, sets + 1)
+    ]
+
+
+def run_experiment(
+    configs: Sequence[Configuration],
+    sets: int,
+    executor: Executor,
+    *,
+    track: str = "testing",
+    rover_config: RoverConfig | None = None,
+    first_seed: int = 1,
+    on_result: Callable[[SetResult, int, int], None] | None = None,
+) -> list[ConfigurationResult]:
+    """Run every set of every configuration on `executor`; rows come back in `configs` order.
+
+    `on_result(result, done, total)` is called as each run finishes (in completion order).
+    """
+    tasks = tasks_for(configs, sets, track, rover_config, first_seed)
+    futures: dict[Future[SetResult], RunTask] = {executor.submit(run_set, t): t for t in tasks}
+    results: dict[tuple[str, int], SetResult] = {}
+    for done, future in enumerate(as_completed(futures), start=1):
+        result = future.result()
+        results[(result.config, result.set_number)] = result
+        if on_result is not None:
+            on_result(result, done, len(tasks))
+    return [
+        ConfigurationResult(c, tuple(results[(c.name, k)] for k in range(1, sets + 1)))
+        for c in configs
+    ]
+
+
+def _pct(value: float | None) -> str:
+    return "—" if value is None else f"{100 * value:.2f} %"
+
+
+def format_table(rows: Sequence[ConfigurationResult]) -> str:
+    """Our table beside the thesis's, as Markdown."""
+    lines = [
+        "| configuration | generations | success | thesis | best set | thesis best | "
+        "coverage (best set) | thesis coverage | middle third (best set) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        c, best = row.config, row.best
+        lines.append(
+            f"| {c.label or c.name} (`{c.name}`) | {c.generations_label} | {_pct(row.success)} "
+            f"({row.corners_passed}/{row.corners_total}) | {_pct(c.thesis_success)} | "
+            f"{_pct(best.success)} | {_pct(c.thesis_best_set)} | {_pct(best.coverage)} | "
+            f"{_pct(c.thesis_coverage)} | {_pct(best.middle_third)} |"
+        )
+    return "\n".join(lines)
+
+
+def progress_line(result: SetResult, done: int, total: int) -> str:
+    """One line per finished run."""
+    failed = "; ".join(
+        f"{direction} failed {','.join(map(str, corners)) or 'none'}"
+        for direction, corners in result.failed.items()
+    )
+    return (
+        f"[{done}/{total}] {result.config} set {result.set_number} (seed {result.seed}): "
+        f"{result.corners_passed}/{result.corners_total} corners ({100 * result.success:.1f} %), "
+        f"fitness {result.best_fitness:.3f}, {failed}, {result.seconds:.1f} s"
+    )

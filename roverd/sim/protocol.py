@@ -1,0 +1,445 @@
+"""The thesis test protocol (4.2.3): corners of a track, laps both ways, pass/fail and re-placement.
+
+Geometry only, no rendering: a `Course` finds the corners of any track (wherever the
+centreline turns), a `Route` is one driving direction unrolled into arc length, and a
+`LapJudge` turns the rover's pose after each decision into corner events. `run_lap` wires a
+judge to a `Driver` (anything that can be placed and asked to make one decision).
+
+Rules (thesis 4.2.3, made exact):
+- Corners are the track's (roverd.sim.track: every vertex where the centreline turns),
+  numbered 1..N in the order of the track file's points. A closed track is
+  driven both ways starting midway (by arc length) between corners 3 and 4; `cw` is the
+  geometrically clockwise direction (x east, y north), `ccw` the other. An open track is
+  driven `forward` (file order) and `reverse`, starting midway on its first stretch.
+- Each corner owns the stretch of route from the middle of the stretch before it to the
+  middle of the stretch after it, so the sections tile the lap. The corner is passed when
+  the rover's centre reaches the end of its section (the middle of the next stretch).
+- The corner fails when the rover's centre leaves the track band (distance to the
+  centreline > width / 2), or after more than `max_stall` (5) consecutive decisions
+  without progress. Progress is a new best of the route position of the rover's centre or
+  of a look-ahead point in front of it (so turning in place towards the road counts,
+  dithering left-right does not).
+- After a failure the rover is placed centred on the stretch after the failed corner,
+  aligned with it: exactly the start of the next corner's section.
+- A lap has a decision cap; when it is reached, every corner not yet judged fails.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from roverd.errors import InputError, TrackError
+from roverd.sim.track import Corner, Pose, Track
+
+Direction = Literal["cw", "ccw", "forward", "reverse"]
+FailReason = Literal["off_track", "no_progress", "cap"]
+
+# Thesis 4.2.3: "cannot make a decision ... in more than five repetitions".
+MAX_STALL = 5
+# A route advance below this (metres) is not progress: slip noise alone moves ~mm.
+PROGRESS_EPS_M = 0.01
+# Thesis start: midway between corners 3 and 4 (1-based).
+START_CORNER = 3
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Section:
+    """The part of a route a corner owns: [start, end) in route metres; the corner sits at `at`."""
+
+    corner: int
+    start: float
+    at: float
+    end: float
+
+
+class _Polyline:
+    """Segments of a polyline with cumulative arc length, for projections."""
+
+    def __init__(self, vertices: FloatArray) -> None:
+        self.vertices = vertices
+        self.a = vertices[:-1]
+        self.b = vertices[1:]
+        self.d = self.b - self.a
+        self.seg_len = np.hypot(self.d[:, 0], self.d[:, 1])
+        self.s0 = np.concatenate([[0.0], np.cumsum(self.seg_len)[:-1]])
+        self.length = float(self.seg_len.sum())
+
+    def closest(
+        self, x: float, y: float, mask: npt.NDArray[np.bool_] | None = None
+    ) -> tuple[float, float]:
+        """(arc length, distance) of the closest point, over the segments in `mask` (all if None)."""
+        p = np.array([x, y])
+        len2 = np.maximum(self.seg_len**2, 1e-18)
+        t = np.clip(((p - self.a) * self.d).sum(axis=1) / len2, 0.0, 1.0)
+        q = self.a + t[:, None] * self.d
+        dist = np.hypot(q[:, 0] - x, q[:, 1] - y)
+        if mask is not None:
+            dist = np.where(mask, dist, np.inf)
+        i = int(np.argmin(dist))
+        return float(self.s0[i] + t[i] * self.seg_len[i]), float(dist[i])
+
+
+class Route:
+    """One driving direction of a course, unrolled: arc length 0 is the start pose."""
+
+    def __init__(self, direction: Direction, vertices: FloatArray, sections: Sequence[Section]):
+        self.direction: Direction = direction
+        self.line = _Polyline(vertices)
+        self.sections: tuple[Section, ...] = tuple(sections)
+
+    @property
+    def length(self) -> float:
+        """Route length in metres."""
+        return self.line.length
+
+    @property
+    def vertices(self) -> FloatArray:
+        """The route's polyline, (m, 2) metres, in driving order."""
+        return self.line.vertices
+
+    def pose_at(self, s: float) -> Pose:
+        """The centred pose at route position `s`, heading along the route."""
+        line = self.line
+        s = min(max(s, 0.0), line.length)
+        # At a vertex, take the segment that starts there (the stretch being entered).
+        i = int(np.searchsorted(line.s0, s, side="right") - 1)
+        i = min(max(i, 0), len(line.seg_len) - 1)
+        t = (s - line.s0[i]) / max(line.seg_len[i], 1e-18)
+        x, y = line.a[i] + t * line.d[i]
+        return Pose(float(x), float(y), math.atan2(float(line.d[i, 1]), float(line.d[i, 0])))
+
+    @property
+    def start_pose(self) -> Pose:
+        """Where a lap starts: centred, heading along the route."""
+        return self.pose_at(0.0)
+
+    def position(self, x: float, y: float, lo: float, hi: float) -> float:
+        """Route position of the closest route point to (x, y) among route positions in [lo, hi].
+
+        The window keeps a closed loop from snapping to a far part of the track that
+        happens to be near.
+        """
+        line = self.line
+        seg_hi = line.s0 + line.seg_len
+        mask = (seg_hi >= lo) & (line.s0 <= hi)
+        s, _ = line.closest(x, y, mask)
+        return min(max(s, lo), hi)
+
+
+class Course:
+    """A track seen by the test protocol: its corners (from the track) and a route per direction."""
+
+    def __init__(self, track: Track) -> None:
+        if not track.corners:
+            raise TrackError(
+                f"track {track.name!r}: the centreline never turns, so there are no corners to"
+                " test; add a turning point"
+            )
+        self.track = track
+        self.name = track.name
+        self.points: FloatArray = np.asarray(track.points, dtype=np.float64)
+        self.width_m = float(track.width_m)
+        self.closed = bool(track.closed)
+        self.corners: tuple[Corner, ...] = track.corners
+        loop = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
+        self._line = _Polyline(loop)
+
+    @classmethod
+    def load(cls, path: Path | str) -> Course:
+        """The course of a track file (TrackError names the file and field when it is bad)."""
+        return cls(Track.load(path))
+
+    @property
+    def clockwise_in_file_order(self) -> bool:
+        """True when the file lists a closed loop clockwise (x east, y north)."""
+        return not self.track.counter_clockwise
+
+    @property
+    def directions(self) -> tuple[Direction, Direction]:
+        """The two laps of the test: (cw, ccw) on a closed loop, (forward, reverse) otherwise."""
+        return ("cw", "ccw") if self.closed else ("forward", "reverse")
+
+    @property
+    def corners_total(self) -> int:
+        """Corners judged over both laps (24 on the thesis testing track)."""
+        return 2 * len(self.corners)
+
+    def corner(self, number: int) -> Corner:
+        """The corner with this 1-based number."""
+        if not 1 <= number <= len(self.corners):
+            raise InputError(
+                f"track {self.name!r} has corners 1..{len(self.corners)}, not {number}"
+            )
+        return self.corners[number - 1]
+
+    def distance_to_centreline(self, x: float, y: float) -> float:
+        """Distance in metres from (x, y) to the nearest point of the whole centreline."""
+        return self.track.nearest(x, y).distance
+
+    def on_track(self, x: float, y: float) -> bool:
+        """Whether a point (the rover's centre) lies inside the track band."""
+        return self.distance_to_centreline(x, y) <= self.width_m / 2
+
+    def _arc(self, i: int) -> float:
+        return float(self._line.s0[i]) if i < len(self._line.s0) else self._line.length
+
+    def _loop_point(self, s: float) -> FloatArray:
+        """The point at file-order arc length s (wrapping on a closed loop)."""
+        line = self._line
+        if self.closed:
+            s %= line.length
+        s = min(max(s, 0.0), line.length)
+        i = int(np.searchsorted(line.s0, s, side="right") - 1)
+        i = min(max(i, 0), len(line.seg_len) - 1)
+        t = (s - line.s0[i]) / max(line.seg_len[i], 1e-18)
+        return np.asarray(line.a[i] + t * line.d[i], dtype=np.float64)
+
+    def route(self, direction: Direction) -> Route:
+        """The lap in `direction`, unrolled from its start point to its end point."""
+        if direction not in self.directions:
+            raise InputError(
+                f"track {self.name!r} is driven {' and '.join(self.directions)}, not {direction!r}"
+            )
+        pts, total = self.points, self._line.length
+        arcs = [self._arc(c.vertex) for c in self.corners]
+        if self.closed:
+            k = min(START_CORNER, len(arcs)) - 1  # 0-based index of the corner before the start
+            a, b = arcs[k], arcs[(k + 1) % len(arcs)]
+            if b <= a:
+                b += total
+            s_start = (a + b) / 2
+            s_end = s_start + total
+            laps: tuple[float, ...] = (0.0, total)
+        else:
+            s_start, s_end = arcs[0] / 2, (arcs[-1] + total) / 2
+            laps = (0.0,)
+        number_of = {c.vertex: c.number for c in self.corners}
+        inner = sorted(
+            (self._arc(i) + shift, i)
+            for shift in laps
+            for i in range(len(pts))
+            if s_start < self._arc(i) + shift < s_end
+        )
+        verts = np.array(
+            [self._loop_point(s_start), *(pts[i] for _, i in inner), self._loop_point(s_end)]
+        )
+        length = s_end - s_start
+        route_corners = [(arc - s_start, number_of[i]) for arc, i in inner if i in number_of]
+        in_file_order = direction == "forward" or (
+            direction != "reverse" and (direction == "cw") == self.clockwise_in_file_order
+        )
+        if not in_file_order:
+            verts = verts[::-1].copy()
+            route_corners = [(length - at, num) for at, num in reversed(route_corners)]
+        sections = []
+        for j, (at, number) in enumerate(route_corners):
+            start = 0.0 if j == 0 else (route_corners[j - 1][0] + at) / 2
+            end = length if j == len(route_corners) - 1 else (at + route_corners[j + 1][0]) / 2
+            sections.append(Section(number, start, at, end))
+        return Route(direction, verts, sections)
+
+
+@dataclass(frozen=True, slots=True)
+class CornerPassed:
+    """The rover reached the middle of the stretch after `corner`."""
+
+    corner: int
+    decisions: int
+
+
+@dataclass(frozen=True, slots=True)
+class CornerFailed:
+    """`corner` failed for `reason` at pose `at`; `placed` is where the rover goes next (None: lap over)."""
+
+    corner: int
+    reason: FailReason
+    at: Pose
+    placed: Pose | None
+    decisions: int
+
+
+Event = CornerPassed | CornerFailed
+
+
+class LapJudge:
+    """Judges one lap from the rover's pose after each decision; no rendering, no randomness."""
+
+    def __init__(
+        self,
+        course: Course,
+        direction: Direction,
+        *,
+        max_stall: int = MAX_STALL,
+        progress_eps: float = PROGRESS_EPS_M,
+        lookahead: float | None = None,
+        max_decisions: int = 2000,
+    ) -> None:
+        if max_stall < 0 or max_decisions < 1 or progress_eps < 0:
+            raise InputError("max_stall >= 0, max_decisions >= 1 and progress_eps >= 0 required")
+        self.course = course
+        self.route = course.route(direction)
+        self.max_stall = max_stall
+        self.progress_eps = progress_eps
+        # The look-ahead point sits half a track width ahead: about where the camera's
+        # bottom rows meet the floor, so it measures whether the rover now faces the road.
+        self.lookahead = course.width_m / 2 if lookahead is None else lookahead
+        self.max_decisions = max_decisions
+        self.decisions = 0
+        self.index = 0  # section being driven
+        self.events: list[Event] = []
+        self._reset_progress(self.route.start_pose)
+
+    @property
+    def done(self) -> bool:
+        """Whether every corner of the lap has been judged."""
+        return self.index >= len(self.route.sections)
+
+    @property
+    def section(self) -> Section:
+        """The section being driven."""
+        return self.route.sections[self.index]
+
+    @property
+    def start_pose(self) -> Pose:
+        """Where the lap starts."""
+        return self.route.start_pose
+
+    def _window(self) -> tuple[float, float]:
+        sec = self.section
+        margin = self.course.width_m
+        return max(sec.start - margin, 0.0), min(sec.end + margin, self.route.length)
+
+    def _positions(self, pose: Pose) -> tuple[float, float]:
+        lo, hi = self._window()
+        centre = self.route.position(pose.x, pose.y, lo, hi)
+        lx = pose.x + self.lookahead * math.cos(pose.heading)
+        ly = pose.y + self.lookahead * math.sin(pose.heading)
+        return centre, self.route.position(lx, ly, lo, hi)
+
+    def rebase(self, pose: Pose) -> None:
+        """The rover was put down at `pose` (not exactly where asked): measure progress from there."""
+        if not self.done:
+            self._reset_progress(pose)
+
+    def _reset_progress(self, pose: Pose) -> None:
+        self._best_centre, self._best_look = self._positions(pose) if not self.done else (0.0, 0.0)
+        self._stall = 0
+
+    def _fail(self, reason: FailReason, pose: Pose) -> CornerFailed:
+        sec = self.section
+        self.index += 1
+        placed = None if self.done else self.route.pose_at(sec.end)
+        event = CornerFailed(sec.corner, reason, pose, placed, self.decisions)
+        if placed is not None:
+            self._reset_progress(placed)
+        return event
+
+    def observe(self, pose: Pose) -> list[Event]:
+        """Judge the pose after one more decision; returns the events it caused (maybe none)."""
+        if self.done:
+            raise InputError("the lap is over; start a new LapJudge")
+        self.decisions += 1
+        out: list[Event] = []
+        if not self.course.on_track(pose.x, pose.y):
+            out.append(self._fail("off_track", pose))
+        else:
+            centre, look = self._positions(pose)
+            while not self.done and centre >= self.section.end - 1e-9:
+                out.append(CornerPassed(self.section.corner, self.decisions))
+                self.index += 1
+                if not self.done:
+                    centre, look = self._positions(pose)
+            if not self.done:
+                progressed = (
+                    centre > self._best_centre + self.progress_eps
+                    or look > self._best_look + self.progress_eps
+                )
+                self._best_centre = max(self._best_centre, centre)
+                self._best_look = max(self._best_look, look)
+                self._stall = 0 if progressed else self._stall + 1
+                if self._stall > self.max_stall:
+                    out.append(self._fail("no_progress", pose))
+        if self.decisions >= self.max_decisions:
+            while not self.done:
+                sec = self.section
+                self.index += 1
+                out.append(CornerFailed(sec.corner, "cap", pose, None, self.decisions))
+        self.events.extend(out)
+        return out
+
+
+class Driver(Protocol):
+    """The rover under test: placed by hand, then one look-decide-move step at a time."""
+
+    def place(self, pose: Pose) -> Pose:
+        """Put the rover at `pose` (start of a lap, or after a failed corner); returns where it
+        really stands (a hand placing a rover is only so exact)."""
+        ...
+
+    def step(self) -> Pose:
+        """Make one decision and move; return the new true pose."""
+        ...
+
+
+@dataclass(frozen=True)
+class LapResult:
+    """What one lap gave: passed and failed corners, decisions, and the driven path."""
+
+    direction: Direction
+    passed: tuple[int, ...]
+    failed: tuple[CornerFailed, ...]
+    decisions: int
+    # One list of (x, y) per stretch driven without being picked up.
+    path: tuple[tuple[tuple[float, float], ...], ...] = field(repr=False)
+
+    @property
+    def failed_corners(self) -> tuple[int, ...]:
+        """Numbers of the failed corners, in the order they failed."""
+        return tuple(f.corner for f in self.failed)
+
+
+def judge_trajectory(
+    course: Course, direction: Direction, poses: Iterable[Pose], **judge_options: float
+) -> LapJudge:
+    """Feed a constructed trajectory to a judge (stops early when the lap is over)."""
+    judge = LapJudge(course, direction, **judge_options)  # type: ignore[arg-type]
+    for pose in poses:
+        if judge.done:
+            break
+        judge.observe(pose)
+    return judge
+
+
+def run_lap(
+    course: Course,
+    direction: Direction,
+    driver: Driver,
+    *,
+    max_decisions: int = 2000,
+    max_stall: int = MAX_STALL,
+) -> LapResult:
+    """Drive one lap of the protocol with `driver`, re-placing it after each failed corner."""
+    judge = LapJudge(course, direction, max_decisions=max_decisions, max_stall=max_stall)
+    pose = driver.place(judge.start_pose)
+    judge.rebase(pose)
+    path: list[list[tuple[float, float]]] = [[(pose.x, pose.y)]]
+    while not judge.done:
+        pose = driver.step()
+        path[-1].append((pose.x, pose.y))
+        for event in judge.observe(pose):
+            if isinstance(event, CornerFailed) and event.placed is not None:
+                placed = driver.place(event.placed)
+                judge.rebase(placed)
+                path.append([(placed.x, placed.y)])
+    passed = tuple(e.corner for e in judge.events if isinstance(e, CornerPassed))
+    failed = tuple(e for e in judge.events if isinstance(e, CornerFailed))
+    return LapResult(direction, passed, failed, judge.decisions, tuple(tuple(p) for p in path))

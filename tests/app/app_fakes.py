@@ -1,0 +1,291 @@
+"""Fakes injected through the ports: camera, motor link, remote, and a board behind a byte stream."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from roverd.app.config import RoverConfig, parse_config
+from roverd.core.remote import RemoteEvent
+from roverd.errors import CameraError, LinkError
+from roverd.ports import Frame, LinkHealth
+
+
+def small_config(**sections: dict[str, object]) -> RoverConfig:
+    """Fast settings for tests: short steps, quick staleness, a tiny evolution."""
+    data: dict[str, dict[str, object]] = {
+        "drive": {"step_s": 0.05, "decision_interval_s": 0.08},
+        "camera": {"stale_after_s": 0.3, "fps": 20.0},
+        "runtime": {
+            "grace_s": 3.0,
+            "watchdog_interval_s": 0.05,
+            "loop_lag_limit_s": 0.25,
+            "status_interval_s": 0.05,
+            "save_delay_s": 0.05,
+        },
+        "evolution": {
+            "regions": "fixed3",
+            "population": 16,
+            "generations": 40,
+            "chunk_generations": 5,
+            "seed": 3,
+        },
+        "remote": {"frame_rate": 5.0},
+    }
+    for name, values in sections.items():
+        data.setdefault(name, {}).update(values)
+    return parse_config(data, "<test>")
+
+
+def road_image(rng: np.random.Generator, shift: int = 0) -> np.ndarray:
+    """A 640 x 480 synthetic view: a blue road band on a grey floor."""
+    image = rng.integers(90, 140, size=(480, 640, 3), dtype=np.uint8)
+    centre = 320 + shift
+    image[200:, max(0, centre - 120) : min(640, centre + 120)] = (200, 150, 60)
+    return image
+
+
+class FakeCamera:
+    """A Camera whose frames come from `push` (or from `run_auto`, a frame every `period`)."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+        self._latest: Frame | None = None
+        self._seq = -1
+        self._event = asyncio.Event()
+        self.started = False
+        self.paused = False
+        self.pushed_at: float | None = None
+
+    async def start(self) -> None:
+        self.started = True
+
+    async def close(self) -> None:
+        self.started = False
+        self._event.set()
+
+    def push(self, image: np.ndarray | None = None) -> Frame:
+        self._seq += 1
+        frame = Frame(image if image is not None else road_image(self.rng), time.monotonic(), self._seq)
+        self._latest = frame
+        self.pushed_at = asyncio.get_running_loop().time()
+        self._event.set()
+        self._event = asyncio.Event()
+        return frame
+
+    async def run_auto(self, period: float = 0.03) -> None:
+        while True:
+            if not self.paused:
+                self.push()
+            await asyncio.sleep(period)
+
+    def latest(self) -> Frame | None:
+        return self._latest
+
+    async def next_frame(self, after_seq: int) -> Frame:
+        while True:
+            frame = self._latest
+            if frame is not None and frame.seq > after_seq:
+                return frame
+            if not self.started:
+                raise CameraError("fake camera: not started")
+            await self._event.wait()
+
+    @property
+    def fps(self) -> float:
+        return 0.0 if self.paused else 30.0
+
+
+class FakeLink:
+    """A MotorLink that records every call with the loop time; `connected` is settable."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, int, int, float]] = []
+        self.connected = True
+        self.running = False
+
+    def _record(self, action: str, left: int = 0, right: int = 0) -> None:
+        self.calls.append((action, left, right, asyncio.get_running_loop().time()))
+
+    async def run(self) -> None:
+        self.running = True
+        try:
+            await asyncio.Event().wait()
+        finally:
+            self.running = False
+            self._record("stop")
+
+    async def drive(self, left: int, right: int) -> None:
+        self._record("drive", left, right)
+
+    async def stop(self) -> None:
+        self._record("stop")
+
+    def emergency_stop(self) -> None:
+        self._record("estop")
+
+    @property
+    def health(self) -> LinkHealth:
+        return LinkHealth(self.connected, "fake 1.0", 0.0, "fake link" if self.connected else "unplugged")
+
+    def last(self) -> str | None:
+        return self.calls[-1][0] if self.calls else None
+
+    def after(self, t: float) -> list[str]:
+        return [c[0] for c in self.calls if c[3] >= t]
+
+
+class FakeRemote:
+    """A remote that puts the events given to `send` on the runtime's queue and records status."""
+
+    def __init__(self) -> None:
+        self.statuses: list[dict[str, object]] = []
+        self.frames = 0
+        self.queue: asyncio.Queue[RemoteEvent] | None = None
+        self.ready = asyncio.Event()
+
+    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
+        self.queue = events
+        self.ready.set()
+        await asyncio.Event().wait()
+
+    def publish_status(self, status: dict[str, object]) -> None:
+        self.statuses.append(status)
+
+    def publish_frame(self, jpeg: bytes) -> None:
+        assert jpeg[:2] == b"\xff\xd8"
+        self.frames += 1
+
+    def send(self, event: object) -> None:
+        assert self.queue is not None, "remote not running yet"
+        self.queue.put_nowait(event)  # type: ignore[arg-type]
+
+    @property
+    def status(self) -> dict[str, object]:
+        return self.statuses[-1]
+
+
+class FakeBoard:
+    """A ByteStream playing the motor firmware: answers lines, records every byte written.
+
+    `on_drive(left, right)` and `on_stop()` let it move a simulated chassis.
+    """
+
+    def __init__(
+        self,
+        on_drive: Callable[[int, int], None] | None = None,
+        on_stop: Callable[[], None] | None = None,
+    ) -> None:
+        self.written = bytearray()
+        self._replies: asyncio.Queue[bytes] = asyncio.Queue()
+        self._buffer = b""
+        self.on_drive = on_drive
+        self.on_stop = on_stop
+        self.closed = False
+
+    async def read(self) -> bytes:
+        data = await self._replies.get()
+        if not data:
+            raise LinkError("fake board: unplugged")
+        return data
+
+    async def write(self, data: bytes) -> None:
+        if self.closed:
+            raise LinkError("fake board: closed")
+        self._take(data)
+
+    def write_urgent(self, data: bytes) -> None:
+        if not self.closed:
+            self._take(data)
+
+    def _take(self, data: bytes) -> None:
+        self.written += data
+        if b"!" in data:
+            if self.on_stop:
+                self.on_stop()
+            self._replies.put_nowait(b"estop\n")
+            data = data.replace(b"!", b"")
+        self._buffer += data
+        while b"\n" in self._buffer:
+            line, self._buffer = self._buffer.split(b"\n", 1)
+            text = line.decode().strip()
+            if not text:
+                continue
+            if text == "?":
+                self._replies.put_nowait(b"roverd-motor 1.0.0\n")
+            elif text == "S":
+                if self.on_stop:
+                    self.on_stop()
+                self._replies.put_nowait(b"ok\n")
+            elif text.startswith("D"):
+                left, right = (int(v) for v in text[1:].split(","))
+                if self.on_drive:
+                    self.on_drive(left, right)
+                self._replies.put_nowait(b"ok\n")
+            else:
+                self._replies.put_nowait(b"err unknown\n")
+
+    def unplug(self) -> None:
+        self._replies.put_nowait(b"")
+
+    async def close(self) -> None:
+        self.closed = True
+
+    def lines(self) -> list[str]:
+        return [line for line in self.written.replace(b"!", b"!\n").decode().split("\n") if line]
+
+
+async def wait_until(condition: Callable[[], bool], timeout: float, what: str) -> None:
+    """Wait (bounded) until `condition()` holds; fail with `what` otherwise."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    while not condition():
+        if loop.time() > end:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        await asyncio.sleep(0.005)
+
+
+def make_runtime(tmp_path, config=None, camera=None, link=None, remotes=None, **kw):  # type: ignore[no-untyped-def]
+    """A Runtime on fakes with its state in `tmp_path`."""
+    from roverd.app.logs import MemoryLog
+    from roverd.app.persistence import StateStore
+    from roverd.app.runtime import Devices, Runtime
+
+    log = kw.pop("log", None) or MemoryLog()
+    devices = Devices(
+        camera=camera or FakeCamera(),
+        link=link or FakeLink(),
+        remotes=remotes if remotes is not None else [FakeRemote()],
+    )
+    runtime = Runtime(config or small_config(), devices, StateStore(tmp_path, log), log=log, **kw)
+    runtime.restore()
+    return runtime
+
+
+class Running:
+    """`async with Running(runtime)`: run it in the background, stop it (bounded) on exit."""
+
+    def __init__(self, runtime) -> None:  # type: ignore[no-untyped-def]
+        self.runtime = runtime
+        self.code: int | None = None
+        self._task: asyncio.Task[int] | None = None
+
+    async def __aenter__(self):  # type: ignore[no-untyped-def]
+        self._task = asyncio.create_task(self.runtime.run())
+        await wait_until(self.runtime.ready.is_set, 5.0, "runtime ready")
+        for remote in self.runtime.devices.remotes:
+            await asyncio.wait_for(remote.ready.wait(), 5.0)
+        return self.runtime
+
+    async def stop(self) -> int:
+        assert self._task is not None
+        self.runtime.request_stop("test end")
+        self.code = await asyncio.wait_for(self._task, 15.0)
+        return self.code
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task is not None and not self._task.done():
+            await self.stop()

@@ -1,0 +1,129 @@
+"""The OpenCV camera adapter: worker thread, newest frame only, fps, reopen with backoff, staleness."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import cv2
+import numpy as np
+import pytest
+
+from roverd.adapters.camera import CvCamera, parse_source
+from roverd.app.logs import MemoryLog
+from roverd.errors import CameraError
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def test_parse_source() -> None:
+    assert parse_source("0") == 0
+    assert parse_source(" /dev/video2 ") == "/dev/video2"
+    assert parse_source("v4l2src ! videoconvert ! appsink") == "v4l2src ! videoconvert ! appsink"
+    with pytest.raises(CameraError, match="source is empty"):
+        parse_source("  ")
+
+
+@pytest.fixture
+def video(tmp_path):  # type: ignore[no-untyped-def]
+    path = tmp_path / "road.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (640, 480))
+    assert writer.isOpened()
+    for i in range(20):
+        frame = np.full((480, 640, 3), 60, np.uint8)
+        cv2.putText(frame, str(i), (100, 300), cv2.FONT_HERSHEY_SIMPLEX, 5, (255, 255, 255), 8)
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+async def test_reads_a_real_video_file_newest_frame_only(video) -> None:
+    camera = CvCamera(str(video), stale_after_s=1.0, reopen_initial_s=0.01, log=MemoryLog())
+    await camera.start()
+    try:
+        first = await asyncio.wait_for(camera.next_frame(-1), 5.0)
+        assert first.image.shape == (480, 640, 3) and first.image.dtype == np.uint8
+        later = await asyncio.wait_for(camera.next_frame(first.seq + 5), 5.0)
+        assert later.seq > first.seq + 5
+        assert camera.latest() is not None and camera.latest().seq >= later.seq
+        assert camera.fps > 0 and not camera.stale
+        assert camera.reopens >= 0
+    finally:
+        await camera.close()
+    assert camera.detail == "closed"
+
+
+class FlakyCapture:
+    """Opens, gives `frames` frames, then fails reading; records every open."""
+
+    opens = 0
+
+    def __init__(self, frames: int, gate: threading.Event | None = None) -> None:
+        FlakyCapture.opens += 1
+        self.left = frames
+        self.gate = gate
+
+    def isOpened(self) -> bool:
+        return True
+
+    def read(self) -> tuple[bool, np.ndarray | None]:
+        if self.gate is not None:
+            self.gate.wait(2.0)
+        if self.left <= 0:
+            return False, None
+        self.left -= 1
+        return True, np.zeros((480, 640, 3), np.uint8)
+
+    def release(self) -> None:
+        pass
+
+    def set(self, prop: int, value: float) -> bool:
+        return True
+
+
+async def test_failed_device_is_reopened_with_backoff() -> None:
+    FlakyCapture.opens = 0
+    log = MemoryLog()
+    camera = CvCamera(
+        "fake",
+        reopen_initial_s=0.01,
+        reopen_max_s=0.04,
+        log=log,
+        opener=lambda: FlakyCapture(frames=2),
+    )
+    await camera.start()
+    try:
+        frame = await asyncio.wait_for(camera.next_frame(4), 5.0)  # needs 3 opens at least
+        assert frame.seq >= 5
+    finally:
+        await camera.close()
+    assert FlakyCapture.opens >= 3
+    waits = [float(e["retry_in_s"]) for e in log.events("camera_reopen")]
+    assert waits[0] == pytest.approx(0.01)
+    assert max(waits) <= 0.04 + 1e-9
+    assert "read failed" in log.events("camera_reopen")[0]["error"]
+
+
+async def test_camera_that_never_opens_is_stale_and_retries() -> None:
+    class Closed(FlakyCapture):
+        def isOpened(self) -> bool:
+            return False
+
+    log = MemoryLog()
+    camera = CvCamera(
+        "gone",
+        stale_after_s=0.05,
+        reopen_initial_s=0.01,
+        reopen_max_s=0.02,
+        log=log,
+        opener=lambda: Closed(0),
+    )
+    await camera.start()
+    try:
+        with pytest.raises(TimeoutError):
+            await asyncio.wait_for(camera.next_frame(-1), 0.2)
+        assert camera.stale and camera.fps == 0.0 and camera.latest() is None
+        assert len(log.events("camera_reopen")) >= 2
+        assert "cannot open" in camera.detail
+    finally:
+        await camera.close()

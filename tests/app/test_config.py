@@ -1,0 +1,100 @@
+"""Configuration: the shipped file loads; every kind of bad value gets a message with its key path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from roverd.app.cli import main
+from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.errors import ConfigError
+
+
+def test_shipped_config_loads_with_thesis_defaults() -> None:
+    config = load_config(DEFAULT_CONFIG)
+    assert config.evolution.population == 75
+    assert config.evolution.mutation_rate == 0.2
+    assert config.evolution.tournament == 3
+    assert config.evolution.elitism == 2
+    assert config.cases.per_command == 15 and config.cases.min_per_command == 10
+    assert config.vision.capacity == 30 and config.vision.patch == 50
+    assert config.vision.spec().bins == (30, 32)
+
+
+def test_shipped_config_sets_every_key_of_every_section() -> None:
+    """Every setting is in config.toml (with its comment), so a user can see and change it."""
+    import tomllib
+
+    data = tomllib.loads(DEFAULT_CONFIG.read_text())
+    for name, field in RoverConfig.model_fields.items():
+        assert name in data, f"config.toml lacks section [{name}]"
+        section_type = field.annotation
+        for key in section_type.model_fields:  # type: ignore[union-attr]
+            assert key in data[name], f"config.toml lacks [{name}] {key}"
+    text = DEFAULT_CONFIG.read_text().splitlines()
+    for i, line in enumerate(text):
+        if "=" in line and not line.lstrip().startswith("#") and not line.startswith("["):
+            assert text[i - 1].lstrip().startswith("#"), f"config.toml line {i + 1} has no comment: {line}"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[vision]\nspaec = 'hsv'\n", "vision.spaec: unknown key"),
+        ("[nosuch]\nx = 1\n", "nosuch: unknown key"),
+        ("[evolution]\npopulation = 'many'\n", "evolution.population: Input should be a valid integer"),
+        (
+            "[evolution]\nmutation_rate = 1.5\n",
+            "evolution.mutation_rate: Input should be less than or equal to 1",
+        ),
+        (
+            "[evolution]\nregions = 'blobs'\n",
+            "evolution.regions: Value error, regions 'blobs' not understood",
+        ),
+        ("[evolution]\nweights = 'magic'\n", "evolution.weights: Input should be 'evolve' or 'backprop'"),
+        ("[vision]\nbins = [30]\n", "need one entry per channel"),
+        ("[cases]\nper_command = 0\n", "cases.per_command: Input should be greater than or equal to 1"),
+        ("this is = = not toml", "not valid TOML"),
+    ],
+)
+def test_bad_values_name_key_and_allowed(tmp_path: Path, text: str, expected: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert expected in message
+    assert str(path) in message
+
+
+def test_all_problems_are_listed_at_once(tmp_path: Path) -> None:
+    path = write(tmp_path, "[vision]\nspaec = 1\n[evolution]\npopulation = 1\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert len(str(info.value).splitlines()) == 2
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no such config file"):
+        load_config(tmp_path / "absent.toml")
+
+
+def test_config_check_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "check", str(DEFAULT_CONFIG)]) == 0
+    assert capsys.readouterr().out.strip() == "ok"
+    bad = write(tmp_path, "[evolution]\ntournament = 1\n")
+    assert main(["config", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "evolution.tournament" in err and "greater than or equal to 2" in err
+
+
+def test_config_is_frozen() -> None:
+    config = load_config()
+    with pytest.raises(Exception, match="frozen"):
+        config.evolution.population = 3  # type: ignore[misc]

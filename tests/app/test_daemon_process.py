@@ -1,0 +1,90 @@
+"""`roverd run --sim` as a process: SIGTERM exits 0 with a stop written last; the service unit verifies."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from roverd.app.logs import parse_line
+
+ROOT = Path(__file__).resolve().parents[2]
+UNIT = ROOT / "systemd" / "roverd.service"
+
+
+@pytest.mark.timeout(60)
+def test_sigterm_stops_motors_last_and_exits_zero(tmp_path) -> None:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("NOTIFY_SOCKET", None)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "roverd.app.cli", "run", "--sim", "--state-dir", str(tmp_path), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    lines: list[str] = []
+    try:
+        assert process.stdout is not None
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline:
+            line = process.stdout.readline()
+            if not line:
+                break
+            lines.append(line.rstrip("\n"))
+            if line.startswith("event=listening"):
+                break
+        listening = [parse_line(x) for x in lines if x.startswith("event=listening")]
+        assert listening, "\n".join(lines) + (process.stderr.read() if process.stderr else "")
+        assert int(listening[0]["port"]) > 0  # --port 0 picked a free port and said which
+        process.send_signal(signal.SIGTERM)
+        out, err = process.communicate(timeout=20)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    lines += out.splitlines()
+    assert process.returncode == 0, err
+    events = [parse_line(x) for x in lines if x.startswith("event=")]
+    motor = [e for e in events if e["event"] == "motor"]
+    assert motor and motor[-1]["action"] == "stop"
+    names = [e["event"] for e in events]
+    assert names.index("shutdown_requested") < names.index("stopped")
+    assert events[-1]["event"] == "stopped" and events[-1]["code"] == "0"
+
+
+def test_service_unit_passes_systemd_analyze_verify(tmp_path) -> None:
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("systemd-analyze missing: run scripts/install-system-deps (package systemd)")
+        pytest.skip("systemd-analyze not installed (package systemd)")
+    text = UNIT.read_text()
+    for needed in (
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "StateDirectory=roverd",
+        "ProtectSystem=strict",
+        "NoNewPrivileges=yes",
+        "PrivateTmp=yes",
+        "SupplementaryGroups=dialout video",
+        "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6",
+    ):
+        assert needed in text
+    # verify insists that ExecStart exists: point it at this checkout's entry point.
+    entry = Path(sys.executable).with_name("roverd")
+    assert entry.exists()
+    unit = tmp_path / "roverd.service"
+    unit.write_text(text.replace("/opt/roverd/venv/bin/roverd", str(entry)))
+    result = subprocess.run(
+        [tool, "verify", str(unit)], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
+    complaints = (result.stdout + result.stderr).strip()
+    assert result.returncode == 0 and not complaints, complaints

@@ -1,0 +1,160 @@
+"""The mode state machine: events in, effects out, time as a parameter."""
+
+from __future__ import annotations
+
+import pytest
+
+from roverd.core import modes
+from roverd.core.commands import Command
+from roverd.core.modes import Mode, ModeMachine
+from roverd.errors import InputError
+
+F, L, R = Command.FORWARD, Command.LEFT, Command.RIGHT
+TIMING = modes.DriveTiming(step_s=0.3, interval_s=0.5)
+
+
+def kinds(effects: list[modes.Effect]) -> list[str]:
+    return [type(e).__name__ for e in effects]
+
+
+def machine(mode: Mode = Mode.IDLE, **kw: bool) -> ModeMachine:
+    m = ModeMachine(TIMING, **kw)
+    if mode is not Mode.IDLE:
+        m.handle(modes.ModeRequested(mode), 0.0)
+    return m
+
+
+def test_timing_rejects_step_longer_than_interval() -> None:
+    with pytest.raises(InputError, match="step_s"):
+        modes.DriveTiming(step_s=0.6, interval_s=0.5)
+
+
+def test_train_vision_step_samples_then_drives_then_stops_at_step_end() -> None:
+    m = machine(Mode.TRAIN_VISION)
+    assert kinds(m.handle(modes.DriveHeld(F), 1.0)) == ["TakeRoadSample", "Drive"]
+    assert m.next_deadline() == pytest.approx(1.3)
+    assert m.handle(modes.DriveHeld(F), 1.1) == []  # a repeat changes nothing
+    assert kinds(m.tick(1.3)) == ["StopMotors"]
+    assert m.next_deadline() == pytest.approx(1.5)
+    assert kinds(m.tick(1.5)) == ["TakeRoadSample", "Drive"]  # still held: next step
+
+
+def test_training_records_case_with_the_command() -> None:
+    m = machine(Mode.TRAINING)
+    effects = m.handle(modes.DriveHeld(L), 0.0)
+    assert effects == [modes.RecordCase(L), modes.Drive(L)]
+
+
+def test_idle_drives_without_sampling() -> None:
+    m = machine()
+    assert m.handle(modes.DriveHeld(R), 0.0) == [modes.Drive(R)]
+
+
+def test_release_in_manual_mode_stops_motors_and_ends_steps() -> None:
+    m = machine(Mode.TRAINING)
+    m.handle(modes.DriveHeld(F), 0.0)
+    assert kinds(m.handle(modes.Released("hold timeout"), 0.1)) == ["StopMotors"]
+    assert m.next_deadline() is None
+    assert m.tick(5.0) == []
+
+
+def test_new_command_mid_step_takes_over_at_once() -> None:
+    m = machine()
+    m.handle(modes.DriveHeld(F), 0.0)
+    assert m.handle(modes.DriveHeld(L), 0.1) == [modes.Drive(L)]
+    assert m.next_deadline() == pytest.approx(0.4)
+
+
+def test_held_step_continues_without_stop_when_step_fills_interval() -> None:
+    m = ModeMachine(modes.DriveTiming(0.5, 0.5))
+    m.handle(modes.DriveHeld(F), 0.0)
+    assert m.tick(0.5) == [modes.Drive(F)]
+
+
+def test_estop_latches_until_reset_and_cancels_evolution() -> None:
+    m = machine(Mode.TRAINING, cases_ready=True)
+    assert m.evolving
+    effects = m.handle(modes.StopPressed("phone"), 1.0)
+    assert kinds(effects) == ["EmergencyStop", "StopEvolution", "ModeChanged"]
+    assert m.mode is Mode.ESTOP and m.estop
+    assert kinds(m.handle(modes.DriveHeld(F), 1.1)) == ["Rejected"]
+    assert kinds(m.handle(modes.ModeRequested(Mode.TRAINING), 1.2)) == ["Rejected"]
+    assert m.mode is Mode.ESTOP
+    assert kinds(m.handle(modes.ResetPressed("phone"), 1.3)) == ["ModeChanged"]
+    assert m.mode is Mode.IDLE
+
+
+def test_evolution_starts_when_every_command_has_enough_cases() -> None:
+    m = machine(Mode.TRAINING)
+    assert m.handle(modes.CasesChanged((10, 10, 9), False), 0.0) == []
+    assert m.handle(modes.CasesChanged((10, 10, 10), True), 0.0) == [modes.StartEvolution()]
+    assert m.handle(modes.CasesChanged((11, 10, 10), True), 0.0) == []  # already running
+    assert kinds(m.handle(modes.ModeRequested(Mode.IDLE), 1.0)) == [
+        "StopMotors",
+        "StopEvolution",
+        "ModeChanged",
+    ]
+
+
+def test_autonomous_needs_a_controller() -> None:
+    m = machine()
+    assert kinds(m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)) == ["Rejected"]
+    m.handle(modes.ControllerChanged(True), 0.0)
+    effects = m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    assert kinds(effects) == ["StopMotors", "ModeChanged", "RequestDecision"]
+
+
+def test_autonomous_drives_decisions_stepwise() -> None:
+    m = machine(has_controller=True)
+    m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    assert m.next_deadline() is None  # waiting for the decision
+    assert m.handle(modes.Decided(R), 0.05) == [modes.Drive(R)]
+    assert kinds(m.tick(0.35)) == ["StopMotors"]
+    assert kinds(m.tick(0.55)) == ["RequestDecision"]
+    assert m.handle(modes.Decided(None), 0.6) == []  # no fresh frame: retry next interval
+    assert m.next_deadline() == pytest.approx(1.1)
+
+
+def test_manual_command_takes_over_autonomous() -> None:
+    m = machine(has_controller=True)
+    m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    effects = m.handle(modes.DriveHeld(L), 0.1)
+    assert kinds(effects) == ["StopMotors", "ModeChanged", "Drive"]
+    assert m.mode is Mode.IDLE
+    assert m.handle(modes.Decided(F), 0.2) == []  # a late decision is ignored
+
+
+def test_fault_stops_and_blocks_driving_until_cleared() -> None:
+    m = machine(Mode.TRAINING)
+    m.handle(modes.DriveHeld(F), 0.0)
+    assert kinds(m.handle(modes.FaultRaised("camera", "stale"), 0.1)) == ["StopMotors"]
+    assert m.handle(modes.FaultRaised("camera", "stale"), 0.2) == []  # once per fault
+    assert m.tick(2.0) == []
+    assert m.next_deadline() is None
+    # Cleared while still held: driving resumes with a new step (and a new case).
+    assert kinds(m.handle(modes.FaultCleared("camera"), 2.1)) == ["RecordCase", "Drive"]
+
+
+def test_fault_pauses_autonomous_and_resumes_after_clearing() -> None:
+    m = machine(has_controller=True)
+    m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    m.handle(modes.Decided(F), 0.0)
+    assert kinds(m.handle(modes.FaultRaised("link", "port gone"), 0.1)) == ["StopMotors"]
+    assert m.handle(modes.Decided(F), 0.2) == []
+    assert m.handle(modes.FaultRaised("watchdog", "lag"), 0.3) == [modes.StopMotors("fault watchdog: lag")]
+    assert m.handle(modes.FaultCleared("link"), 0.4) == []  # another fault still active
+    assert kinds(m.handle(modes.FaultCleared("watchdog"), 0.5)) == ["RequestDecision"]
+
+
+def test_drive_rejected_while_faulted() -> None:
+    m = machine()
+    m.handle(modes.FaultRaised("link", "down"), 0.0)
+    (effect,) = m.handle(modes.DriveHeld(F), 0.1)
+    assert isinstance(effect, modes.Rejected) and "link: down" in effect.reason
+
+
+def test_release_in_autonomous_keeps_driving() -> None:
+    m = machine(has_controller=True)
+    m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    assert m.handle(modes.Released("driver disconnected"), 0.1) == []
+    assert m.mode is Mode.AUTONOMOUS

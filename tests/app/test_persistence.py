@@ -1,0 +1,148 @@
+"""Persistence: atomic writes, quarantine of bad files, restart restores counts and controller."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config
+
+from roverd.app.evolution_supervisor import synthetic_training
+from roverd.app.logs import MemoryLog
+from roverd.app.persistence import (
+    CASES_FILE,
+    CONTROLLER_FILE,
+    HISTORY_FILE,
+    LIBRARY_FILE,
+    StateStore,
+    encode_cases,
+    encode_history,
+    encode_library,
+)
+from roverd.core.evolve import Evolution, GAParams
+from roverd.core.regions import RegionLayout
+from roverd.core.vision import HistogramSpec, RoadLibrary
+
+pytestmark = pytest.mark.timeout(60)
+SPEC = HistogramSpec()
+
+
+class Killed(Exception):
+    """Stands for the process dying between the temp file and the rename."""
+
+
+@pytest.fixture(scope="module")
+def trained():  # type: ignore[no-untyped-def]
+    cases, library = synthetic_training(seed=5, n_cases=15, n_samples=6)
+    layout = RegionLayout.parse("fixed3")
+    evolution = Evolution(layout, GAParams(population=12), cases.table(library), np.random.default_rng(1))
+    evolution.run(5)
+    return cases, library, evolution.controller(library, {"test": True})
+
+
+def test_interrupted_write_loses_nothing_already_saved(tmp_path, trained) -> None:
+    _, library, _ = trained
+    log = MemoryLog()
+    store = StateStore(tmp_path, log)
+    store.prepare()
+    store.write(LIBRARY_FILE, encode_library(library))
+    bigger = library.copy()
+    bigger.add_patch(np.full((50, 50, 3), (10, 200, 30), np.uint8))
+
+    def die(tmp):  # type: ignore[no-untyped-def]
+        assert tmp.exists() and tmp.stat().st_size > 0
+        raise Killed
+
+    dying = StateStore(tmp_path, log, before_rename=die)
+    with pytest.raises(Killed):
+        dying.write(LIBRARY_FILE, encode_library(bigger))
+    assert (tmp_path / f".{LIBRARY_FILE}.tmp").exists()
+    # The restart: the unfinished temp file goes, the saved library is intact.
+    again = StateStore(tmp_path, log)
+    again.prepare()
+    assert not (tmp_path / f".{LIBRARY_FILE}.tmp").exists()
+    assert log.events("state_tmp_removed")
+    restored = again.restore(SPEC, 30, 15, 10)
+    assert restored.library is not None and len(restored.library) == len(library)
+    np.testing.assert_array_equal(restored.library.histograms, library.histograms)
+    assert restored.quarantined == []
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "reason"),
+    [
+        (CASES_FILE, b"not an archive at all", "not a readable npz archive"),
+        (CONTROLLER_FILE, b'{"format": "roverd-controller", "version": 1}', "layout"),
+        (HISTORY_FILE, b"{truncated", "unreadable"),
+    ],
+)
+def test_corrupt_file_is_quarantined_reported_and_skipped(tmp_path, name, content, reason) -> None:
+    log = MemoryLog()
+    (tmp_path / name).write_bytes(content)
+    store = StateStore(tmp_path, log)
+    store.prepare()
+    restored = store.restore(SPEC, 30, 15, 10)
+    (moved,) = restored.quarantined
+    assert not (tmp_path / name).exists()
+    assert moved.name.startswith(f"{name}.corrupt-") and moved.read_bytes() == content
+    (line,) = log.events("state_quarantined")
+    assert line["file"] == str(tmp_path / name) and reason in line["reason"]
+    assert line["moved_to"] == str(moved)
+    # A second bad file of the same name never overwrites the first one moved aside.
+    (tmp_path / name).write_bytes(content)
+    (second,) = store.restore(SPEC, 30, 15, 10).quarantined
+    assert second != moved and moved.exists() and second.exists()
+
+
+def test_library_of_another_histogram_spec_is_incompatible(tmp_path) -> None:
+    log = MemoryLog()
+    store = StateStore(tmp_path, log)
+    store.prepare()
+    other = RoadLibrary(
+        HistogramSpec(space="bgr", channels=(0, 1, 2), bins=(8, 8, 8), ranges=((0, 256), (0, 256), (0, 256)))
+    )
+    other.add_patch(np.full((50, 50, 3), 120, np.uint8))
+    store.write(LIBRARY_FILE, encode_library(other))
+    restored = store.restore(SPEC, 30, 15, 10)
+    assert restored.library is None and len(restored.quarantined) == 1
+    assert "differs from the configured [vision]" in log.events("state_quarantined")[0]["reason"]
+
+
+def test_cases_history_round_trip(tmp_path, trained) -> None:
+    cases, _, controller = trained
+    store = StateStore(tmp_path, MemoryLog())
+    store.prepare()
+    store.write(CASES_FILE, encode_cases([(png, int(c)) for png, c in cases.encoded()]))
+    store.write(CONTROLLER_FILE, controller.to_json().encode())
+    store.write(HISTORY_FILE, encode_history({"fitness": [0.9, 0.5], "swaps": []}))
+    restored = store.restore(SPEC, 30, 15, 10)
+    assert restored.cases is not None and restored.cases.counts == cases.counts
+    assert [p for p, _ in restored.cases.encoded()] == [p for p, _ in cases.encoded()]
+    assert restored.controller is not None
+    assert restored.controller.fitness == controller.fitness
+    assert restored.history["fitness"] == [0.9, 0.5]
+    assert json.loads((tmp_path / HISTORY_FILE).read_text())["format"] == "roverd.history"
+
+
+async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None:
+    cases, library, controller = trained
+    config = small_config()
+    first = make_runtime(tmp_path, config, FakeCamera(), FakeLink(), [FakeRemote()])
+    first.session.cases = cases
+    first.session.library = library
+    first.session.controller = controller
+    async with Running(first) as rt:
+        for name in (LIBRARY_FILE, CASES_FILE, CONTROLLER_FILE, HISTORY_FILE):
+            rt._mark_dirty(name)
+        await asyncio.sleep(0)  # the final save on stop writes whatever is still pending
+    second = make_runtime(tmp_path, config, FakeCamera(), FakeLink(), [FakeRemote()])
+    assert second.session.cases.counts == cases.counts
+    assert len(second.session.library) == len(library)
+    restored = second.session.controller
+    assert restored is not None and restored.fitness == controller.fitness
+    frame = next(iter(cases.frames()))
+    np.testing.assert_allclose(restored.outputs(frame), controller.outputs(frame), rtol=1e-6)
+    assert second.machine.has_controller
+    assert second.status()["regions"] == controller.boxes.tolist()

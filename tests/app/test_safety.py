@@ -1,0 +1,140 @@
+"""Safety: camera stall, link loss, e-stop, release and a stalled loop each stop the motors."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config, wait_until
+
+from roverd.core import remote as rm
+from roverd.core.commands import Command
+
+pytestmark = pytest.mark.timeout(30)
+CONFIG = small_config()
+STALE = CONFIG.camera.stale_after_s
+TICK = CONFIG.runtime.watchdog_interval_s
+FORWARD = tuple(CONFIG.drive.forward)
+
+
+def drives(link: FakeLink) -> int:
+    return sum(1 for c in link.calls if c[0] == "drive")
+
+
+async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    async with Running(runtime):
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        await wait_until(lambda: camera.latest() is not None, 2, "first frame")
+        remote.send(rm.Drive(Command.FORWARD, "c1"))
+        await wait_until(lambda: drives(link) >= 2, 3, "held forward drives steps")
+        assert link.calls[0][1:3] == FORWARD
+        camera.paused = True
+        stalled_at = camera.pushed_at
+        # The motors must stop no later than the configured staleness (plus one loop pass).
+        await wait_until(lambda: "camera" in runtime.machine.faults, STALE + 1.0, "camera fault")
+        fault_seen = asyncio.get_running_loop().time()
+        assert link.last() == "stop"
+        stop_time = max(c[3] for c in link.calls if c[0] == "stop")
+        assert stalled_at is not None and stop_time >= stalled_at
+        await asyncio.sleep(3 * CONFIG.drive.decision_interval_s)
+        assert "drive" not in link.after(fault_seen)  # still held, but nothing drives
+        assert remote.status["camera"]["stale"] is True  # type: ignore[index]
+        assert "camera" in remote.status["faults"]  # type: ignore[operator]
+        camera.paused = False
+        await wait_until(lambda: "camera" not in runtime.machine.faults, 2, "fault cleared")
+        await wait_until(lambda: "drive" in link.after(fault_seen), 2, "held drive resumes")
+        feeder.cancel()
+    assert runtime.log.events("camera_stale")[0]["detail"] == f"no frame for {STALE:g} s"
+
+
+async def test_link_loss_stops_motors_and_rejects_drive(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    async with Running(runtime):
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        remote.send(rm.Drive(Command.LEFT, "c1"))
+        await wait_until(lambda: drives(link) >= 1, 3, "drive")
+        link.connected = False
+        lost = asyncio.get_running_loop().time()
+        await wait_until(lambda: "link" in runtime.machine.faults, TICK + 1.0, "link fault")
+        assert "stop" in link.after(lost)
+        remote.send(rm.Drive(Command.RIGHT, "c1"))
+        await wait_until(lambda: bool(runtime.log.events("rejected")), 2, "drive rejected")
+        assert "link" in runtime.log.events("rejected")[-1]["reason"]
+        assert "drive" not in link.after(lost)
+        assert remote.status["link"] == {"connected": False, "detail": "unplugged"}
+        link.connected = True
+        await wait_until(lambda: "link" not in runtime.machine.faults, 2, "link back")
+        feeder.cancel()
+
+
+async def test_estop_latches_and_only_reset_clears_it(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    async with Running(runtime):
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        remote.send(rm.Drive(Command.FORWARD, "c1"))
+        await wait_until(lambda: drives(link) >= 1, 3, "drive")
+        pressed = asyncio.get_running_loop().time()
+        remote.send(rm.Stop("c2"))
+        await wait_until(lambda: runtime.machine.estop, 1.0, "e-stop latched")
+        assert link.after(pressed)[:2] == ["estop", "stop"]
+        remote.send(rm.Drive(Command.FORWARD, "c1"))
+        remote.send(rm.SetMode("training", "c1"))
+        await asyncio.sleep(0.3)
+        assert "drive" not in link.after(pressed)
+        assert runtime.machine.mode.value == "estop"
+        assert remote.status["estop"] is True
+        remote.send(rm.Reset("c1"))
+        await wait_until(lambda: not runtime.machine.estop, 1.0, "reset")
+        assert runtime.machine.mode.value == "idle"
+        feeder.cancel()
+
+
+async def test_release_in_manual_mode_stops_at_once(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    async with Running(runtime):
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        remote.send(rm.Drive(Command.FORWARD, "c1"))
+        await wait_until(lambda: drives(link) >= 1, 3, "drive")
+        released = asyncio.get_running_loop().time()
+        remote.send(rm.Release("driver disconnected"))
+        await wait_until(lambda: "stop" in link.after(released), 1.0, "stop on release")
+        await asyncio.sleep(0.3)
+        assert "drive" not in link.after(released)
+        feeder.cancel()
+
+
+async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    config = small_config(camera={"stale_after_s": 5.0})
+    runtime = make_runtime(tmp_path, config, camera, link, [remote])
+    async with Running(runtime):
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        remote.send(rm.Drive(Command.FORWARD, "c1"))
+        await wait_until(lambda: drives(link) >= 1, 3, "drive")
+        stalled = asyncio.get_running_loop().time()
+        time.sleep(0.5)  # a blocking call on the loop: exactly what the watchdog is for
+        await wait_until(lambda: bool(runtime.log.events("watchdog_miss")), 1.0, "watchdog")
+        assert "stop" in link.after(stalled)
+        await wait_until(lambda: "watchdog" not in runtime.machine.faults, 1.0, "recovered")
+        feeder.cancel()
+
+
+async def test_clean_stop_writes_stop_last_and_exits_zero(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    running = Running(runtime)
+    async with running:
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        remote.send(rm.Drive(Command.FORWARD, "c1"))
+        await wait_until(lambda: drives(link) >= 2, 3, "driving")
+        code = await running.stop()
+        feeder.cancel()
+    assert code == 0
+    assert link.last() == "stop" and not link.running
+    assert runtime.log.events("stopped")[0]["code"] == "0"

@@ -1,0 +1,103 @@
+"""A whole session on the simulated camera, driving through the serial link over a fake board."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from app_fakes import FakeBoard, FakeRemote, Running, make_runtime, small_config, wait_until
+
+from roverd.adapters.link_session import ReconnectingMotorLink
+from roverd.core import remote as rm
+from roverd.core.commands import COMMANDS, Command
+from roverd.sim.devices import ScaledClock, sim_devices
+
+pytestmark = pytest.mark.timeout(90)
+
+
+async def command_step(runtime, remote: FakeRemote, command: Command, done) -> None:  # type: ignore[no-untyped-def]
+    remote.send(rm.Drive(command, "phone"))
+    await wait_until(done, 3.0, f"{command.name} step recorded")
+    remote.send(rm.Release("released"))
+    await asyncio.sleep(0.01)
+
+
+async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path) -> None:
+    config = small_config()
+    camera, _, body = sim_devices(config.sim, ScaledClock(1.0), config.camera.fps)
+    board = FakeBoard(on_drive=body.command, on_stop=body.stop)
+
+    async def opener() -> FakeBoard:
+        return board
+
+    link = ReconnectingMotorLink(opener, config.link, name="fake serial")  # type: ignore[arg-type]
+    remote = FakeRemote()
+    runtime = make_runtime(tmp_path, config, camera, link, [remote])
+    log = runtime.log
+    async with Running(runtime) as rt:
+        await asyncio.wait_for(link.wait_ready(), 5.0)
+        await wait_until(lambda: camera.latest() is not None, 5.0, "first sim frame")
+
+        # Train Vision: 30 drive commands, each samples the road patch.
+        remote.send(rm.SetMode("train_vision", "phone"))
+        await wait_until(lambda: rt.machine.mode.value == "train_vision", 2.0, "train vision")
+        for i in range(30):
+            await command_step(rt, remote, Command.FORWARD, lambda i=i: len(rt.session.library) > i)
+        assert len(rt.session.library) == 30
+        assert remote.statuses[-1]["road_capacity"] == 30
+
+        # Training: commands until 10/10/10; evolution starts by itself.
+        remote.send(rm.SetMode("training", "phone"))
+        await wait_until(lambda: rt.machine.mode.value == "training", 2.0, "training")
+        for _ in range(10):
+            for command in COMMANDS:
+                count = rt.session.cases.counts[command]
+                await command_step(
+                    rt, remote, command, lambda c=command, n=count: rt.session.cases.counts[c] > n
+                )
+        assert min(rt.session.cases.counts) >= 10  # a slow release may add a second step
+        await wait_until(lambda: bool(log.events("evolution_started")), 5.0, "evolution start")
+        await wait_until(lambda: bool(log.events("controller_swapped")), 30.0, "hot swap")
+        swapped = rt.session.controller
+        assert swapped is not None and swapped.layout.name == "fixed3"
+        await wait_until(lambda: remote.status["evolution"]["generation"] > 0, 5.0, "progress")  # type: ignore[index]
+        assert len(remote.status["regions"]) == 3  # type: ignore[arg-type]
+
+        # Autonomous: the controller decides; its decisions go out as drive lines.
+        remote.send(rm.SetMode("autonomous", "phone"))
+        await wait_until(lambda: rt.machine.mode.value == "autonomous", 2.0, "autonomous")
+        await wait_until(lambda: bool(log.events("evolution_ended")), 5.0, "evolution ends")
+        start = len(rt.motor_log)
+        mark = len(board.written)
+        await wait_until(
+            lambda: sum(1 for a in rt.motor_log[start:] if a[0] == "drive") >= 4, 10.0, "decisions"
+        )
+        decided = [a for a in rt.motor_log[start:] if a[0] == "drive"]
+        speeds = {tuple(getattr(config.drive, c.name.lower())): c for c in COMMANDS}
+        assert all((left, right) in speeds for _, left, right in decided)
+        sent = board.written[mark:].decode()
+        for _, left, right in decided:
+            assert f"D{left},{right}\n" in sent
+        assert rt.session.decision is not None
+        assert len(remote.status["outputs"]) == 3  # type: ignore[arg-type]
+    assert board.lines()[-1] == "S"  # the stop is the last line written
+    assert runtime.log.events("stopped")[0]["code"] == "0"
+    assert (tmp_path / "controller.json").exists() and (tmp_path / "cases.npz").exists()
+
+
+async def test_training_without_road_samples_reports_instead_of_crashing(tmp_path) -> None:
+    from app_fakes import FakeCamera, FakeLink
+
+    from roverd.app.evolution_supervisor import synthetic_training
+
+    cases, _ = synthetic_training(seed=2, n_cases=30, n_samples=1)
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, small_config(), camera, link, [remote])
+    runtime.session.cases = cases
+    runtime.machine.cases_ready = cases.ready
+    async with Running(runtime) as rt:
+        remote.send(rm.SetMode("training", "phone"))
+        await wait_until(lambda: bool(rt.log.events("evolution_failed")), 5.0, "evolution refused")
+        assert "sample the road in Train Vision mode first" in rt.log.events("evolution_failed")[0]["reason"]
+        await wait_until(lambda: bool(remote.status["evolution"]["error"]), 2.0, "error in status")  # type: ignore[index]
+        assert rt.machine.mode.value == "training"  # the daemon carries on

@@ -1,0 +1,125 @@
+"""The experiment runner: configurations, the table, and the Dask path on a LocalCluster."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from roverd.app.cli import main
+from roverd.app.config import RoverConfig, SimConfig
+from roverd.errors import InputError
+from roverd.sim.experiment import (
+    THESIS,
+    ConfigurationResult,
+    RunTask,
+    SetResult,
+    configuration,
+    format_table,
+    run_set,
+)
+
+LOOP = {
+    "name": "diamond",
+    "width_m": 0.457,
+    "closed": True,
+    "points": [[0.0, 0.0], [1.5, -0.4], [2.2, 0.9], [0.9, 1.6]],
+}
+# The Dask test is about the executor path, not the camera: a clean camera renders faster.
+QUICK = RoverConfig(
+    sim=SimConfig(auto_exposure=False, white_balance_drift=False, motion_blur=False, sensor_noise=False)
+)
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_the_eight_thesis_configurations() -> None:
+    assert [c.name for c in THESIS] == [
+        "static32",
+        "fixed2",
+        "fixed3",
+        "fixed5",
+        "fixed10",
+        "fixed10@300",
+        "variable10@300",
+        "backprop10",
+    ]
+    assert [c.generations for c in THESIS] == [200, 200, 200, 200, 200, 300, 300, 75]
+    assert configuration("backprop10").weights == "backprop"
+    assert configuration("fixed10@200") is configuration("fixed10")
+    assert configuration("fixed10@300").thesis_success == pytest.approx(0.8167)
+    custom = configuration("variable4@30")
+    assert (custom.regions, custom.generations, custom.thesis_success) == ("variable4", 30, None)
+    with pytest.raises(InputError, match="unknown configuration 'fixd10'"):
+        configuration("fixd10")
+
+
+def _set(k: int, passed: int, coverage: float) -> SetResult:
+    return SetResult("fixed3", k, k, passed, 24, coverage, 0.5, 0.3, {"cw": [], "ccw": []}, 1.0)
+
+
+def test_rows_sum_corners_and_take_coverage_from_the_best_set() -> None:
+    row = ConfigurationResult(
+        configuration("fixed3"), (_set(1, 19, 0.1), _set(2, 20, 0.08), _set(3, 20, 0.3))
+    )
+    assert row.corners_passed == 59 and row.corners_total == 72
+    assert row.success == pytest.approx(59 / 72)
+    data = row.to_dict()
+    assert data["best_set"] == pytest.approx(20 / 24) and data["best_set_number"] == 2
+    assert data["coverage"] == 0.08 and data["thesis_success"] == pytest.approx(0.7833)
+    table = format_table([row])
+    assert "| 3 fixed regions (`fixed3`) | 200 | 81.94 % (59/72) | 78.33 % | 83.33 % |" in table
+
+
+def test_dask_local_cluster_runs_the_experiment_command(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    distributed = pytest.importorskip("distributed")
+    track = tmp_path / "diamond.json"
+    track.write_text(json.dumps(LOOP), encoding="utf-8")
+    settings = tmp_path / "quick.toml"
+    settings.write_text(
+        "[sim]\nauto_exposure = false\nwhite_balance_drift = false\nmotion_blur = false\n"
+        "sensor_noise = false\n",
+        encoding="utf-8",
+    )
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        code = main(
+            [
+                "experiment",
+                "--config",
+                "fixed2@2",
+                "--sets",
+                "2",
+                "--json",
+                "--track",
+                str(track),
+                "--settings",
+                str(settings),
+                "--scheduler",
+                cluster.scheduler_address,
+            ]
+        )
+    assert code == 0
+    captured = capsys.readouterr()
+    (obj,) = json.loads(captured.out)
+    assert obj["config"] == "fixed2@2" and obj["generations"] == 2 and obj["sets"] == 2
+    for key in ("success", "best_set", "coverage", "middle_third"):
+        assert 0.0 <= obj[key] <= 1.0
+    assert obj["thesis_success"] is None
+    assert obj["corners_total"] == 16  # four corners, both ways, two sets
+    assert "[1/2] fixed2@2 set" in captured.err and "[2/2] fixed2@2 set" in captured.err
+    one, two = obj["per_set"]
+    assert (one["set_number"], one["seed"], two["seed"]) == (1, 1, 2)
+    assert one["best_fitness"] != two["best_fitness"]  # different teacher drives
+    # Set 1 on the cluster equals set 1 run here: a run is a pure function of its task.
+    here = run_set(RunTask(configuration("fixed2@2"), 1, 1, str(track), QUICK))
+    assert (here.corners_passed, here.best_fitness, here.coverage, here.failed) == (
+        one["corners_passed"],
+        one["best_fitness"],
+        one["coverage"],
+        one["failed"],
+    )

@@ -1,0 +1,126 @@
+"""The scripted operator: sensible commands, 30 road samples and 15/15/15 cases in bounded steps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from roverd.app.config import SimConfig
+from roverd.core.cases import TrainingCases
+from roverd.core.commands import Command
+from roverd.errors import InputError
+from roverd.sim.render import Renderer
+from roverd.sim.rover import rover_from_config
+from roverd.sim.teacher import Teacher, TeacherParams, collect_training_cases, teach
+from roverd.sim.track import Pose, builtin_track
+from roverd.sim.world import World
+
+
+@pytest.fixture(scope="module")
+def training_world() -> World:
+    return World(builtin_track("training"), SimConfig(), seed=2)
+
+
+def test_intended_command_follows_the_road() -> None:
+    track = builtin_track("training")
+    teacher = Teacher()
+    pose = track.pose_on_stretch(1, fraction=0.3)
+    assert teacher.intended(track, pose, 1) == Command.FORWARD
+    pointing_left = Pose(pose.x, pose.y, pose.heading + math.radians(30))
+    assert teacher.intended(track, pointing_left, 1) == Command.RIGHT
+    pointing_right = Pose(pose.x, pose.y, pose.heading - math.radians(30))
+    assert teacher.intended(track, pointing_right, 1) == Command.LEFT
+    # drifted to the left of the centreline: steer back right
+    drifted = Pose(pose.x, pose.y + 0.15, pose.heading)
+    assert teacher.intended(track, drifted, 1) == Command.RIGHT
+    # before the left corner of stretch 1 into 2 the road ahead bends left
+    before_corner = track.point_at(track.stretch(1).length - 0.05)
+    assert teacher.intended(track, before_corner, 1) == Command.LEFT
+    # driven the other way, the same corner is a right turn
+    assert teacher.intended(track, track.point_at(track.length - 1.55, -1), -1) == Command.RIGHT
+
+
+def test_wrong_commands_at_the_configured_rate() -> None:
+    track = builtin_track("training")
+    pose = track.pose_on_stretch(1, fraction=0.3)
+    rng = np.random.default_rng(0)
+    always_wrong = Teacher(TeacherParams(noise=0.0, wrong_rate=1.0))
+    assert all(always_wrong.decide(track, pose, 1, rng) != Command.FORWARD for _ in range(50))
+    sometimes = Teacher(TeacherParams(noise=0.0, wrong_rate=0.1))
+    wrong = sum(sometimes.decide(track, pose, 1, rng) != Command.FORWARD for _ in range(2000))
+    assert 140 <= wrong <= 260
+
+
+def test_teach_fills_library_and_cases_in_bounded_steps(training_world: World) -> None:
+    config = SimConfig()
+    result = teach(training_world, config, seed=5)
+    assert result.vision_steps == 30
+    assert len(result.library) == 30
+    assert result.cases.counts == (15, 15, 15)
+    assert len(result.cases) == 45
+    assert result.cases.ready
+    assert 45 <= result.training_steps <= config.teacher_max_steps
+    frame = next(iter(result.cases.frames()))
+    assert frame.shape == (480, 640, 3)
+
+
+def test_teach_is_seeded(training_world: World) -> None:
+    config = SimConfig(sensor_noise=False)
+    a = teach(training_world, config, seed=9, samples=3, per_command=3, min_per_command=3)
+    b = teach(training_world, config, seed=9, samples=3, per_command=3, min_per_command=3)
+    c = teach(training_world, config, seed=10, samples=3, per_command=3, min_per_command=3)
+    assert a.training_steps == b.training_steps
+    assert np.array_equal(a.cases.labels, b.cases.labels)
+    assert np.array_equal(a.library.histograms, b.library.histograms)
+    assert [png for png, _ in a.cases.encoded()] != [png for png, _ in c.cases.encoded()]
+
+
+def test_session_keeps_the_rover_on_the_felt(training_world: World) -> None:
+    config = SimConfig()
+    rover = rover_from_config(Pose(0, 0, 0), config, np.random.default_rng(1))
+    teacher = Teacher(config)
+    renderer = Renderer(training_world, config)
+    track = training_world.track
+    session = teacher.drive_session(training_world, rover, renderer, np.random.default_rng(2), 400)
+    lateral = []
+    commands = []
+    for _frame, command in session:
+        commands.append(command)
+        lateral.append(abs(track.nearest(rover.pose.x, rover.pose.y).lateral))
+    assert len(commands) == 400
+    assert max(lateral) < track.half_width
+    assert np.mean(lateral) < 0.06
+    # passes over a 5 m track at 5 cm a step: the rover was turned round and put back
+    assert teacher.placements >= 3
+    counts = [commands.count(c) for c in Command]
+    assert counts[0] > counts[1] > 0 and counts[2] > 0
+
+
+def test_too_few_steps_is_an_error(training_world: World) -> None:
+    config = SimConfig()
+    rover = rover_from_config(Pose(0, 0, 0), config, np.random.default_rng(1))
+    session = Teacher(config).drive_session(
+        training_world, rover, Renderer(training_world, config), np.random.default_rng(2)
+    )
+    with pytest.raises(InputError, match=r"after 20 drive commands .* raise sim.teacher_max_steps"):
+        collect_training_cases(TrainingCases(), session, max_steps=20)
+
+
+def test_session_on_a_loop_starts_mid_stretch_and_follows_it() -> None:
+    config = SimConfig(raster_m_per_px=0.01, floor_margin_m=1.0)
+    world = World(builtin_track("testing"), config, seed=1)
+    track = world.track
+    rover = rover_from_config(Pose(0, 0, 0), config, np.random.default_rng(1))
+    teacher = Teacher(config)
+    session = teacher.drive_session(
+        world, rover, Renderer(world, config), np.random.default_rng(2), max_steps=150
+    )
+    next(session)
+    start = track.pose_on_stretch(1)
+    assert math.hypot(rover.pose.x - start.x, rover.pose.y - start.y) < 0.1
+    for _ in session:
+        assert track.on_track(rover.pose.x, rover.pose.y)
+    assert teacher.placements == 1  # never picked up: it stayed on the felt round the corners
+    assert track.progress(rover.pose.x, rover.pose.y) > track.stretch(2).s1

@@ -1,0 +1,248 @@
+"""The phone page in a real browser (Debian chromium via Playwright) against `roverd run --sim`.
+
+Skipped when /usr/bin/chromium is missing, except under CI=true where that is a failure.
+The phone-layout screenshot goes to tests/output/remote-390x844.png.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+OUTPUT = Path(__file__).resolve().parents[1] / "output"
+URL_RE = re.compile(r"(http://\S+?:\d+)/\?token=([A-Za-z0-9_-]+)")
+STARTUP_S = 90.0
+# The camera nuisances change the picture while the rover stands still; off, a still rover
+# gives a still picture, so "the view changes" means "the rover moves". Loopback only.
+TEST_CONFIG = """
+[remote]
+host = "127.0.0.1"
+[sim]
+auto_exposure = false
+white_balance_drift = false
+motion_blur = false
+sensor_noise = false
+"""
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _require_chromium() -> None:
+    if CHROMIUM.exists():
+        return
+    message = f"{CHROMIUM} is missing; install it with scripts/install-system-deps"
+    if os.environ.get("CI") == "true":
+        pytest.fail(message)
+    pytest.skip(message)
+
+
+class Daemon:
+    """`roverd run --sim` as a subprocess; its output is collected by a thread."""
+
+    def __init__(self, argv: list[str]) -> None:
+        self.lines: list[str] = []
+        self.process = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def url(self) -> tuple[str, str]:
+        """(base, token) from the pairing line the daemon prints."""
+        deadline = time.monotonic() + STARTUP_S
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                match = URL_RE.search(line)
+                if match:
+                    return match.group(1), match.group(2)
+            if self.process.poll() is not None:
+                break
+            time.sleep(0.1)
+        output = "\n".join(self.lines[-40:])
+        raise AssertionError(f"no pairing URL from {self.process.args!r}:\n{output}")
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+
+
+def _daemon_argv(state_dir: Path) -> list[str]:
+    if os.environ.get("ROVERD_BROWSER_TARGET") == "scripted":  # page work without the daemon
+        script = Path(__file__).with_name("scripted_rover.py")
+        return [sys.executable, str(script), "--port", "0", "--state-dir", str(state_dir)]
+    if importlib.util.find_spec("roverd.app.commands.run_cmd") is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("roverd.app.commands.run_cmd is missing: `roverd run` cannot start")
+        pytest.skip("`roverd run` is not available yet (roverd.app.commands.run_cmd missing)")
+    config = state_dir.parent / "browser-test.toml"
+    config.write_text(TEST_CONFIG, encoding="utf-8")
+    return [
+        sys.executable, "-m", "roverd.app.cli", "run", "--sim", "--port", "0",
+        "--state-dir", str(state_dir), "--config", str(config),
+    ]  # fmt: skip
+
+
+@pytest.fixture
+def daemon(tmp_path: Path) -> Iterator[Daemon]:
+    _require_chromium()
+    argv = _daemon_argv(tmp_path / "state")
+    process = Daemon(argv)
+    try:
+        yield process
+    finally:
+        process.stop()
+
+
+@pytest.fixture
+def browser() -> Iterator[Any]:
+    _require_chromium()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        instance = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            yield instance
+        finally:
+            instance.close()
+
+
+def phone_page(browser: Any) -> Any:
+    context = browser.new_context(
+        viewport={"width": 390, "height": 844}, device_scale_factor=2, has_touch=True
+    )
+    return context.new_page()
+
+
+SIGNATURE_JS = """() => {
+  const src = document.getElementById("view");
+  const c = document.createElement("canvas");
+  c.width = 64; c.height = 48;
+  const g = c.getContext("2d");
+  g.drawImage(src, 0, 0, 64, 48);
+  const d = g.getImageData(0, 0, 64, 48).data;
+  const out = [];
+  for (let i = 0; i < d.length; i += 4) out.push((d[i] + d[i + 1] + d[i + 2]) / 3);
+  return out;
+}"""
+
+
+def view_change(page: Any, seconds: float) -> float:
+    """Mean absolute grey-level change of the live view over `seconds` (0..255)."""
+    before = page.evaluate(SIGNATURE_JS)
+    page.wait_for_timeout(int(seconds * 1000))
+    after = page.evaluate(SIGNATURE_JS)
+    return sum(abs(a - b) for a, b in zip(before, after, strict=True)) / len(before)
+
+
+def counter(page: Any, selector: str) -> int:
+    text = page.locator(selector).inner_text()
+    return int(text.split("/")[0])
+
+
+def hold(page: Any, selector: str) -> None:
+    box = page.locator(selector).bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+
+
+def test_drive_from_the_phone_page(daemon: Daemon, browser: Any) -> None:
+    base, token = daemon.url()
+    page = phone_page(browser)
+    response = page.goto(f"{base}/?token={token}")
+    assert response is not None and response.status == 200
+    page.wait_for_selector('#conn[data-state="open"]', timeout=20_000)
+    page.wait_for_selector('#role[data-role="driver"]', timeout=10_000)  # nobody drove: it claims
+    assert "token" not in page.url  # the secret leaves the address bar
+    page.wait_for_function("document.querySelector('#view') && window.performance", timeout=5000)
+
+    page.click('button.mode[data-mode="train_vision"]')
+    page.wait_for_selector('body[data-mode="train_vision"]', timeout=10_000)
+    page.wait_for_timeout(800)  # a few frames arrive
+    road_before = counter(page, "#road")
+    still = view_change(page, 1.0)
+
+    hold(page, "#btn-f")
+    page.wait_for_selector('#btn-f[data-held="true"]', timeout=2000)
+    moving = view_change(page, 2.0)
+    page.mouse.up()
+    page.wait_for_function(
+        f"parseInt(document.querySelector('#road').textContent) > {road_before}", timeout=10_000
+    )
+    print(f"view change: still {still:.2f}, moving {moving:.2f}")
+    assert moving > max(2.0, 3 * still), (moving, still)
+
+    page.click('button.mode[data-mode="training"]')
+    page.wait_for_selector('body[data-mode="training"]', timeout=10_000)
+    page.click("#btn-stop")
+    page.wait_for_selector('body[data-estop="true"]', timeout=10_000)
+    assert page.locator("#estop").is_visible()
+    assert page.locator("#btn-stop").inner_text() == "STOPPED"
+    cases_before = page.locator(".cases").inner_text()
+    page.wait_for_timeout(500)
+    hold(page, "#btn-f")
+    stopped = view_change(page, 2.0)
+    page.mouse.up()
+    page.wait_for_timeout(300)
+    assert page.locator(".cases").inner_text() == cases_before  # e-stop: nothing recorded
+    print(f"view change after STOP: {stopped:.2f}")
+    assert stopped < max(2.0, moving / 3), (stopped, moving)
+    assert page.locator('body[data-estop="true"]').count() == 1
+
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(OUTPUT / "remote-390x844.png"))
+
+
+def test_without_the_token_the_page_cannot_drive(daemon: Daemon, browser: Any) -> None:
+    base, _token = daemon.url()
+    page = phone_page(browser)
+    response = page.goto(f"{base}/")
+    assert response is not None and response.status == 401
+    assert page.locator("#pairing").is_visible()
+    assert page.locator("#btn-f").count() == 0
+    outcome = page.evaluate(
+        """() => new Promise((resolve) => {
+             const ws = new WebSocket("ws://" + location.host + "/ws");
+             ws.onopen = () => resolve("open");
+             ws.onclose = () => resolve("refused");
+           })"""
+    )
+    assert outcome == "refused"
+    wrong = page.goto(f"{base}/?token=not-the-token")
+    assert wrong is not None and wrong.status == 401
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(OUTPUT / "pairing-390x844.png"))

@@ -1,0 +1,91 @@
+"""Pairing: the token file (created once, mode 0600, rotated on demand), the URL, the QR code."""
+
+from __future__ import annotations
+
+import io
+import stat
+from pathlib import Path
+
+import pytest
+
+from roverd.adapters.ble_remote import BleRemote
+from roverd.adapters.web_remote import WebRemote
+from roverd.app.cli import build_parser
+from roverd.app.config import RemoteConfig
+from roverd.app.pairing import (
+    load_or_create_token,
+    pairing_url,
+    qr_text,
+    read_token,
+    remotes_from_config,
+    show_pairing,
+    token_path,
+)
+from roverd.errors import ConfigError, StateError
+
+
+def test_token_created_once_with_mode_0600(tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    assert read_token(state) is None
+    token = load_or_create_token(state)
+    assert len(token) == 32
+    assert stat.S_IMODE(token_path(state).stat().st_mode) == 0o600
+    assert load_or_create_token(state) == token
+    assert read_token(state) == token
+
+
+def test_rotate_replaces_the_token(tmp_path: Path) -> None:
+    first = load_or_create_token(tmp_path)
+    second = load_or_create_token(tmp_path, rotate=True)
+    assert second != first and read_token(tmp_path) == second
+    assert stat.S_IMODE(token_path(tmp_path).stat().st_mode) == 0o600
+
+
+def test_loose_permissions_are_tightened(tmp_path: Path) -> None:
+    token = load_or_create_token(tmp_path)
+    token_path(tmp_path).chmod(0o644)
+    assert read_token(tmp_path) == token
+    assert stat.S_IMODE(token_path(tmp_path).stat().st_mode) == 0o600
+
+
+def test_corrupt_token_names_the_file_and_the_fix(tmp_path: Path) -> None:
+    token_path(tmp_path).write_text("short\n")
+    with pytest.raises(StateError, match=r"remote_token.*roverd token --rotate"):
+        load_or_create_token(tmp_path)
+
+
+def test_url_and_qr() -> None:
+    assert pairing_url("127.0.0.1", 8080, "abc") == "http://127.0.0.1:8080/?token=abc"
+    assert pairing_url("::1", 80, "abc") == "http://[::1]:80/?token=abc"
+    wildcard = pairing_url("0.0.0.0", 8080, "abc")
+    assert wildcard.startswith("http://") and "0.0.0.0" not in wildcard
+    qr = qr_text("http://127.0.0.1:8080/?token=abc")
+    assert len(qr.splitlines()) > 10
+    out = io.StringIO()
+    show_pairing("http://x:1/?token=abc", out, qr=False)
+    assert out.getvalue() == "Open on the phone: http://x:1/?token=abc\n"
+
+
+def test_remotes_from_config() -> None:
+    remotes = remotes_from_config(RemoteConfig(enabled=("web", "ble"), ble_name="box"), "t" * 20)
+    assert [type(r) for r in remotes] == [WebRemote, BleRemote]
+    with pytest.raises(ConfigError, match="ble_name"):
+        remotes_from_config(RemoteConfig(enabled=("ble",)), "t" * 20)
+
+
+def test_token_command_rotates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "config.toml"
+    config.write_text('[remote]\nhost = "127.0.0.1"\nport = 9000\n')
+    parser = build_parser()
+    args = parser.parse_args(["token", "--state-dir", str(tmp_path), "--config", str(config)])
+    assert args.func(args) == 0
+    first = read_token(tmp_path)
+    shown = capsys.readouterr().out
+    assert f"http://127.0.0.1:9000/?token={first}" in shown
+    args = parser.parse_args(
+        ["token", "--rotate", "--no-qr", "--state-dir", str(tmp_path), "--config", str(config)]
+    )
+    assert args.func(args) == 0
+    second = read_token(tmp_path)
+    assert second != first
+    assert f"?token={second}" in capsys.readouterr().out

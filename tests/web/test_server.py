@@ -1,0 +1,366 @@
+"""The phone remote's server, driven by real websockets and HTTP clients on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import http.client
+import json
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+
+import pytest
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.typing import Origin
+
+from roverd.adapters.web_remote import WebRemote, origin_allowed, token_matches
+from roverd.app.config import RemoteConfig
+from roverd.core.commands import Command
+from roverd.core.remote import Drive, Release, RemoteEvent, SetMode, Stop
+
+pytestmark = pytest.mark.timeout(30)
+
+TOKEN = "test-token-0123456789abcdef"
+
+
+class FakeClock:
+    """A clock that only moves when told (the server's rate limits and frame pacing read it)."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@dataclass
+class Served:
+    remote: WebRemote
+    events: asyncio.Queue[RemoteEvent]
+    port: int
+
+    @property
+    def origin(self) -> Origin:
+        return Origin(f"http://127.0.0.1:{self.port}")
+
+    def ws_url(self, token: str | None = TOKEN) -> str:
+        query = f"?token={token}" if token is not None else ""
+        return f"ws://127.0.0.1:{self.port}/ws{query}"
+
+    async def next_event(self, timeout: float = 5.0) -> RemoteEvent:
+        return await asyncio.wait_for(self.events.get(), timeout)
+
+
+async def start(config: RemoteConfig, clock: FakeClock | None = None) -> tuple[Served, asyncio.Task[None]]:
+    remote = WebRemote(config, TOKEN) if clock is None else WebRemote(config, TOKEN, now=clock)
+    events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
+    task = asyncio.create_task(remote.run(events))
+    await asyncio.wait_for(remote.ready.wait(), 5)
+    assert remote.port
+    return Served(remote, events, remote.port), task
+
+
+@pytest.fixture
+async def served() -> AsyncIterator[Served]:
+    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, hold_timeout_s=0.2))
+    yield s
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+
+
+async def recv_json(
+    ws: ClientConnection, kind: str, timeout: float = 5.0, mode: str | None = None
+) -> dict[str, object]:
+    """The next JSON message of type `kind` (others are skipped; with `mode`, statuses of it)."""
+
+    async def wait() -> dict[str, object]:
+        while True:
+            raw = await ws.recv()
+            if isinstance(raw, str):
+                data = json.loads(raw)
+                if data["type"] == kind and (mode is None or data["status"].get("mode") == mode):
+                    return data  # type: ignore[no-any-return]
+
+    return await asyncio.wait_for(wait(), timeout)
+
+
+async def send(ws: ClientConnection, **message: object) -> None:
+    await ws.send(json.dumps({"v": 1, **message}))
+
+
+def http_get(
+    port: int, path: str, headers: dict[str, str] | None = None
+) -> tuple[int, dict[str, str], bytes]:
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    try:
+        conn.request("GET", path, headers=headers or {})
+        response = conn.getresponse()
+        return response.status, dict(response.getheaders()), response.read()
+    finally:
+        conn.close()
+
+
+# --------------------------------------------------------------------------- HTTP and pairing
+
+
+async def test_page_needs_the_token(served: Served) -> None:
+    status, _headers, body = await asyncio.to_thread(http_get, served.port, "/")
+    assert status == 401
+    assert b'id="pairing"' in body and b"app.js" not in body
+    status, _, body = await asyncio.to_thread(http_get, served.port, "/app.js")
+    assert status == 401 and b'id="pairing"' in body
+    status, _, _ = await asyncio.to_thread(http_get, served.port, "/?token=wrong-token")
+    assert status == 401
+
+
+async def test_token_in_query_serves_the_page_and_sets_a_cookie(served: Served) -> None:
+    status, headers, body = await asyncio.to_thread(http_get, served.port, f"/?token={TOKEN}")
+    assert status == 200
+    assert b'src="app.js"' in body
+    assert headers["Content-Type"].startswith("text/html")
+    cookie = headers["Set-Cookie"]
+    assert cookie.startswith(f"roverd_token={TOKEN};") and "HttpOnly" in cookie
+    status, headers, body = await asyncio.to_thread(
+        http_get, served.port, "/app.js", {"Cookie": f"roverd_token={TOKEN}"}
+    )
+    assert status == 200 and headers["Content-Type"].startswith("text/javascript")
+    assert b"WebSocket" in body
+
+
+async def test_only_the_page_files_are_served(served: Served) -> None:
+    auth = {"Cookie": f"roverd_token={TOKEN}"}
+    for path in ("/../app/config.py", "/pairing.html", "/nothing.js", "/%2e%2e/errors.py"):
+        status, _, _ = await asyncio.to_thread(http_get, served.port, path, auth)
+        assert status == 404, path
+
+
+async def test_websocket_without_token_refused(served: Served) -> None:
+    for url in (served.ws_url(None), served.ws_url("wrong")):
+        with pytest.raises(InvalidStatus) as info:
+            async with connect(url, origin=served.origin):
+                pass
+        assert info.value.response.status_code in (401, 403)
+    assert served.events.empty()
+
+
+async def test_websocket_with_cookie_token_accepted(served: Served) -> None:
+    async with connect(
+        served.ws_url(None),
+        origin=served.origin,
+        additional_headers={"Cookie": f"roverd_token={TOKEN}"},
+    ) as ws:
+        role = await recv_json(ws, "role")
+        assert role["role"] == "watcher"
+
+
+async def test_wrong_origin_refused(served: Served) -> None:
+    with pytest.raises(InvalidStatus) as info:
+        async with connect(served.ws_url(), origin=Origin("http://evil.example")):
+            pass
+    assert info.value.response.status_code == 403
+    async with connect(served.ws_url(), origin=served.origin) as ws:
+        await recv_json(ws, "status")
+
+
+def test_origin_rules() -> None:
+    assert origin_allowed("http://rover.local:8080", "rover.local:8080", ())
+    assert not origin_allowed("http://rover.local:8081", "rover.local:8080", ())
+    assert origin_allowed("https://ops.example/", "rover:8080", ("https://ops.example",))
+    assert not origin_allowed("null", "rover:8080", ())
+    assert origin_allowed(None, "rover:8080", ())  # non-browser clients; the token still guards
+
+
+def test_token_comparison() -> None:
+    assert token_matches(TOKEN, TOKEN)
+    assert not token_matches(TOKEN[:-1], TOKEN)
+    assert not token_matches("", TOKEN)
+    assert not token_matches(None, TOKEN)
+    assert not token_matches("é" * 4, TOKEN)
+
+
+# --------------------------------------------------------------------------- driving
+
+
+async def test_driver_handover_between_two_clients(served: Served) -> None:
+    async with connect(served.ws_url(), origin=served.origin) as a:
+        await send(a, type="claim")
+        assert (await recv_json(a, "role"))["role"] == "watcher"  # the greeting
+        assert (await recv_json(a, "role"))["role"] == "driver"
+        await send(a, type="drive", command="F")
+        assert await served.next_event() == Drive(Command.FORWARD, "web-1")
+        async with connect(served.ws_url(), origin=served.origin) as b:
+            await send(b, type="claim")
+            lost = await recv_json(a, "role")
+            assert lost["role"] == "watcher" and "web-2" in str(lost["reason"])
+            assert isinstance(await served.next_event(), Release)  # a's held command ends
+            await send(a, type="drive", command="L")
+            error = await recv_json(a, "error")
+            assert error["field"] == "type" and "claim" in str(error["message"])
+            await send(b, type="drive", command="R")
+            assert await served.next_event() == Drive(Command.RIGHT, "web-2")
+            await send(a, type="stop")  # a watcher may always stop
+            assert await served.next_event() == Stop("web-1")
+            served.remote.publish_status({"mode": "idle"})
+            status_a = await recv_json(a, "status", mode="idle")
+            status_b = await recv_json(b, "status", mode="idle")
+            assert (status_a["role"], status_b["role"]) == ("watcher", "driver")
+            assert status_a["has_driver"] is True and status_a["clients"] == 2
+
+
+async def test_dead_man_release_when_repeats_stop(served: Served) -> None:
+    async with connect(served.ws_url(), origin=served.origin) as ws:
+        await send(ws, type="claim")
+        await recv_json(ws, "status")
+        for _ in range(3):
+            await send(ws, type="drive", command="F")
+            assert isinstance(await served.next_event(), Drive)
+        # no more repeats: the hold times out by itself
+        event = await served.next_event(timeout=5)
+        assert isinstance(event, Release) and "late" in event.reason
+        await send(ws, type="drive", command="L")
+        assert await served.next_event() == Drive(Command.LEFT, "web-1")
+        await send(ws, type="release")
+        assert await served.next_event() == Release("released")
+
+
+async def test_driver_disconnect_releases(served: Served) -> None:
+    async with connect(served.ws_url(), origin=served.origin) as ws:
+        await send(ws, type="claim")
+        await send(ws, type="drive", command="F")
+        assert isinstance(await served.next_event(), Drive)
+    event = await served.next_event()
+    assert event == Release("driver disconnected")
+
+
+async def test_mode_and_reset_from_the_driver(served: Served) -> None:
+    async with connect(served.ws_url(), origin=served.origin) as ws:
+        await send(ws, type="mode", mode="training")
+        assert (await recv_json(ws, "error"))["field"] == "type"  # not the driver yet
+        await send(ws, type="claim")
+        await send(ws, type="mode", mode="training")
+        assert await served.next_event() == SetMode("training", "web-1")
+        await send(ws, type="ping", id=9)
+        assert (await recv_json(ws, "pong"))["id"] == 9
+
+
+async def test_bad_message_gets_error_and_connection_stays_open(served: Served) -> None:
+    async with connect(served.ws_url(), origin=served.origin) as ws:
+        await send(ws, type="claim")
+        for raw, field in (
+            ('{"v": 1, "type": "drive", "command": "Q"}', "command"),
+            ("{nope", "(json)"),
+            ('{"v": 9, "type": "drive", "command": "F"}', "v"),
+        ):
+            await ws.send(raw)
+            assert (await recv_json(ws, "error"))["field"] == field
+        await ws.send(b"\x00\x01")
+        assert (await recv_json(ws, "error"))["field"] == "(message)"
+        await send(ws, type="ping", id=1)
+        assert (await recv_json(ws, "pong"))["id"] == 1
+    drives = [e for e in drain(served.events) if isinstance(e, Drive)]
+    assert drives == []
+
+
+def drain(queue: asyncio.Queue[RemoteEvent]) -> list[RemoteEvent]:
+    out = []
+    while not queue.empty():
+        out.append(queue.get_nowait())
+    return out
+
+
+async def test_oversized_message_closes_with_1009() -> None:
+    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, max_message_bytes=256))
+    try:
+        async with connect(s.ws_url(), origin=s.origin) as ws:
+            await ws.send(json.dumps({"v": 1, "type": "ping", "pad": "x" * 1000}))
+            with pytest.raises(ConnectionClosed) as info:
+                while True:
+                    await asyncio.wait_for(ws.recv(), 5)
+            assert info.value.rcvd is not None and info.value.rcvd.code == 1009
+    finally:
+        task.cancel()
+
+
+async def test_flood_is_refused() -> None:
+    clock = FakeClock()  # time stands still: exactly the burst gets through
+    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, max_messages_per_s=10.0), clock=clock)
+    try:
+        async with connect(s.ws_url(), origin=s.origin) as ws:
+            await send(ws, type="claim")  # one token
+            for _ in range(100):
+                await send(ws, type="drive", command="F")
+            error = await recv_json(ws, "error")
+            assert error["field"] == "(rate)"
+            await send(ws, type="stop")  # a stop is never refused
+            events = [await s.next_event() for _ in range(10)]
+            assert events[:9] == [Drive(Command.FORWARD, "web-1")] * 9
+            assert events[9] == Stop("web-1")
+            assert s.events.empty()
+    finally:
+        task.cancel()
+
+
+# --------------------------------------------------------------------------- frames
+
+
+async def test_frames_are_paced_to_the_configured_rate() -> None:
+    clock = FakeClock()
+    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, frame_rate=10.0), clock=clock)
+    try:
+        async with connect(s.ws_url(), origin=s.origin) as ws:
+            await recv_json(ws, "status")
+            for _ in range(5):  # all in the same instant: only the first goes
+                s.remote.publish_frame(b"\xff\xd8one")
+            first = await recv_json(ws, "frame")
+            assert await ws.recv() == b"\xff\xd8one"
+            clock.t += 0.05
+            s.remote.publish_frame(b"\xff\xd8early")  # 20 per second: too soon, skipped
+            clock.t += 0.05
+            s.remote.publish_frame(b"\xff\xd8two")
+            second = await recv_json(ws, "frame")
+            assert await ws.recv() == b"\xff\xd8two"
+            assert (first["seq"], second["seq"]) == (1, 2)
+            assert second["size"] == 5
+    finally:
+        task.cancel()
+
+
+async def test_slow_client_gets_dropped_frames_not_memory_growth() -> None:
+    clock = FakeClock()
+    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, frame_rate=60.0), clock=clock)
+    frame = bytes(200_000)
+    published = 150  # 30 MB in all: far beyond what the socket buffers hold
+    try:
+        async with (
+            connect(
+                s.ws_url(),
+                origin=s.origin,
+                max_queue=1,
+                close_timeout=0.5,
+            ) as slow,
+            connect(s.ws_url(), origin=s.origin, max_size=2**20) as fast,
+        ):
+            await recv_json(slow, "status")
+            await recv_json(fast, "status")
+            slow_client, fast_client = s.remote.clients["web-1"], s.remote.clients["web-2"]
+            received = 0
+            for i in range(published):
+                clock.t += 1.0
+                s.remote.publish_frame(frame[:-4] + i.to_bytes(4, "big"))
+                notice = await recv_json(fast, "frame")
+                jpeg = await fast.recv()
+                assert isinstance(jpeg, bytes)
+                assert int.from_bytes(jpeg[-4:], "big") == int(str(notice["seq"])) - 1
+                received += 1
+                # the slow client never reads: its server side holds one frame at most
+                assert slow_client.frame is None or len(slow_client.frame) == len(frame)
+                transport = slow_client.ws.transport
+                assert transport.get_write_buffer_size() < 2 * len(frame) + 2**17
+            assert received == published  # the fast client is not slowed by the slow one
+            assert fast_client.frames_dropped == 0
+            assert slow_client.frames_dropped > published // 2
+            pending = (slow_client.frame is not None) + slow_client.frame_in_flight
+            assert slow_client.frames_sent + slow_client.frames_dropped + pending == published
+    finally:
+        task.cancel()
