@@ -291,7 +291,13 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> RoverConfig:
 
 
 def load_config(path: Path | str | None = None) -> RoverConfig:
-    """Load and validate a config file (the shipped config.toml when path is None)."""
+    """Load and validate a config file (the shipped config.toml when path is None).
+
+    An installed package has no config.toml beside it; with no path it then uses the
+    built-in defaults, which equal the shipped file's values (a test holds them equal).
+    """
+    if path is None and not DEFAULT_CONFIG.exists():
+        return RoverConfig()
     path = Path(path) if path is not None else DEFAULT_CONFIG
     try:
         text = path.read_text(encoding="utf-8")

@@ -22,6 +22,10 @@ def test_shipped_config_loads_with_thesis_defaults() -> None:
     assert config.vision.spec().bins == (30, 32)
 
 
+def test_shipped_config_equals_the_built_in_defaults() -> None:
+    assert load_config(DEFAULT_CONFIG) == RoverConfig()
+
+
 def test_shipped_config_sets_every_key_of_every_section() -> None:
     """Every setting is in config.toml (with its comment), so a user can see and change it."""
     import tomllib
