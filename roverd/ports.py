@@ -6,6 +6,7 @@ is given instances chosen by configuration and never imports a backend directly.
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -24,6 +25,52 @@ class Frame:
     image: FrameArray
     t: float
     seq: int
+
+
+class FrameSlot:
+    """The newest frame of a camera and the tasks waiting for a newer one.
+
+    Every Camera keeps frames this way: one slot, never a queue, so a frame nobody took
+    before the next arrived is dropped. Use it on the event loop (a reader thread hands
+    frames over with `loop.call_soon_threadsafe(slot.publish, frame)`).
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._latest: Frame | None = None
+        self._arrived = asyncio.Event()
+        self._closed: str | None = "not started; call start() first"
+
+    def open(self) -> None:
+        """Accept waiters (the camera started)."""
+        self._closed = None
+
+    def close(self, reason: str = "closed") -> None:
+        """Wake every waiter with CameraError(reason) (the camera stopped)."""
+        self._closed = reason
+        self._arrived.set()
+
+    def publish(self, frame: Frame) -> None:
+        """Make `frame` the newest and wake the waiters."""
+        self._latest = frame
+        arrived, self._arrived = self._arrived, asyncio.Event()
+        arrived.set()
+
+    def latest(self) -> Frame | None:
+        """The newest frame, or None before the first."""
+        return self._latest
+
+    async def next_frame(self, after_seq: int) -> Frame:
+        """Wait for a frame newer than `after_seq` (-1 for any)."""
+        while True:
+            frame = self._latest
+            if frame is not None and frame.seq > after_seq:
+                return frame
+            if self._closed is not None:
+                from roverd.errors import CameraError
+
+                raise CameraError(f"{self.name}: {self._closed}")
+            await self._arrived.wait()
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +148,4 @@ class MonotonicClock:
         return time.monotonic()
 
     async def sleep(self, seconds: float) -> None:
-        import asyncio
-
         await asyncio.sleep(seconds)

@@ -19,7 +19,7 @@ import numpy as np
 
 from roverd.app.logs import EventLog
 from roverd.errors import CameraError
-from roverd.ports import Frame
+from roverd.ports import Frame, FrameSlot
 
 
 class Capture(Protocol):
@@ -87,13 +87,12 @@ class CvCamera:
         self.log = log or EventLog()
         self._opener = opener or (lambda: open_capture(source, width, height, fps))
         self._clock = clock
-        self._latest: Frame | None = None
+        self._slot = FrameSlot(f"camera {source}")
         self._seq = -1
         self._times: deque[float] = deque(maxlen=31)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._waiters: list[asyncio.Future[None]] = []
         self.reopens = 0
         self.detail = "not started"
 
@@ -104,6 +103,7 @@ class CvCamera:
         if self._thread is not None:
             return
         self._loop = asyncio.get_running_loop()
+        self._slot.open()
         self._stop.clear()
         self._thread = threading.Thread(target=self._reader, name="camera-reader", daemon=True)
         self._thread.start()
@@ -114,30 +114,15 @@ class CvCamera:
         thread, self._thread = self._thread, None
         if thread is not None:
             await asyncio.to_thread(thread.join, 5.0)
-        for waiter in self._waiters:
-            if not waiter.done():
-                waiter.set_exception(CameraError(f"camera {self.source}: closed"))
-        self._waiters.clear()
+        self._slot.close()
 
     def latest(self) -> Frame | None:
         """The newest frame, or None before the first one."""
-        return self._latest
+        return self._slot.latest()
 
     async def next_frame(self, after_seq: int) -> Frame:
         """Wait for a frame newer than `after_seq`."""
-        while True:
-            frame = self._latest
-            if frame is not None and frame.seq > after_seq:
-                return frame
-            if self._thread is None:
-                raise CameraError(f"camera {self.source}: not started; call start() first")
-            waiter = asyncio.get_running_loop().create_future()
-            self._waiters.append(waiter)
-            try:
-                await waiter
-            finally:
-                if waiter in self._waiters:
-                    self._waiters.remove(waiter)
+        return await self._slot.next_frame(after_seq)
 
     @property
     def fps(self) -> float:
@@ -150,7 +135,7 @@ class CvCamera:
     @property
     def stale(self) -> bool:
         """True when no frame arrived for `stale_after_s`."""
-        frame = self._latest
+        frame = self._slot.latest()
         return frame is None or self._clock() - frame.t > self.stale_after_s
 
     # ------------------------------------------------------------------ the reader thread
@@ -198,11 +183,4 @@ class CvCamera:
         if loop is None or loop.is_closed():
             return
         with contextlib.suppress(RuntimeError):  # the loop is shutting down
-            loop.call_soon_threadsafe(self._publish, frame)
-
-    def _publish(self, frame: Frame) -> None:
-        self._latest = frame  # only the newest is kept; an untaken older frame is dropped
-        waiters, self._waiters = self._waiters, []
-        for waiter in waiters:
-            if not waiter.done():
-                waiter.set_result(None)
+            loop.call_soon_threadsafe(self._slot.publish, frame)

@@ -10,8 +10,8 @@ import time
 import numpy as np
 
 from roverd.app.config import SimConfig
-from roverd.errors import CameraError, InputError
-from roverd.ports import Clock, Frame, LinkHealth
+from roverd.errors import InputError
+from roverd.ports import Clock, Frame, FrameSlot, LinkHealth
 from roverd.sim.render import Renderer
 from roverd.sim.rover import SimRover, rover_from_config
 from roverd.sim.track import Pose, Track, builtin_track
@@ -121,11 +121,9 @@ class SimCamera:
         self.renderer = renderer
         self._fps = float(fps)
         self.rng = rng
-        self._latest: Frame | None = None
+        self._slot = FrameSlot("the simulated camera")
         self._seq = -1
         self._task: asyncio.Task[None] | None = None
-        self._new_frame: asyncio.Event | None = None
-        self._closed = False
 
     @property
     def fps(self) -> float:
@@ -134,8 +132,7 @@ class SimCamera:
     async def start(self) -> None:
         if self._task is not None:
             return
-        self._closed = False
-        self._new_frame = asyncio.Event()
+        self._slot.open()
         self.capture()
         self._task = asyncio.create_task(self._loop(), name="sim-camera")
 
@@ -145,10 +142,7 @@ class SimCamera:
         image = self.renderer.render(pose, self.rng, yaw_rate=self.body.rover.yaw_rate)
         self._seq += 1
         frame = Frame(image=image, t=self.body.clock.now(), seq=self._seq)
-        self._latest = frame
-        if self._new_frame is not None:
-            self._new_frame.set()
-            self._new_frame = asyncio.Event()
+        self._slot.publish(frame)
         return frame
 
     async def _loop(self) -> None:
@@ -162,26 +156,18 @@ class SimCamera:
             next_t = max(next_t + period, clock.now())
 
     async def close(self) -> None:
-        self._closed = True
         task, self._task = self._task, None
         if task is not None:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-        if self._new_frame is not None:
-            self._new_frame.set()
+        self._slot.close("not running; call start() first")
 
     def latest(self) -> Frame | None:
-        return self._latest
+        return self._slot.latest()
 
     async def next_frame(self, after_seq: int) -> Frame:
-        while True:
-            frame = self._latest
-            if frame is not None and frame.seq > after_seq:
-                return frame
-            if self._closed or self._new_frame is None:
-                raise CameraError("the simulated camera is not running; call start() first")
-            await self._new_frame.wait()
+        return await self._slot.next_frame(after_seq)
 
 
 class SimMotorLink:

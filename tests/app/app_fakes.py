@@ -10,8 +10,8 @@ import numpy as np
 
 from roverd.app.config import RoverConfig, parse_config
 from roverd.core.remote import RemoteEvent
-from roverd.errors import CameraError, LinkError
-from roverd.ports import Frame, LinkHealth
+from roverd.errors import LinkError
+from roverd.ports import Frame, FrameSlot, LinkHealth
 
 
 def small_config(**sections: dict[str, object]) -> RoverConfig:
@@ -53,27 +53,25 @@ class FakeCamera:
 
     def __init__(self, seed: int = 0) -> None:
         self.rng = np.random.default_rng(seed)
-        self._latest: Frame | None = None
+        self._slot = FrameSlot("fake camera")
         self._seq = -1
-        self._event = asyncio.Event()
         self.started = False
         self.paused = False
         self.pushed_at: float | None = None
 
     async def start(self) -> None:
         self.started = True
+        self._slot.open()
 
     async def close(self) -> None:
         self.started = False
-        self._event.set()
+        self._slot.close("not started")
 
     def push(self, image: np.ndarray | None = None) -> Frame:
         self._seq += 1
         frame = Frame(image if image is not None else road_image(self.rng), time.monotonic(), self._seq)
-        self._latest = frame
         self.pushed_at = asyncio.get_running_loop().time()
-        self._event.set()
-        self._event = asyncio.Event()
+        self._slot.publish(frame)
         return frame
 
     async def run_auto(self, period: float = 0.03) -> None:
@@ -83,16 +81,10 @@ class FakeCamera:
             await asyncio.sleep(period)
 
     def latest(self) -> Frame | None:
-        return self._latest
+        return self._slot.latest()
 
     async def next_frame(self, after_seq: int) -> Frame:
-        while True:
-            frame = self._latest
-            if frame is not None and frame.seq > after_seq:
-                return frame
-            if not self.started:
-                raise CameraError("fake camera: not started")
-            await self._event.wait()
+        return await self._slot.next_frame(after_seq)
 
     @property
     def fps(self) -> float:

@@ -8,17 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from roverd.app.commands.arguments import whole_number
 from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
-
-
-def _positive(value: str) -> int:
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return number
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -36,21 +27,42 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         ),
     )
     parser.add_argument(
-        "--config", dest="configs", action="append", metavar="NAME", default=None,
+        "--config",
+        dest="configs",
+        action="append",
+        metavar="NAME",
+        default=None,
         help=f"a configuration ({', '.join(CONFIG_NAMES)}, or REGIONS@GENERATIONS); "
         "repeat for several (default: all of the thesis)",
     )
-    parser.add_argument("--sets", type=_positive, default=5, help="training sets each (default 5)")
-    parser.add_argument("--first-seed", type=int, default=1, help="seed of set 1 (default 1)")
+    parser.add_argument(
+        "--sets", type=whole_number(1, "sets"), default=5, help="training sets each (default 5)"
+    )
+    parser.add_argument(
+        "--first-seed", type=whole_number(0, "first seed"), default=1, help="seed of set 1 (default 1)"
+    )
     parser.add_argument("--track", default="testing", help="test track (name or JSON file)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="Dask scheduler, e.g. tcp://host:8786 (needs the cluster extra)")
-    parser.add_argument("--workers", type=_positive, default=None,
-                        help="local worker processes (default: one per CPU)")
-    parser.add_argument("--settings", default=str(DEFAULT_CONFIG), metavar="FILE",
-                        help="configuration file for the simulator and evolution")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON list (an object per configuration) on stdout")
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask scheduler, e.g. tcp://host:8786 (needs the cluster extra)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=whole_number(1, "workers"),
+        default=None,
+        help="local worker processes (default: one per CPU)",
+    )
+    parser.add_argument(
+        "--settings",
+        default=str(DEFAULT_CONFIG),
+        metavar="FILE",
+        help="configuration file for the simulator and evolution",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON list (an object per configuration) on stdout"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     parser.set_defaults(func=run)
 
@@ -78,14 +90,18 @@ def run(args: argparse.Namespace) -> int:
 
     def on_result(result: SetResult, done: int, total: int) -> None:
         if not args.quiet:
-            print(f"roverd experiment: {progress_line(result, done, total)}", file=sys.stderr,
-                  flush=True)
+            print(f"roverd experiment: {progress_line(result, done, total)}", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
     with open_executor(args.scheduler, args.workers) as executor:
         rows = run_experiment(
-            configs, args.sets, executor, track=args.track, rover_config=settings,
-            first_seed=args.first_seed, on_result=on_result,
+            configs,
+            args.sets,
+            executor,
+            track=args.track,
+            rover_config=settings,
+            first_seed=args.first_seed,
+            on_result=on_result,
         )
     seconds = time.perf_counter() - t0
     if args.json:
@@ -93,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_table(rows))
         runs = sum(len(row.sets) for row in rows)
-        print(f"\n{runs} runs in {seconds:.0f} s "
-              f"({'Dask at ' + args.scheduler if args.scheduler else 'local process pool'})")
+        print(
+            f"\n{runs} runs in {seconds:.0f} s "
+            f"({'Dask at ' + args.scheduler if args.scheduler else 'local process pool'})"
+        )
     return 0

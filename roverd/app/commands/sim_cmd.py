@@ -9,6 +9,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from roverd.app.commands.arguments import whole_number
 from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
 from roverd.core.controller import Controller
 from roverd.core.regions import RegionLayout
@@ -22,26 +23,6 @@ def _regions(value: str) -> str:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def _positive(value: str) -> int:
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return number
-
-
-def _seed(value: str) -> int:
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 0:
-        raise argparse.ArgumentTypeError(f"seed {value} must be >= 0")
-    return number
-
-
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `sim`."""
     parser = sub.add_parser(
@@ -53,19 +34,35 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
             "the clockwise and counter-clockwise test laps (thesis 4.2.3). Progress on stderr."
         ),
     )
-    parser.add_argument("--track", default="testing",
-                        help="test track: testing (built in) or a track JSON file")
-    parser.add_argument("--regions", type=_regions, default=None,
-                        help="static32, fixedN or variableN (default: [evolution] regions)")
-    parser.add_argument("--generations", type=_positive, default=None,
-                        help="generations to evolve (default: [evolution] generations)")
-    parser.add_argument("--weights", choices=("evolve", "backprop"), default=None,
-                        help="how the net's weights are found (default: [evolution] weights)")
-    parser.add_argument("--seed", type=_seed, default=1, help="training set seed (default 1)")
+    parser.add_argument(
+        "--track", default="testing", help="test track: testing (built in) or a track JSON file"
+    )
+    parser.add_argument(
+        "--regions",
+        type=_regions,
+        default=None,
+        help="static32, fixedN or variableN (default: [evolution] regions)",
+    )
+    parser.add_argument(
+        "--generations",
+        type=whole_number(1, "generations"),
+        default=None,
+        help="generations to evolve (default: [evolution] generations)",
+    )
+    parser.add_argument(
+        "--weights",
+        choices=("evolve", "backprop"),
+        default=None,
+        help="how the net's weights are found (default: [evolution] weights)",
+    )
+    parser.add_argument(
+        "--seed", type=whole_number(0, "seed"), default=1, help="training set seed (default 1)"
+    )
     parser.add_argument("--out", default="sim-report", help="report directory (default sim-report)")
     parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="configuration file")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON object with the numbers on stdout")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object with the numbers on stdout"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     parser.set_defaults(func=run)
 
@@ -108,14 +105,14 @@ def run(args: argparse.Namespace) -> int:
         # The newest best of each chunk replaces the controller the rover would drive with.
         if controller.fitness < best[0]:
             best[0] = controller.fitness
-            say(f"controller hot-swapped: fitness {controller.fitness:.4f}, "
-                f"generation {controller.provenance.get('generation')}")
+            say(
+                f"controller hot-swapped: fitness {controller.fitness:.4f}, "
+                f"generation {controller.provenance.get('generation')}"
+            )
 
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-        result = run_session(
-            spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap
-        )
+        result = run_session(spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap)
     frame, _pose = first_frame(spec, config)
     controller = Controller.from_json(result.controller_json)
     report = write_report(result, args.out, track, frame, controller.region_values(frame).tolist())
