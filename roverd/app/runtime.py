@@ -105,7 +105,7 @@ def translate(item: object) -> modes.Event | _Beat | None:
         return modes.ModeRequested(modes.Mode(item.mode))
     if isinstance(item, _Beat):
         return item
-    if isinstance(item, modes.Event):  # type: ignore[misc, arg-type]
+    if isinstance(item, modes.Event):
         return item
     return None
 

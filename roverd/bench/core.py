@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import cv2
@@ -19,8 +20,8 @@ from roverd.core.vision import ImageArray, RoadLibrary, region_probabilities_as_
 def felt_track_frame(rng: np.random.Generator, command: Command = Command.FORWARD) -> ImageArray:
     """A synthetic 640x480 view of a sky-blue felt road on a textured floor, bending with `command`."""
     h, w = 480, 640
-    floor = rng.normal(0, 1, (h // 8, w // 8)).astype(np.float32)
-    floor = cv2.resize(floor, (w, h), interpolation=cv2.INTER_CUBIC)
+    coarse = rng.normal(0, 1, (h // 8, w // 8)).astype(np.float32)
+    floor = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
     base = np.array([70, 95, 120], np.float32)  # brownish-grey floor, BGR
     frame = base[None, None, :] + 14.0 * floor[:, :, None]
     sky = h // 4
@@ -37,7 +38,8 @@ def felt_track_frame(rng: np.random.Generator, command: Command = Command.FORWAR
     frame[mask > 0] = felt + rng.normal(0, 6, (int((mask > 0).sum()), 3))
     ys = np.linspace(0.85, 1.15, w, dtype=np.float32)[None, :, None]  # uneven lighting
     frame = frame * ys + rng.normal(0, 3, frame.shape)
-    return np.clip(frame, 0, 255).astype(np.uint8)
+    image: ImageArray = np.clip(frame, 0, 255).astype(np.uint8)
+    return image
 
 
 def _per_call(fn: Callable[[], object], min_seconds: float = 0.3, max_calls: int = 2000) -> float:
@@ -77,8 +79,8 @@ def bench_vision(seed: int = 0) -> dict[str, Any]:
     for name in ("static32", "fixed10", "variable10"):
         layout = RegionLayout.parse(name)
         boxes = layout.boxes(layout.random_coords(rng, 1)[0])
-        written = _per_call(lambda b=boxes: region_probabilities_as_written(library, frame, b), 1.0, 20)
-        fast = _per_call(lambda b=boxes: library.region_probabilities(frame, b))
+        written = _per_call(partial(region_probabilities_as_written, library, frame, boxes), 1.0, 20)
+        fast = _per_call(partial(library.region_probabilities, frame, boxes))
         got = library.region_probabilities(frame, boxes)
         expected = region_probabilities_as_written(library, frame, boxes)
         results[name] = {

@@ -8,7 +8,7 @@ model's summed probability, from which the value of any grid box is four lookups
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -188,7 +188,7 @@ class TrainingCases:
 
     @classmethod
     def from_encoded(
-        cls, cases: list[tuple[bytes, Command | int]], per_command: int = 15, min_per_command: int = 10
+        cls, cases: Sequence[tuple[bytes, Command | int]], per_command: int = 15, min_per_command: int = 10
     ) -> TrainingCases:
         """Rebuild a library from `encoded()` output (oldest first)."""
         library = cls(per_command, min_per_command)
