@@ -136,11 +136,14 @@ class BleStream:
             await self.write(data)
 
     async def close(self) -> None:
-        for task in list(self._urgent):
-            with contextlib.suppress(asyncio.TimeoutError, asyncio.CancelledError):
-                await asyncio.wait_for(task, 0.5)
-        with contextlib.suppress(Exception):
-            await self._client.disconnect()
+        try:
+            if self._urgent:
+                # Let the stop byte go out first. asyncio.wait neither cancels it nor swallows a
+                # cancel of close itself (wait_for in a suppress(CancelledError) did both).
+                await asyncio.wait(set(self._urgent), timeout=0.5)
+        finally:
+            with contextlib.suppress(Exception):
+                await self._client.disconnect()
 
 
 def _find_uart(services: BleServices) -> tuple[BleCharacteristic, BleCharacteristic]:

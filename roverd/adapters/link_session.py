@@ -136,7 +136,10 @@ class ReconnectingMotorLink:
         backoff = self._config.reconnect_initial_s
         while True:
             try:
-                stream = await asyncio.wait_for(self._opener(), self._config.connect_timeout_s)
+                # asyncio.timeout, not wait_for: on Python 3.11 wait_for returns the stream
+                # when a cancel arrives just as it opens, and the link runs on.
+                async with asyncio.timeout(self._config.connect_timeout_s):
+                    stream = await self._opener()
             except (LinkError, OSError, TimeoutError) as error:
                 self._detail = f"{self._name}: {error or 'connect timed out'}"
                 log.warning("motor link down: %s; retrying in %.1f s", self._detail, backoff)
@@ -172,9 +175,11 @@ class ReconnectingMotorLink:
         finally:
             for task in (reader, ticker):
                 task.cancel()
+            # asyncio.wait never raises: a cancel of this task meanwhile is not swallowed.
+            await asyncio.wait((reader, ticker))
             for task in (reader, ticker):
-                with contextlib.suppress(asyncio.CancelledError, LinkError):
-                    await task
+                if not task.cancelled():
+                    task.exception()  # retrieved: the reader's LinkError was handled above
 
     async def _end_session(self, stream: ByteStream) -> None:
         """Stop the motors on every way out of a session, then close."""
@@ -184,9 +189,11 @@ class ReconnectingMotorLink:
         self._ready_event.clear()
         if was_ready:
             with contextlib.suppress(LinkError, OSError, TimeoutError):
-                await asyncio.wait_for(stream.write(b"S\n"), 0.5)
+                async with asyncio.timeout(0.5):
+                    await stream.write(b"S\n")
         with contextlib.suppress(LinkError, OSError, TimeoutError):
-            await asyncio.wait_for(stream.close(), 1.0)
+            async with asyncio.timeout(1.0):
+                await stream.close()
 
     async def _read_loop(self, stream: ByteStream) -> None:
         while True:

@@ -414,8 +414,11 @@ class WebRemote:
                 continue
             delay = deadline - self._now()
             if delay > 0:
+                # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancel that
+                # arrives as the event is set (a drive repeat), and the server never ends.
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._deadline_changed.wait(), delay)
+                    async with asyncio.timeout(delay):
+                        await self._deadline_changed.wait()
                 continue
             await self._emit(self.arbiter.tick(self._now()))
 

@@ -188,10 +188,11 @@ class SimConfig(Section):
     slip_heading_deg: float = Field(2.0, ge=0.0, le=90.0)
     slip_turn: float = Field(0.05, ge=0.0, le=1.0)
     forward_step_m: float = Field(0.05, gt=0.0, le=1.0)
-    turn_step_deg: float = Field(15.0, gt=0.0, le=180.0)
+    turn_step_deg: float = Field(7.5, gt=0.0, le=180.0)
     step_s: float = Field(0.3, gt=0.0, le=10.0)
+    turn_step_s: float = Field(0.15, gt=0.0, le=10.0)
     # scripted operator
-    teacher_lookahead_m: float = Field(0.30, gt=0.0, le=5.0)
+    teacher_lookahead_m: float = Field(0.45, gt=0.0, le=5.0)
     teacher_tolerance_deg: float = Field(10.0, ge=0.0, le=90.0)
     teacher_noise_deg: float = Field(4.0, ge=0.0, le=90.0)
     teacher_noise_corr: float = Field(0.9, ge=0.0, lt=1.0)
@@ -206,13 +207,16 @@ class SimConfig(Section):
         import math
 
         forward = self.forward_step_m / self.step_s
-        spin_rate = math.radians(self.turn_step_deg) / self.step_s
+        spin_rate = math.radians(self.turn_step_deg) / self.turn_step_s
         spin = spin_rate * self.track_gauge_m * self.skid_factor / 2
-        for name, speed in (("forward_step_m", forward), ("turn_step_deg", spin)):
+        for name, speed, key, seconds in (
+            ("forward_step_m", forward, "step_s", self.step_s),
+            ("turn_step_deg", spin, "turn_step_s", self.turn_step_s),
+        ):
             if speed > self.max_speed_mps:
                 raise ValueError(
-                    f"{name} needs a track speed of {speed:.3f} m/s in step_s={self.step_s} s, "
-                    f"above max_speed_mps={self.max_speed_mps}; lengthen step_s or shorten the step"
+                    f"{name} needs a track speed of {speed:.3f} m/s in {key}={seconds} s, "
+                    f"above max_speed_mps={self.max_speed_mps}; lengthen {key} or shorten the step"
                 )
         return self
 

@@ -56,6 +56,7 @@ if TYPE_CHECKING:
     from roverd.core.vision import RoadLibrary
 
 LINK_CALL_TIMEOUT_S = 0.5  # a drive/stop call that takes longer counts as a link fault
+MOTOR_LOG_KEEP = 10_000  # newest motor actions kept in memory (a day of steps would be ~350k)
 
 
 @dataclass
@@ -274,13 +275,18 @@ class Runtime:
     def _emergency(self, reason: str) -> None:
         with contextlib.suppress(Exception):
             self.devices.link.emergency_stop()
-        self.motor_log.append(("estop", 0, 0))
+        self._motor_record("estop", 0, 0)
         self.log("motor", action="estop", reason=reason)
 
     # ------------------------------------------------------------------ motors
 
+    def _motor_record(self, action: str, left: int, right: int) -> None:
+        self.motor_log.append((action, left, right))
+        if len(self.motor_log) > 2 * MOTOR_LOG_KEEP:
+            del self.motor_log[:-MOTOR_LOG_KEEP]  # trimmed in bulk: appends stay O(1)
+
     async def _motor_stop(self, reason: str) -> None:
-        self.motor_log.append(("stop", 0, 0))
+        self._motor_record("stop", 0, 0)
         self.log("motor", action="stop", reason=reason)
         try:
             async with asyncio.timeout(LINK_CALL_TIMEOUT_S):
@@ -293,7 +299,7 @@ class Runtime:
         if self._stopping:
             return  # once a stop began nothing drives again
         left, right = getattr(self.config.drive, command.name.lower())
-        self.motor_log.append(("drive", left, right))
+        self._motor_record("drive", left, right)
         self.log("motor", action="drive", command=command.letter, left=left, right=right)
         try:
             async with asyncio.timeout(LINK_CALL_TIMEOUT_S):
@@ -344,7 +350,7 @@ class Runtime:
             elif isinstance(effect, modes.TakeRoadSample):
                 self._take_sample()
             elif isinstance(effect, modes.RecordCase):
-                await self._record_case(effect.command)
+                self._record_case(effect.command)
             elif isinstance(effect, modes.RequestDecision):
                 self._start_decision()
             elif isinstance(effect, modes.StartEvolution):
@@ -379,13 +385,18 @@ class Runtime:
         self._mark_dirty(LIBRARY_FILE)
         self.supervisor.data_changed()
 
-    async def _record_case(self, command: Command) -> None:
+    def _record_case(self, command: Command) -> None:
         frame = self._fresh_frame("training case")
-        if frame is None:
-            return
+        if frame is not None and self._group is not None:
+            # The frame is taken now; storing it runs beside the control loop, which must never
+            # wait for PNG compression or for the case table being built (a stop would wait too,
+            # and the step's drive would follow the stop).
+            self._start(self._group, "record", self._store_case(frame, command))
+
+    async def _store_case(self, frame: Frame, command: Command) -> None:
         cases = self.session.cases
         try:
-            async with self._cases_lock:
+            async with self._cases_lock:  # FIFO: cases are stored in the order they were taken
                 # PNG compression releases the GIL; off the loop it costs the loop nothing.
                 await asyncio.to_thread(cases.add, frame.image, command)
         except RoverError as error:
@@ -395,7 +406,7 @@ class Runtime:
         self.log("case", command=command.letter, F=counts[0], L=counts[1], R=counts[2])
         self._mark_dirty(CASES_FILE)
         self.supervisor.data_changed()
-        await self._apply(self.machine.handle(modes.CasesChanged(counts, cases.ready), self.clock.now()))
+        self.events.put_nowait(modes.CasesChanged(counts, cases.ready))
 
     def _start_decision(self) -> None:
         if self._group is not None:

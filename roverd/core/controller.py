@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError
 
 from roverd.core.commands import Command
 from roverd.core.net import forward_one, n_weights
@@ -39,8 +39,8 @@ class _ControllerModel(BaseModel):
     version: Literal[1]
     layout: str
     coords: list[int]
-    weights: list[float]
-    fitness: float
+    weights: list[FiniteFloat]  # a NaN weight makes every output NaN: argmax says forward
+    fitness: FiniteFloat  # a NaN fitness would never be beaten: no hot-swap ever again
     spec: _SpecModel
     capacity: int = Field(ge=1)
     histograms_shape: list[int]
