@@ -126,14 +126,16 @@ class DriveConfig(Section):
     left: WheelSpeeds = (-140, 140)
     right: WheelSpeeds = (140, -140)
     step_s: float = Field(0.3, gt=0.0, le=10.0)
+    turn_step_s: float = Field(0.15, gt=0.0, le=10.0)
     decision_interval_s: float = Field(0.5, gt=0.0, le=10.0)
 
     @model_validator(mode="after")
     def _step_fits(self) -> DriveConfig:
-        if self.step_s > self.decision_interval_s:
-            raise ValueError(
-                f"step_s ({self.step_s}) must be <= decision_interval_s ({self.decision_interval_s})"
-            )
+        for name, value in (("step_s", self.step_s), ("turn_step_s", self.turn_step_s)):
+            if value > self.decision_interval_s:
+                raise ValueError(
+                    f"{name} ({value}) must be <= decision_interval_s ({self.decision_interval_s})"
+                )
         return self
 
 

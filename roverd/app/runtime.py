@@ -145,7 +145,7 @@ class Runtime:
             cases=TrainingCases(config.cases.per_command, config.cases.min_per_command),
         )
         self.machine = modes.ModeMachine(
-            modes.DriveTiming(config.drive.step_s, config.drive.decision_interval_s)
+            modes.DriveTiming(config.drive.step_s, config.drive.decision_interval_s, config.drive.turn_step_s)
         )
         self.events: asyncio.Queue[Any] = asyncio.Queue()
         self.stop_event = asyncio.Event()

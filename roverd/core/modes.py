@@ -42,17 +42,29 @@ class Mode(StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class DriveTiming:
-    """Step-wise driving: each step drives `step_s`, steps start `interval_s` apart."""
+    """Step-wise driving: a forward step drives `step_s`, a turn step `turn_step_s`
+    (`step_s` when None); steps start `interval_s` apart."""
 
     step_s: float
     interval_s: float
+    turn_step_s: float | None = None
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.step_s <= self.interval_s:
-            raise InputError(
-                f"drive timing: need 0 < step_s <= interval_s, got step_s={self.step_s} "
-                f"interval_s={self.interval_s}; set [drive] step_s and decision_interval_s"
-            )
+        for name, value in (("step_s", self.step_s), ("turn_step_s", self.turn)):
+            if not 0.0 < value <= self.interval_s:
+                raise InputError(
+                    f"drive timing: need 0 < {name} <= interval_s, got {name}={value} "
+                    f"interval_s={self.interval_s}; set [drive] {name} and decision_interval_s"
+                )
+
+    @property
+    def turn(self) -> float:
+        """How long a left or right step drives."""
+        return self.step_s if self.turn_step_s is None else self.turn_step_s
+
+    def duration(self, command: Command) -> float:
+        """How long a step of `command` drives."""
+        return self.step_s if command is Command.FORWARD else self.turn
 
 
 # --------------------------------------------------------------------------- events
@@ -339,7 +351,7 @@ class ModeMachine:
             effects.append(RecordCase(command))
         effects.append(Drive(command))
         self.motion = command
-        self._step_ends_at = now + self.timing.step_s
+        self._step_ends_at = now + self.timing.duration(command)
         self._next_step_at = now + self.timing.interval_s
         return effects
 

@@ -12,7 +12,7 @@ from roverd.core.commands import Command
 from roverd.errors import InputError
 from roverd.sim.track import Pose, wrap_angle
 
-# Integration step of `step()`: short enough that a turn step's arc is smooth (15 sub-steps).
+# Integration step of `step()`: short enough that a turn step's arc is smooth (8 sub-steps).
 SUBSTEP_S = 0.02
 
 
@@ -27,8 +27,9 @@ class RoverParams:
     slip_heading: float = math.radians(2.0)
     slip_turn: float = 0.05
     forward_step_m: float = 0.05
-    turn_step: float = math.radians(15.0)
+    turn_step: float = math.radians(7.5)
     step_s: float = 0.3
+    turn_step_s: float = 0.15
 
     @classmethod
     def from_config(cls, config: SimConfig) -> RoverParams:
@@ -42,6 +43,7 @@ class RoverParams:
             forward_step_m=config.forward_step_m,
             turn_step=math.radians(config.turn_step_deg),
             step_s=config.step_s,
+            turn_step_s=config.turn_step_s,
         )
 
     @property
@@ -49,13 +51,17 @@ class RoverParams:
         """Track separation seen by the yaw rate: skid-steer tracks turn less than they roll."""
         return self.track_gauge_m * self.skid_factor
 
+    def duration(self, command: Command) -> float:
+        """How long the motors run for one step of `command`: step_s forward, turn_step_s turning."""
+        return self.step_s if command == Command.FORWARD else self.turn_step_s
+
     def wheels_for(self, command: Command) -> tuple[float, float]:
-        """Wheel commands (left, right) in -255..255 that make one step of `command` in step_s."""
+        """Wheel commands (left, right) in -255..255 that make one step of `command` in its duration."""
         scale = 255.0 / self.max_speed_mps
         if command == Command.FORWARD:
             v = self.forward_step_m / self.step_s * scale
             return (v, v)
-        track = self.turn_step / self.step_s * self.effective_gauge / 2.0 * scale
+        track = self.turn_step / self.turn_step_s * self.effective_gauge / 2.0 * scale
         return (-track, track) if command == Command.LEFT else (track, -track)
 
 
@@ -116,13 +122,13 @@ class SimRover:
         self.odometer += abs(ds_true)
 
     def step(self, command: Command) -> None:
-        """Execute one drive command as the thesis robot did: wheels on for step_s, then stop.
+        """Execute one drive command as the thesis robot did: a burst of the motors, then stop.
 
         `speed` and `yaw_rate` keep the step's rates: the next frame is grabbed as the
         chassis comes to rest, which is what blurs it.
         """
         left, right = self.params.wheels_for(Command(command))
-        remaining = self.params.step_s
+        remaining = self.params.duration(Command(command))
         while remaining > 1e-12:
             dt = min(SUBSTEP_S, remaining)
             self.apply(left, right, dt)

@@ -28,7 +28,7 @@ END_MARGIN_M = 0.15
 class TeacherParams:
     """How the operator steers: look-ahead, dead band, perception noise, mistakes, placement."""
 
-    lookahead_m: float = 0.30
+    lookahead_m: float = 0.45
     tolerance: float = math.radians(10.0)
     noise: float = math.radians(4.0)
     noise_corr: float = 0.9

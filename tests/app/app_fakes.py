@@ -17,7 +17,7 @@ from roverd.ports import Frame, FrameSlot, LinkHealth
 def small_config(**sections: dict[str, object]) -> RoverConfig:
     """Fast settings for tests: short steps, quick staleness, a tiny evolution."""
     data: dict[str, dict[str, object]] = {
-        "drive": {"step_s": 0.05, "decision_interval_s": 0.08},
+        "drive": {"step_s": 0.05, "turn_step_s": 0.03, "decision_interval_s": 0.08},
         "camera": {"stale_after_s": 0.3, "fps": 20.0},
         "runtime": {
             "grace_s": 3.0,

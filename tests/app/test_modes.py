@@ -29,6 +29,15 @@ def test_timing_rejects_step_longer_than_interval() -> None:
         modes.DriveTiming(step_s=0.6, interval_s=0.5)
 
 
+def test_turn_steps_drive_for_their_own_duration() -> None:
+    m = ModeMachine(modes.DriveTiming(step_s=0.3, interval_s=0.5, turn_step_s=0.15))
+    m.handle(modes.DriveHeld(L), 2.0)
+    assert m.next_deadline() == pytest.approx(2.15)
+    assert kinds(m.tick(2.15)) == ["StopMotors"]
+    with pytest.raises(InputError, match="turn_step_s"):
+        modes.DriveTiming(step_s=0.3, interval_s=0.5, turn_step_s=0.7)
+
+
 def test_train_vision_step_samples_then_drives_then_stops_at_step_end() -> None:
     m = machine(Mode.TRAIN_VISION)
     assert kinds(m.handle(modes.DriveHeld(F), 1.0)) == ["TakeRoadSample", "Drive"]

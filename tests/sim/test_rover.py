@@ -53,17 +53,17 @@ def test_arc_radius_of_one_track_stopped() -> None:
 
 
 @pytest.mark.parametrize(
-    ("command", "turn", "moves"),
-    [(Command.FORWARD, 0.0, 0.05), (Command.LEFT, 15.0, 0.0), (Command.RIGHT, -15.0, 0.0)],
+    ("command", "turn", "moves", "seconds"),
+    [(Command.FORWARD, 0.0, 0.05, 0.3), (Command.LEFT, 7.5, 0.0, 0.15), (Command.RIGHT, -7.5, 0.0, 0.15)],
 )
-def test_one_step_per_command(command: Command, turn: float, moves: float) -> None:
+def test_one_step_per_command(command: Command, turn: float, moves: float, seconds: float) -> None:
     rover = exact_rover()
     rover.step(command)
     assert rover.steps == 1
     assert math.degrees(rover.pose.heading - 0.3) == pytest.approx(turn)
     assert math.hypot(rover.pose.x - 1.0, rover.pose.y - 2.0) == pytest.approx(moves)
     # the step's rate is kept for the frame grabbed as it ends (motion blur)
-    assert rover.yaw_rate == pytest.approx(math.radians(turn) / 0.3)
+    assert rover.yaw_rate == pytest.approx(math.radians(turn) / seconds)
 
 
 def test_step_wheels_within_range() -> None:

@@ -6,9 +6,11 @@ import json
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from roverd.app.cli import main
+from roverd.app.config import RoverConfig
 from roverd.sim.session import SessionSpec, run_session
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
@@ -89,3 +91,25 @@ def test_bad_track_file_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[s
     err = capsys.readouterr().err
     assert str(bad) in err and "width_m" in err
     assert not (tmp_path / "r").exists()
+
+
+def test_controller_sees_what_evolution_saw() -> None:
+    """The driving controller's outputs on the training frames give the fitness evolution reported."""
+    from roverd.core.evolve import Evolution, GAParams, fitness
+    from roverd.core.regions import RegionLayout
+    from roverd.sim.session import world_for
+    from roverd.sim.teacher import teach
+    from roverd.sim.track import builtin_track
+
+    config = RoverConfig()
+    result = teach(world_for(builtin_track("training"), config.sim), config.sim, seed=3)
+    table = result.cases.table(result.library)
+    for name in ("static32", "fixed3", "variable2"):
+        evolution = Evolution(
+            RegionLayout.parse(name), GAParams.from_config(config.evolution), table,
+            np.random.default_rng(0),
+        )
+        evolution.run(3)
+        controller = evolution.controller(result.library)
+        outputs = np.array([controller.outputs(frame) for frame in result.cases.frames()])
+        assert fitness(outputs, result.cases.labels) == pytest.approx(evolution.best[1], abs=1e-4)

@@ -124,3 +124,61 @@ def test_session_on_a_loop_starts_mid_stretch_and_follows_it() -> None:
         assert track.on_track(rover.pose.x, rover.pose.y)
     assert teacher.placements == 1  # never picked up: it stayed on the felt round the corners
     assert track.progress(rover.pose.x, rover.pose.y) > track.stretch(2).s1
+
+
+def test_operator_steers_by_road_the_camera_can_see() -> None:
+    """The operator's target point lies inside the camera frame (the labels are learnable from it)."""
+    from roverd.sim.render import CameraModel
+
+    config = SimConfig()
+    camera = CameraModel.from_config(config)
+    track = builtin_track("training")
+    rng = np.random.default_rng(3)
+    teacher = Teacher(config)
+    rover = rover_from_config(track.point_at(0.0), config, rng)
+    teacher.place(track, rover, 0.15, 1, rng)
+    seen = []
+    for _ in range(400):
+        pose = rover.pose
+        command = teacher.decide(track, pose, 1, rng)
+        target = track.point_at(track.progress(pose.x, pose.y, 1) + teacher.params.lookahead_m, 1)
+        uv = camera.project(pose, target.x, target.y)
+        seen.append(uv is not None and 0 <= uv[0] < camera.width and 0 <= uv[1] < camera.height)
+        rover.step(command)
+        pose = rover.pose
+        if track.progress(pose.x, pose.y, 1) >= track.length - 0.5 or not track.on_track(pose.x, pose.y):
+            teacher.place(track, rover, 0.15, 1, rng)
+    assert np.mean(seen) > 0.85
+    # a point 0.3 m ahead of the centre would be below the frame's bottom row
+    assert camera.ground_distance(camera.height - 0.5) + config.camera_forward_m > 0.3  # type: ignore[operator]
+
+
+def test_noise_free_operator_passes_every_corner_of_the_testing_loop() -> None:
+    """The protocol and the step sizes let a driver that knows the pose pass all 24 corners."""
+    from roverd.sim.protocol import Course, run_lap
+    from roverd.sim.rover import SimRover
+
+    config = SimConfig()
+    track = builtin_track("testing")
+    course = Course(track)
+    teacher = Teacher(config)
+    rover = rover_from_config(track.point_at(0.0), config, np.random.default_rng(4))
+
+    class PoseDriver:
+        def __init__(self, direction: int) -> None:
+            self.direction = direction
+
+        def place(self, pose: Pose) -> Pose:
+            rover.place(pose)
+            return pose
+
+        def step(self) -> Pose:
+            rover.step(teacher.intended(track, rover.pose, self.direction))
+            return rover.pose
+
+    passed = 0
+    for lap in course.directions:
+        driver = PoseDriver(track.direction_for(clockwise=lap == "cw"))
+        passed += len(run_lap(course, lap, driver, max_decisions=3000).passed)
+    assert isinstance(rover, SimRover)
+    assert passed == course.corners_total
