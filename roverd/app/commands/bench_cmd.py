@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import cv2
@@ -25,7 +26,8 @@ def sections() -> list[Section]:
         ("generation", bench_generation),
         ("render", bench_render),
         ("loop_lag", bench_loop_lag),
-        ("memory", bench_memory),
+        ("memory", partial(bench_memory, sim=False)),
+        ("memory_sim", bench_memory),
     ]
 
 
@@ -67,7 +69,37 @@ def _print_generation(r: dict[str, Any]) -> None:
     )
 
 
+def _print_memory(r: dict[str, Any], title: str) -> None:
+    print(f"{title} (30 road samples, 45 cases with frames, controller history, evolving):")
+    print(
+        f"  daemon idle {r['rss_idle_mb']:.0f} MB, peak {r['rss_peak_mb']:.0f} MB; evolution worker "
+        f"{r['worker_rss_peak_mb']:.0f} MB; together {r['rss_total_peak_mb']:.0f} MB "
+        f"(the 45 case frames take {r['case_frames_mb']:.0f} MB as PNG)"
+    )
+
+
+def _print_loop_lag(r: dict[str, Any]) -> None:
+    print(f"Event loop while evolving in the process pool ({r['seconds']:.0f} s, population 75, fixed10):")
+    print(
+        f"  {r['generations']:.0f} generations in {r['chunks']:.0f} chunks, {r['hot_swaps']:.0f} hot swaps; "
+        f"loop lag max {r['loop_lag_max_ms']:.1f} ms (worker start included), "
+        f"max once evolving {r['loop_lag_max_evolving_ms']:.1f} ms, p99 {r['loop_lag_p99_ms']:.1f} ms"
+    )
+
+
+def _print_render(r: dict[str, Any]) -> None:
+    print("Simulator camera, 640x480 (testing track, half the frames turning):")
+    print(
+        f"  clean {r['sim_render_clean_ms']:.2f} ms a frame; every nuisance on {r['sim_render_ms']:.2f} ms "
+        f"(p95 {r['sim_render_p95_ms']:.2f} ms); building the world {r['sim_world_build_s']:.2f} s"
+    )
+
+
 PRINTERS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "render": _print_render,
+    "loop_lag": _print_loop_lag,
+    "memory": lambda r: _print_memory(r, "roverd run, real adapters (video file camera, serial link)"),
+    "memory_sim": lambda r: _print_memory(r, "roverd run --sim (the simulated world in memory too)"),
     "vision": _print_vision,
     "generation": _print_generation,
 }
