@@ -48,6 +48,9 @@ def open_capture(source: str, width: int, height: int, fps: float) -> Capture:
     """Open `source` with OpenCV (GStreamer for pipelines, V4L2 for devices when available)."""
     import cv2
 
+    # OpenCV prints its own warnings on stderr at every failed open; the adapter logs
+    # each failure as an event instead.
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
     parsed = parse_source(source)
     if isinstance(parsed, int):
         capture = cv2.VideoCapture(parsed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import re
 import sys
 import threading
@@ -88,3 +89,26 @@ class MemoryLog(EventLog):
         """The parsed fields of every line of event `name`."""
         parsed = (parse_line(line) for line in self.lines)
         return [fields for fields in parsed if fields.get("event") == name]
+
+
+class EventLogHandler(logging.Handler):
+    """Routes the adapters' `logging` records into the event log as `event=log` lines,
+    so stdout stays one machine-parsable line per event."""
+
+    def __init__(self, log: EventLog) -> None:
+        super().__init__(logging.INFO)
+        self._log = log
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self._log("log", level=record.levelname.lower(), logger=record.name, message=record.getMessage())
+        except Exception:  # logging must never take the daemon down
+            self.handleError(record)
+
+
+def route_logging(log: EventLog) -> None:
+    """Send roverd's `logging` output through `log` instead of stderr."""
+    logger = logging.getLogger("roverd")
+    logger.handlers[:] = [EventLogHandler(log)]
+    logger.setLevel(logging.INFO)
+    logger.propagate = False

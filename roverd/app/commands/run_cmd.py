@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
-from roverd.app.logs import EventLog
+from roverd.app.logs import EventLog, route_logging
 from roverd.app.persistence import StateStore, default_state_dir
 from roverd.app.runtime import Devices, Runtime
 from roverd.app.sdnotify import Notifier
@@ -98,6 +98,7 @@ def build_devices(config: RoverConfig, log: EventLog) -> Devices:
 def run_daemon(args: argparse.Namespace) -> int:
     """Build everything from the config and serve until a signal."""
     log = EventLog()
+    route_logging(log)
     config = effective_config(args)
     state_dir = state_dir_of(args.state_dir, config)
     store = StateStore(state_dir, log)
