@@ -52,6 +52,7 @@ class VisionConfig(Section):
 class CasesConfig(Section):
     per_command: int = Field(15, ge=1, le=1000)
     min_per_command: int = Field(10, ge=1, le=1000)
+    replacement: Literal["oldest", "spread"] = "oldest"
 
 
 class EvolutionConfig(Section):

@@ -24,7 +24,7 @@ from roverd.app.logs import EventLog
 from roverd.errors import RoverError, StateError
 
 if TYPE_CHECKING:
-    from roverd.core.cases import TrainingCases
+    from roverd.core.cases import Replacement, TrainingCases
     from roverd.core.controller import Controller
     from roverd.core.vision import HistogramSpec, RoadLibrary
 
@@ -114,14 +114,23 @@ def encode_library(library: RoadLibrary) -> bytes:
     return _npz_bytes({"meta": _meta_array(meta), "histograms": library.histograms})
 
 
-def encode_cases(encoded: list[tuple[bytes, int]]) -> bytes:
-    """The npz bytes of training cases given as (PNG bytes, command), oldest first."""
+def encode_cases(encoded: list[tuple[bytes, int]], serials: list[int] | None = None) -> bytes:
+    """The npz bytes of training cases given as (PNG bytes, command), oldest first, and when
+    each was stored (`serials`, kept so the "spread" replacement survives a restart)."""
     sizes = np.array([len(png) for png, _ in encoded], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     blob = np.frombuffer(b"".join(png for png, _ in encoded), dtype=np.uint8)
     commands = np.array([int(command) for _, command in encoded], dtype=np.int8)
     meta = {"format": "roverd.cases", "version": FORMAT_VERSION, "count": len(encoded)}
-    return _npz_bytes({"meta": _meta_array(meta), "frames": blob, "offsets": offsets, "commands": commands})
+    arrays: dict[str, np.ndarray[Any, Any]] = {
+        "meta": _meta_array(meta),
+        "frames": blob,
+        "offsets": offsets,
+        "commands": commands,
+    }
+    if serials is not None:
+        arrays["serials"] = np.array(serials, dtype=np.int64)
+    return _npz_bytes(arrays)
 
 
 def encode_history(history: dict[str, Any]) -> bytes:
@@ -228,7 +237,9 @@ class StateStore:
         except RoverError as error:
             raise StateError(str(error)) from None
 
-    def load_cases(self, per_command: int, min_per_command: int) -> TrainingCases:
+    def load_cases(
+        self, per_command: int, min_per_command: int, replacement: Replacement = "oldest"
+    ) -> TrainingCases:
         """The stored training cases; StateError when unreadable."""
         from roverd.core.cases import TrainingCases
 
@@ -245,8 +256,9 @@ class StateStore:
         encoded = [
             (data[int(offsets[i]) : int(offsets[i + 1])], int(commands[i])) for i in range(len(commands))
         ]
+        serials = arrays["serials"].tolist() if "serials" in arrays else None
         try:
-            return TrainingCases.from_encoded(encoded, per_command, min_per_command)
+            return TrainingCases.from_encoded(encoded, per_command, min_per_command, replacement, serials)
         except RoverError as error:
             raise StateError(str(error)) from None
 
@@ -280,12 +292,19 @@ class StateStore:
             raise StateError("fitness is not a list of numbers")
         return {k: v for k, v in body.items() if k not in ("format", "version")}
 
-    def restore(self, spec: HistogramSpec, capacity: int, per_command: int, min_per_command: int) -> Restored:
+    def restore(
+        self,
+        spec: HistogramSpec,
+        capacity: int,
+        per_command: int,
+        min_per_command: int,
+        replacement: Replacement = "oldest",
+    ) -> Restored:
         """Load every state file; a bad one is quarantined and left out."""
         restored = Restored()
         loaders: list[tuple[str, Callable[[], Any], str]] = [
             (LIBRARY_FILE, lambda: self.load_library(spec, capacity), "library"),
-            (CASES_FILE, lambda: self.load_cases(per_command, min_per_command), "cases"),
+            (CASES_FILE, lambda: self.load_cases(per_command, min_per_command, replacement), "cases"),
             (CONTROLLER_FILE, self.load_controller, "controller"),
             (HISTORY_FILE, self.load_history, "history"),
         ]

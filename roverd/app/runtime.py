@@ -142,7 +142,9 @@ class Runtime:
         self.spec = HistogramSpec(v.space, v.channels, v.bins, v.ranges)
         self.session = Session(
             library=RoadLibrary(self.spec, v.capacity),
-            cases=TrainingCases(config.cases.per_command, config.cases.min_per_command),
+            cases=TrainingCases(
+                config.cases.per_command, config.cases.min_per_command, config.cases.replacement
+            ),
         )
         self.machine = modes.ModeMachine(
             modes.DriveTiming(config.drive.step_s, config.drive.decision_interval_s, config.drive.turn_step_s)
@@ -189,7 +191,7 @@ class Runtime:
         self.store.prepare()
         c = self.config
         restored = self.store.restore(
-            self.spec, c.vision.capacity, c.cases.per_command, c.cases.min_per_command
+            self.spec, c.vision.capacity, c.cases.per_command, c.cases.min_per_command, c.cases.replacement
         )
         if restored.library is not None:
             self.session.library = restored.library
@@ -650,7 +652,8 @@ class Runtime:
         if CASES_FILE in names:
             async with self._cases_lock:
                 encoded = [(png, int(c)) for png, c in s.cases.encoded()]
-            jobs.append((CASES_FILE, lambda: encode_cases(encoded)))
+                serials = s.cases.serials
+            jobs.append((CASES_FILE, lambda: encode_cases(encoded, serials)))
         if CONTROLLER_FILE in names and s.controller is not None:
             text = s.controller.to_json()
             jobs.append((CONTROLLER_FILE, lambda: text.encode("utf-8")))

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -128,12 +129,23 @@ class _Case:
     serial: int
 
 
+Replacement = Literal["oldest", "spread"]
+
+
 @dataclass
 class TrainingCases:
-    """Bounded per-command library of (frame, command) cases; the oldest of a command is replaced."""
+    """Bounded per-command library of (frame, command) cases.
+
+    When a command's 15 are full, `replacement="oldest"` (the thesis's bounded library)
+    drops its oldest case. `"spread"` drops instead the case whose neighbours in time are
+    closest together, so the kept cases stay spread over the whole drive: an operator
+    presses forward far more often than left or right, and with "oldest" all forward
+    cases end up from the last metre of road (docs/experiment.md).
+    """
 
     per_command: int = 15
     min_per_command: int = 10
+    replacement: Replacement = "oldest"
     _cases: dict[Command, deque[_Case]] = field(init=False, repr=False)
     _serial: int = field(init=False, default=0, repr=False)
     _cache: dict[tuple[int, str], FloatArray] = field(init=False, default_factory=dict, repr=False)
@@ -143,7 +155,9 @@ class TrainingCases:
             raise InputError(
                 f"min_per_command {self.min_per_command} must be in 1..per_command ({self.per_command})"
             )
-        self._cases = {c: deque(maxlen=self.per_command) for c in COMMANDS}
+        if self.replacement not in ("oldest", "spread"):
+            raise InputError(f"replacement {self.replacement!r}: use 'oldest' or 'spread'")
+        self._cases = {c: deque() for c in COMMANDS}
 
     def add(self, frame_bgr: ImageArray, command: Command | int) -> None:
         """Store one case; frames must be 640 x 480-style BGR images on the 20 px grid."""
@@ -151,9 +165,21 @@ class TrainingCases:
             raise InputError("frame_bgr: expected an H x W x 3 uint8 BGR image")
         self._append(encode_frame(frame_bgr), Command(command))
 
-    def _append(self, png: bytes, command: Command) -> None:
-        self._serial += 1
-        self._cases[command].append(_Case(png, command, self._serial))
+    def _append(self, png: bytes, command: Command, serial: int | None = None) -> None:
+        self._serial = max(self._serial + 1, serial or 0)
+        bucket = self._cases[command]
+        bucket.append(_Case(png, command, self._serial))
+        if len(bucket) > self.per_command:
+            del bucket[self._victim(bucket)]
+
+    def _victim(self, bucket: deque[_Case]) -> int:
+        """Index of the case to drop from an over-full bucket (ordered by time)."""
+        if self.replacement == "oldest" or len(bucket) < 3:
+            return 0
+        serials = [case.serial for case in bucket]
+        # the interior case whose removal leaves the smallest gap; the earliest on ties
+        gaps = [serials[i + 1] - serials[i - 1] for i in range(1, len(serials) - 1)]
+        return 1 + gaps.index(min(gaps))
 
     def __len__(self) -> int:
         return sum(len(q) for q in self._cases.values())
@@ -186,15 +212,27 @@ class TrainingCases:
         """(PNG bytes, command) of all cases, oldest first: what persistence stores."""
         return [(c.png, c.command) for c in self._ordered()]
 
+    @property
+    def serials(self) -> list[int]:
+        """When each case (oldest first) was stored, counted in cases: the spacing "spread" keeps."""
+        return [c.serial for c in self._ordered()]
+
     @classmethod
     def from_encoded(
-        cls, cases: Sequence[tuple[bytes, Command | int]], per_command: int = 15, min_per_command: int = 10
+        cls,
+        cases: Sequence[tuple[bytes, Command | int]],
+        per_command: int = 15,
+        min_per_command: int = 10,
+        replacement: Replacement = "oldest",
+        serials: Sequence[int] | None = None,
     ) -> TrainingCases:
-        """Rebuild a library from `encoded()` output (oldest first)."""
-        library = cls(per_command, min_per_command)
-        for png, command in cases:
+        """Rebuild a library from `encoded()` output (oldest first), with its `serials` if known."""
+        if serials is not None and len(serials) != len(cases):
+            raise StateError(f"{len(serials)} serials for {len(cases)} training cases")
+        library = cls(per_command, min_per_command, replacement)
+        for i, (png, command) in enumerate(cases):
             decode_frame(png)
-            library._append(png, Command(command))
+            library._append(png, Command(command), None if serials is None else int(serials[i]))
         return library
 
     def table(self, library: RoadLibrary) -> CaseTable:

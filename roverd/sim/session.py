@@ -321,7 +321,7 @@ def run_session(
 
     # 2. Training, with evolution from the moment every command has 10 cases
     per_command = config.cases.per_command
-    cases = TrainingCases(per_command, config.cases.min_per_command)
+    cases = TrainingCases(per_command, config.cases.min_per_command, config.cases.replacement)
     evolution: Evolution | None = None
     started_at = 0
     running = False

@@ -126,6 +126,18 @@ def test_cases_history_round_trip(tmp_path, trained) -> None:
     assert json.loads((tmp_path / HISTORY_FILE).read_text())["format"] == "roverd.history"
 
 
+def test_case_serials_are_stored_for_the_spread_replacement(tmp_path, trained) -> None:
+    cases, _, _ = trained
+    store = StateStore(tmp_path, MemoryLog())
+    store.prepare()
+    serials = [10 * (i + 1) for i in range(len(cases))]
+    store.write(CASES_FILE, encode_cases([(png, int(c)) for png, c in cases.encoded()], serials))
+    restored = store.restore(SPEC, 30, 15, 10, "spread")
+    assert restored.cases is not None
+    assert restored.cases.replacement == "spread"
+    assert restored.cases.serials == serials
+
+
 async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None:
     cases, library, controller = trained
     config = small_config()

@@ -101,3 +101,46 @@ def test_empty_and_bad_input() -> None:
         TrainingCases(per_command=5, min_per_command=10)
     with pytest.raises(InputError, match="uint8"):
         TrainingCases().add(np.zeros((480, 640, 3)), 0)  # type: ignore[arg-type]
+
+
+def _tiny_frame(value: int) -> np.ndarray:
+    frame = np.zeros((40, 40, 3), np.uint8)
+    frame[0, 0, 0] = value
+    return frame
+
+
+def test_oldest_replacement_keeps_the_newest_of_a_command() -> None:
+    cases = TrainingCases(per_command=3, min_per_command=1)
+    for i in range(6):
+        cases.add(_tiny_frame(i), Command.FORWARD)
+    assert [int(f[0, 0, 0]) for f in cases.frames()] == [3, 4, 5]
+
+
+def test_spread_replacement_keeps_cases_spread_over_the_drive() -> None:
+    cases = TrainingCases(per_command=4, min_per_command=1, replacement="spread")
+    for i in range(40):
+        cases.add(_tiny_frame(i), Command.FORWARD)
+    kept = [int(f[0, 0, 0]) for f in cases.frames()]
+    assert len(kept) == 4
+    assert kept[0] == 0 and kept[-1] == 39  # the first and the newest stay
+    gaps = np.diff(kept)
+    assert gaps.min() >= 6  # spread over the drive, not bunched at its end
+    oldest = TrainingCases(per_command=4, min_per_command=1)
+    for i in range(40):
+        oldest.add(_tiny_frame(i), Command.FORWARD)
+    assert [int(f[0, 0, 0]) for f in oldest.frames()] == [36, 37, 38, 39]
+
+
+def test_spread_spacing_survives_a_round_trip_through_encoded_form() -> None:
+    cases = TrainingCases(per_command=3, min_per_command=1, replacement="spread")
+    for i in range(10):
+        cases.add(_tiny_frame(i), Command(i % 3))
+    again = TrainingCases.from_encoded(cases.encoded(), 3, 1, "spread", cases.serials)
+    assert again.serials == cases.serials
+    again.add(_tiny_frame(99), Command.FORWARD)
+    cases.add(_tiny_frame(99), Command.FORWARD)
+    assert again.serials == cases.serials
+    with pytest.raises(StateError, match="serials"):
+        TrainingCases.from_encoded(cases.encoded(), 3, 1, "spread", [1, 2])
+    with pytest.raises(InputError, match="replacement"):
+        TrainingCases(replacement="newest")  # type: ignore[arg-type]
