@@ -367,6 +367,17 @@ class EvolutionSupervisor:
                         fix="a new worker starts; the session restarts from the cases",
                     )
                     continue
+                except Exception as error:  # a failing chunk ends evolution, never the daemon
+                    self.last_error = f"{type(error).__name__}: {error}"
+                    self.log(
+                        "evolution_failed",
+                        level="error",
+                        session=session,
+                        reason=self.last_error,
+                        fix="driving goes on; switch mode or send new cases to start again",
+                    )
+                    self._active = False
+                    break
                 failures = 0
                 if not self._active:
                     break
