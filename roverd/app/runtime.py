@@ -428,6 +428,9 @@ class Runtime:
                 self.session.decision = command
         except (TimeoutError, RoverError) as error:
             self.log("decision_skipped", reason=str(error) or "no fresh frame in time")
+        except Exception as error:  # an odd frame must not end the daemon: no decision, no drive
+            self.log("decision_failed", level="error", reason=f"{type(error).__name__}: {error}")
+            command = None
         self.events.put_nowait(modes.Decided(command))
 
     # ------------------------------------------------------------------ evolution
