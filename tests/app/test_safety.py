@@ -5,9 +5,11 @@ from __future__ import annotations
 import asyncio
 import time
 
+import numpy as np
 import pytest
 from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config, wait_until
 
+from roverd.core import modes
 from roverd.core import remote as rm
 from roverd.core.commands import Command
 
@@ -138,3 +140,30 @@ async def test_clean_stop_writes_stop_last_and_exits_zero(tmp_path) -> None:
     assert code == 0
     assert link.last() == "stop" and not link.running
     assert runtime.log.events("stopped")[0]["code"] == "0"
+
+
+class _BrokenController:
+    """A controller whose decision raises something no one planned for."""
+
+    fitness = 0.5
+    boxes = np.zeros((0, 4), np.int32)
+
+    def outputs(self, image: object) -> object:
+        raise RuntimeError("OpenCV(5.0) error: unexpected frame layout")
+
+
+async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    runtime.session.controller = _BrokenController()  # type: ignore[assignment]
+    async with Running(runtime):
+        feeder = asyncio.create_task(camera.run_auto(0.02))
+        await wait_until(lambda: camera.latest() is not None, 2, "first frame")
+        runtime.events.put_nowait(modes.ControllerChanged(True))
+        remote.send(rm.SetMode("autonomous", "c1"))
+        await wait_until(lambda: len(runtime.log.events("decision_failed")) >= 2, 5, "decisions failing")
+        assert "RuntimeError: OpenCV(5.0) error" in runtime.log.events("decision_failed")[0]["reason"]
+        assert drives(link) == 0
+        remote.send(rm.SetMode("idle", "c1"))
+        await wait_until(lambda: runtime.machine.mode.value == "idle", 2, "still answering")
+        feeder.cancel()
