@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from roverd.core.remote import RemoteEvent
 
 FrameArray = npt.NDArray[np.uint8]
 
@@ -134,11 +136,19 @@ class MotorLink(Protocol):
 
 @runtime_checkable
 class RemoteChannel(Protocol):
-    """A source of operator messages (web socket clients, BLE remote) as raw text lines."""
+    """A remote (phone page, BLE button box) as the runtime sees it."""
 
-    def messages(self) -> AsyncIterator[str]: ...
+    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
+        """Serve until cancelled, putting RemoteEvents on `events`."""
+        ...
 
-    async def send(self, text: str) -> None: ...
+    def publish_status(self, status: dict[str, object]) -> None:
+        """Send this status to every client soon; never blocks."""
+        ...
+
+    def publish_frame(self, jpeg: bytes) -> None:
+        """Offer the newest JPEG to every client; a client still busy with the last one skips it."""
+        ...
 
 
 class MonotonicClock:

@@ -136,7 +136,7 @@ async def bleak_factory(config: RemoteConfig, scan_timeout: float = 10.0) -> Cli
 
 
 class BleRemote:
-    """Keep a BLE remote connected and turn its lines into RemoteEvents; see core.remote.Remote."""
+    """Keep a BLE remote connected and turn its lines into RemoteEvents; see roverd.ports.RemoteChannel."""
 
     def __init__(
         self,

@@ -138,7 +138,7 @@ class _Client:
 
 
 class WebRemote:
-    """Serve the phone page and its websocket until cancelled; see roverd.core.remote.Remote."""
+    """Serve the phone page and its websocket until cancelled; see roverd.ports.RemoteChannel."""
 
     def __init__(
         self,

@@ -14,8 +14,8 @@ from typing import TextIO
 import segno
 
 from roverd.app.config import RemoteConfig
-from roverd.core.remote import Remote
 from roverd.errors import ConfigError, StateError
+from roverd.ports import RemoteChannel
 
 TOKEN_FILE = "remote_token"
 """The token's file name inside the state directory (mode 0600)."""
@@ -124,9 +124,9 @@ def show_pairing(url: str, out: TextIO, qr: bool = True) -> None:
     out.flush()
 
 
-def remotes_from_config(config: RemoteConfig, token: str) -> list[Remote]:
+def remotes_from_config(config: RemoteConfig, token: str) -> list[RemoteChannel]:
     """The remotes named in `config.enabled`, ready for the runtime to run."""
-    remotes: list[Remote] = []
+    remotes: list[RemoteChannel] = []
     enabled: Sequence[str] = config.enabled
     if "web" in enabled:
         from roverd.adapters.web_remote import WebRemote

@@ -44,7 +44,7 @@ from roverd.core import modes
 from roverd.core import remote as remote_events
 from roverd.core.commands import Command
 from roverd.errors import RoverError
-from roverd.ports import Camera, Frame, MonotonicClock, MotorLink
+from roverd.ports import Camera, Frame, MonotonicClock, MotorLink, RemoteChannel
 
 if TYPE_CHECKING:
     from concurrent.futures import Executor
@@ -52,7 +52,6 @@ if TYPE_CHECKING:
     from roverd.app.config import RoverConfig
     from roverd.core.cases import TrainingCases
     from roverd.core.controller import Controller
-    from roverd.core.remote import Remote
     from roverd.core.vision import RoadLibrary
 
 LINK_CALL_TIMEOUT_S = 0.5  # a drive/stop call that takes longer counts as a link fault
@@ -65,7 +64,7 @@ class Devices:
 
     camera: Camera
     link: MotorLink
-    remotes: Sequence[Remote] = ()
+    remotes: Sequence[RemoteChannel] = ()
 
 
 @dataclass(frozen=True, slots=True)

@@ -29,14 +29,14 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Literal, Protocol, TypeAlias
+from typing import TYPE_CHECKING, Annotated, Literal, TypeAlias
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from roverd.core.commands import Command
 
 if TYPE_CHECKING:
-    import asyncio
+    pass
 
 PROTOCOL_VERSION = 1
 """The `v` field every message carries; a client speaking another version gets an error."""
@@ -323,22 +323,6 @@ class SetMode:
 
 RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode
 """What a remote puts on the runtime's queue."""
-
-
-class Remote(Protocol):
-    """A remote channel (phone page, BLE button box) as the runtime sees it."""
-
-    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
-        """Serve until cancelled, putting RemoteEvents on `events`."""
-        ...
-
-    def publish_status(self, status: dict[str, object]) -> None:
-        """Send this status to every client soon; never blocks."""
-        ...
-
-    def publish_frame(self, jpeg: bytes) -> None:
-        """Offer the newest JPEG to every client; a client still busy with the last one skips it."""
-        ...
 
 
 # --------------------------------------------------------------------------- pure logic
