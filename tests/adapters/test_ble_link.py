@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
+from waiting import wait_until as until
 
 from roverd.adapters.ble_link import (
     HM10_CHAR,
@@ -158,14 +158,6 @@ class Factory:
 
 
 CONFIG = LinkConfig(kind="ble", ble_name="rover", reconnect_initial_s=0.02, reconnect_max_s=0.05)
-
-
-async def until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.005)
 
 
 async def stop_task(task: asyncio.Task[None]) -> None:

@@ -5,12 +5,12 @@ from __future__ import annotations
 import asyncio
 import os
 import pty
-import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from waiting import wait_until as until
 
 from roverd.adapters.serial_link import SerialMotorLink, open_serial_stream
 from roverd.app.config import LinkConfig
@@ -58,14 +58,6 @@ def board() -> Iterator[PtyBoard]:
         yield peer
     finally:
         peer.close()
-
-
-async def until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.005)
 
 
 def config(path: str) -> LinkConfig:

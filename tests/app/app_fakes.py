@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from waiting import wait_until
 
 from roverd.app.config import RoverConfig, parse_config
 from roverd.core.remote import RemoteEvent
@@ -228,16 +229,6 @@ class FakeBoard:
 
     def lines(self) -> list[str]:
         return [line for line in self.written.replace(b"!", b"!\n").decode().split("\n") if line]
-
-
-async def wait_until(condition: Callable[[], bool], timeout: float, what: str) -> None:
-    """Wait (bounded) until `condition()` holds; fail with `what` otherwise."""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    while not condition():
-        if loop.time() > end:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        await asyncio.sleep(0.005)
 
 
 def make_runtime(tmp_path, config=None, camera=None, link=None, remotes=None, **kw):  # type: ignore[no-untyped-def]

@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 
 import pytest
 from simboard import BoardPort
+from waiting import wait_until as until
 
 from roverd.adapters.ble_link import HM10_CHAR, BleClient, BleMotorLink
 from roverd.app.config import LinkConfig
@@ -83,14 +83,6 @@ class Hm10Bridge:
         assert self.port is not None and not response
         self.sizes.append(len(data))
         self.port.write(bytes(data))
-
-
-async def until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.01)
 
 
 async def test_ble_link_drives_the_real_firmware_and_keeps_it_alive(

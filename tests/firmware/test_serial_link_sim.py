@@ -3,25 +3,16 @@
 from __future__ import annotations
 
 import asyncio
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from waiting import wait_until as until
 
 from roverd.adapters.serial_link import SerialMotorLink
 from roverd.app.config import LinkConfig
 from roverd.app.firmware import FirmwareBuild, FirmwareSimulator, firmware_version
 
 pytestmark = pytest.mark.timeout(60)
-
-
-async def until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.01)
 
 
 def motor_state(board: FirmwareSimulator) -> tuple[int, int]:
