@@ -34,9 +34,18 @@ CURVE_FILE = "fitness_curve.png"
 MAP_FILE = "track_map.png"
 
 
-def draw_regions(
-    frame_bgr: Image, boxes: npt.ArrayLike, values: Sequence[float] | None = None
-) -> Image:
+def _text(
+    image: Image,
+    text: str,
+    origin: tuple[int, int],
+    scale: float,
+    colour: tuple[int, int, int],
+    thickness: int = 1,
+) -> None:
+    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thickness, cv2.LINE_AA)
+
+
+def draw_regions(frame_bgr: Image, boxes: npt.ArrayLike, values: Sequence[float] | None = None) -> Image:
     """A copy of the frame with each region's box (and its road probability, if given) drawn."""
     out = np.ascontiguousarray(frame_bgr.copy())
     b = np.asarray(boxes, dtype=np.int64).reshape(-1, 4)
@@ -44,26 +53,9 @@ def draw_regions(
         cv2.rectangle(out, (int(x0), int(y0)), (int(x1) - 1, int(y1) - 1), REGION, 2)
         if values is not None:
             label = f"{values[i]:.2f}"
-            cv2.putText(
-                out,
-                label,
-                (int(x0) + 3, int(y0) + 14),
-                cv2.FONT_HERSHEY_SIMPLEX,
-                0.4,
-                (0, 0, 0),
-                3,
-                cv2.LINE_AA,
-            )
-            cv2.putText(
-                out,
-                label,
-                (int(x0) + 3, int(y0) + 14),
-                cv2.FONT_HERSHEY_SIMPLEX,
-                0.4,
-                REGION,
-                1,
-                cv2.LINE_AA,
-            )
+            origin = (int(x0) + 3, int(y0) + 14)
+            _text(out, label, origin, 0.4, (0, 0, 0), 3)  # dark outline, then the label on it
+            _text(out, label, origin, 0.4, REGION)
     return out
 
 
@@ -88,51 +80,22 @@ def draw_fitness_curve(
         f = hi * k / 5
         y = px(0, f)[1]
         cv2.line(img, (left, y), (left + pw, y), GRID, 1)
-        cv2.putText(img, f"{f:.2f}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, INK, 1, cv2.LINE_AA)
+        _text(img, f"{f:.2f}", (5, y + 4), 0.4, INK)
     for k in range(6):
         g = round(n * k / 5)
         x = px(g, 0)[0]
         cv2.line(img, (x, top + ph), (x, top + ph + 4), INK, 1)
-        cv2.putText(
-            img, str(g), (x - 10, top + ph + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, INK, 1, cv2.LINE_AA
-        )
+        _text(img, str(g), (x - 10, top + ph + 18), 0.4, INK)
     cv2.rectangle(img, (left, top), (left + pw, top + ph), INK, 1)
     for gen, label in marks:
         x = px(gen, 0)[0]
         cv2.line(img, (x, top), (x, top + ph), (160, 160, 160), 1)
-        cv2.putText(
-            img,
-            label,
-            (x + 3, top + 12),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.4,
-            (120, 120, 120),
-            1,
-            cv2.LINE_AA,
-        )
+        _text(img, label, (x + 3, top + 12), 0.4, (120, 120, 120))
     if curve:
         pts = np.array([px(i + 1, f) for i, f in enumerate(curve)], np.int32)
         cv2.polylines(img, [pts], False, (180, 90, 0), 2, cv2.LINE_AA)
-    cv2.putText(
-        img,
-        "best fitness (lower is better) per generation",
-        (left, 20),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.5,
-        INK,
-        1,
-        cv2.LINE_AA,
-    )
-    cv2.putText(
-        img,
-        "generation",
-        (left + pw // 2 - 40, h - 8),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.45,
-        INK,
-        1,
-        cv2.LINE_AA,
-    )
+    _text(img, "best fitness (lower is better) per generation", (left, 20), 0.5, INK)
+    _text(img, "generation", (left + pw // 2 - 40, h - 8), 0.45, INK)
     return img
 
 
@@ -177,16 +140,7 @@ def draw_track_map(
         bad = corner.number in failed_set
         if bad:
             cv2.circle(img, (cx, cy), 12, FAIL, 2, cv2.LINE_AA)
-        cv2.putText(
-            img,
-            str(corner.number),
-            (cx + 10, cy - 10),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.5,
-            FAIL if bad else INK,
-            2 if bad else 1,
-            cv2.LINE_AA,
-        )
+        _text(img, str(corner.number), (cx + 10, cy - 10), 0.5, FAIL if bad else INK, 2 if bad else 1)
     return img
 
 
@@ -203,9 +157,7 @@ def render_markdown(result: SessionResult) -> str:
         f"{', '.join(f'{c} ({why})' for c, why in lap.failed) or 'none'} | {lap.decisions} |"
         for lap in r.laps
     )
-    boxes = "\n".join(
-        f"| {i + 1} | {b[0]} | {b[1]} | {b[2]} | {b[3]} |" for i, b in enumerate(r.boxes)
-    )
+    boxes = "\n".join(f"| {i + 1} | {b[0]} | {b[1]} | {b[2]} | {b[3]} |" for i, b in enumerate(r.boxes))
     return f"""# roverd sim: {r.regions} on `{r.track}`, seed {r.seed}
 
 Score: **{r.corners_passed} of {r.corners_total} corners** ({100 * r.success:.2f} %).
@@ -275,9 +227,7 @@ def write_report(
     if frame_bgr is not None:
         _write_png(out / FRAME_FILE, draw_regions(frame_bgr, result.boxes, region_values))
     (out / "controller.json").write_text(result.controller_json, encoding="utf-8")
-    (out / "result.json").write_text(
-        json.dumps(result.to_dict(full=True), indent=2) + "\n", encoding="utf-8"
-    )
+    (out / "result.json").write_text(json.dumps(result.to_dict(full=True), indent=2) + "\n", encoding="utf-8")
     report = out / "report.md"
     report.write_text(render_markdown(result), encoding="utf-8")
     return report
