@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 
 import numpy as np
 from waiting import wait_until
@@ -246,6 +247,18 @@ def make_runtime(tmp_path, config=None, camera=None, link=None, remotes=None, **
     runtime = Runtime(config or small_config(), devices, StateStore(tmp_path, log), log=log, **kw)
     runtime.restore()
     return runtime
+
+
+@contextlib.asynccontextmanager
+async def feeding(camera: FakeCamera, period: float = 0.02) -> AsyncIterator[None]:
+    """Push a frame every `period` while the block runs; the feeder ends with it, pass or fail."""
+    feeder = asyncio.create_task(camera.run_auto(period))
+    try:
+        yield
+    finally:
+        feeder.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await feeder
 
 
 class Running:

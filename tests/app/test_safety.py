@@ -7,7 +7,16 @@ import time
 
 import numpy as np
 import pytest
-from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config, wait_until
+from app_fakes import (
+    FakeCamera,
+    FakeLink,
+    FakeRemote,
+    Running,
+    feeding,
+    make_runtime,
+    small_config,
+    wait_until,
+)
 
 from roverd.core import modes
 from roverd.core import remote as rm
@@ -27,8 +36,7 @@ def drives(link: FakeLink) -> int:
 async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         await wait_until(lambda: camera.latest() is not None, 2, "first frame")
         remote.send(rm.Drive(Command.FORWARD, "c1"))
         await wait_until(lambda: drives(link) >= 2, 3, "held forward drives steps")
@@ -48,15 +56,13 @@ async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path
         camera.paused = False
         await wait_until(lambda: "camera" not in runtime.machine.faults, 2, "fault cleared")
         await wait_until(lambda: "drive" in link.after(fault_seen), 2, "held drive resumes")
-        feeder.cancel()
     assert runtime.log.events("camera_stale")[0]["detail"] == f"no frame for {STALE:g} s"
 
 
 async def test_link_loss_stops_motors_and_rejects_drive(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         remote.send(rm.Drive(Command.LEFT, "c1"))
         await wait_until(lambda: drives(link) >= 1, 3, "drive")
         link.connected = False
@@ -70,14 +76,12 @@ async def test_link_loss_stops_motors_and_rejects_drive(tmp_path) -> None:
         assert remote.status["link"] == {"connected": False, "detail": "unplugged"}
         link.connected = True
         await wait_until(lambda: "link" not in runtime.machine.faults, 2, "link back")
-        feeder.cancel()
 
 
 async def test_estop_latches_and_only_reset_clears_it(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         remote.send(rm.Drive(Command.FORWARD, "c1"))
         await wait_until(lambda: drives(link) >= 1, 3, "drive")
         pressed = asyncio.get_running_loop().time()
@@ -93,14 +97,12 @@ async def test_estop_latches_and_only_reset_clears_it(tmp_path) -> None:
         remote.send(rm.Reset("c1"))
         await wait_until(lambda: not runtime.machine.estop, 1.0, "reset")
         assert runtime.machine.mode.value == "idle"
-        feeder.cancel()
 
 
 async def test_release_in_manual_mode_stops_at_once(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         remote.send(rm.Drive(Command.FORWARD, "c1"))
         await wait_until(lambda: drives(link) >= 1, 3, "drive")
         released = asyncio.get_running_loop().time()
@@ -108,15 +110,13 @@ async def test_release_in_manual_mode_stops_at_once(tmp_path) -> None:
         await wait_until(lambda: "stop" in link.after(released), 1.0, "stop on release")
         await asyncio.sleep(0.3)
         assert "drive" not in link.after(released)
-        feeder.cancel()
 
 
 async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     config = small_config(camera={"stale_after_s": 5.0})
     runtime = make_runtime(tmp_path, config, camera, link, [remote])
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         remote.send(rm.Drive(Command.FORWARD, "c1"))
         await wait_until(lambda: drives(link) >= 1, 3, "drive")
         stalled = asyncio.get_running_loop().time()
@@ -124,19 +124,16 @@ async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path)
         await wait_until(lambda: bool(runtime.log.events("watchdog_miss")), 1.0, "watchdog")
         assert "stop" in link.after(stalled)
         await wait_until(lambda: "watchdog" not in runtime.machine.faults, 1.0, "recovered")
-        feeder.cancel()
 
 
 async def test_clean_stop_writes_stop_last_and_exits_zero(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     running = Running(runtime)
-    async with running:
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with running, feeding(camera):
         remote.send(rm.Drive(Command.FORWARD, "c1"))
         await wait_until(lambda: drives(link) >= 2, 3, "driving")
         code = await running.stop()
-        feeder.cancel()
     assert code == 0
     assert link.last() == "stop" and not link.running
     assert runtime.log.events("stopped")[0]["code"] == "0"
@@ -156,8 +153,7 @@ async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     runtime.session.controller = _BrokenController()  # type: ignore[assignment]
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         await wait_until(lambda: camera.latest() is not None, 2, "first frame")
         runtime.events.put_nowait(modes.ControllerChanged(True))
         remote.send(rm.SetMode("autonomous", "c1"))
@@ -166,4 +162,3 @@ async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp
         assert drives(link) == 0
         remote.send(rm.SetMode("idle", "c1"))
         await wait_until(lambda: runtime.machine.mode.value == "idle", 2, "still answering")
-        feeder.cancel()

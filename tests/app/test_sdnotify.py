@@ -7,7 +7,7 @@ import os
 import socket
 
 import pytest
-from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config
+from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, feeding, make_runtime, small_config
 
 from roverd.app.sdnotify import Notifier
 
@@ -43,12 +43,10 @@ async def test_runtime_sends_ready_status_and_watchdog(tmp_path) -> None:
     )
     received: list[str] = []
     loop = asyncio.get_running_loop()
-    async with Running(runtime):
-        feeder = asyncio.create_task(camera.run_auto(0.02))
+    async with Running(runtime), feeding(camera):
         while not any(m == "WATCHDOG=1" for m in received):
             data = await asyncio.wait_for(loop.sock_recv(server, 512), 5.0)
             received.append(data.decode())
-        feeder.cancel()
     server.close()
     assert received[0].startswith("READY=1\nSTATUS=mode=idle road=0/30 cases=0/0/0")
     assert "WATCHDOG=1" in received
