@@ -212,10 +212,9 @@ class RoadLibrary:
         return np.stack(list(self._hists))
 
     def models(self) -> FloatArray:
-        """Quantised models flattened to (k, total_bins + 1); the last column is the no-bin slot (0)."""
+        """Quantised models flattened to (k, total_bins): what backprojection would use."""
         self._require_samples()
-        flat = quantise_model(self.histograms.reshape(len(self), -1))
-        return np.concatenate([flat, np.zeros((len(self), 1), np.float32)], axis=1)
+        return quantise_model(self.histograms.reshape(len(self), -1))
 
     def add_sample(self, frame_bgr: ImageArray, patch: int = 50) -> FloatArray:
         """Sample the road patch at the bottom centre of a frame; returns its histogram."""
@@ -243,7 +242,7 @@ class RoadLibrary:
         """For each box, the max over road histograms of the mean road probability inside it."""
         frame = _check_frame(frame_bgr)
         clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
-        models = self.models()[:, :-1]
+        models = self.models()
         counts = np.empty((len(clipped), self.spec.total_bins), dtype=np.float32)
         areas = np.empty(len(clipped), dtype=np.float32)
         for i, (x0, y0, x1, y1) in enumerate(clipped):
@@ -275,7 +274,7 @@ class RoadLibrary:
                     cell_hist[r * cols + c] = cv2.calcHist(
                         [band[:, c * CELL : (c + 1) * CELL]], channels, None, bins, ranges
                     ).ravel()
-            sums = (cell_hist @ models[:, :-1].T).reshape(rows, cols, -1)
+            sums = (cell_hist @ models.T).reshape(rows, cols, -1)
             integral = np.zeros((rows + 1, cols + 1, sums.shape[2]), dtype=np.float64)
             integral[1:, 1:] = sums.cumsum(axis=0, dtype=np.float64).cumsum(axis=1)
             out.append(integral.astype(np.float32))
