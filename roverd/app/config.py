@@ -52,7 +52,8 @@ class VisionConfig(Section):
 class CasesConfig(Section):
     per_command: int = Field(15, ge=1, le=1000)
     min_per_command: int = Field(10, ge=1, le=1000)
-    replacement: Literal["oldest", "spread"] = "oldest"
+    replacement: Literal["oldest", "spread", "first"] = "spread"
+    coached_per_command: int = Field(40, ge=0, le=1000)
 
 
 class EvolutionConfig(Section):
@@ -61,8 +62,9 @@ class EvolutionConfig(Section):
     generations: int = Field(300, ge=1, le=100000)
     tournament: int = Field(3, ge=2, le=100)
     mutation_rate: float = Field(0.2, ge=0.0, le=1.0)
-    mutation_step: float = Field(0.1, gt=0.0, le=10.0)
-    coordinate_step: int = Field(2, ge=1, le=31)
+    mutation_step: float = Field(0.5, gt=0.0, le=10.0)
+    coordinate_step: int = Field(1, ge=1, le=31)
+    optimiser: Literal["ga", "self_adaptive"] = "ga"
     elitism: int = Field(2, ge=0, le=100)
     weight_init: float = Field(1.0, gt=0.0, le=100.0)
     weights: Literal["evolve", "backprop"] = "evolve"
@@ -78,6 +80,18 @@ class EvolutionConfig(Section):
 
         RegionLayout.parse(value)
         return value
+
+
+class LearningConfig(Section):
+    """Which learning profile fills the keys a file leaves out, and the roverd profile's levers."""
+
+    profile: Literal["thesis", "roverd"] = "roverd"
+    mirror: bool = True
+    coaching: bool = True
+    approval_window_s: float = Field(10.0, ge=0.0, le=3600.0)
+    coaching_laps: int = Field(6, ge=0, le=1000)
+    coaching_generations: int = Field(100, ge=0, le=100000)
+    hysteresis: float = Field(0.0, ge=0.0, le=1.0)
 
 
 class RemoteConfig(Section):
@@ -257,6 +271,7 @@ class RoverConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     vision: VisionConfig = VisionConfig()
+    learning: LearningConfig = LearningConfig()
     cases: CasesConfig = CasesConfig()
     evolution: EvolutionConfig = EvolutionConfig()
     remote: RemoteConfig = RemoteConfig()
@@ -266,6 +281,57 @@ class RoverConfig(BaseModel):
     state: StateConfig = StateConfig()
     sim: SimConfig = SimConfig()
     link: LinkConfig = LinkConfig()
+
+
+Profile = Literal["thesis", "roverd"]
+PROFILE_NAMES: tuple[Profile, ...] = ("thesis", "roverd")
+
+# The keys a learning profile decides when a file leaves them out, section by section.
+# `thesis` is the thesis's rules exactly; `roverd` equals the models' own defaults (a test
+# holds them equal) and was chosen by measurement (docs/experiment.md, "The roverd profile").
+PROFILES: dict[Profile, dict[str, dict[str, Any]]] = {
+    "thesis": {
+        "learning": {
+            "mirror": False, "coaching": False, "approval_window_s": 0.0, "coaching_laps": 0,
+            "coaching_generations": 0, "hysteresis": 0.0,
+        },
+        "cases": {"per_command": 15, "replacement": "oldest", "coached_per_command": 0},
+        "evolution": {"mutation_step": 0.1, "coordinate_step": 2, "optimiser": "ga"},
+    },
+    "roverd": {
+        "learning": {
+            "mirror": True, "coaching": True, "approval_window_s": 10.0, "coaching_laps": 6,
+            "coaching_generations": 100, "hysteresis": 0.0,
+        },
+        "cases": {"per_command": 15, "replacement": "spread", "coached_per_command": 40},
+        "evolution": {"mutation_step": 0.5, "coordinate_step": 1, "optimiser": "ga"},
+    },
+}
+
+
+def apply_profile(
+    data: dict[str, Any], profile: Profile | None = None, default: Profile = "roverd"
+) -> dict[str, Any]:
+    """The TOML document with every profile key it leaves out filled from the profile.
+
+    The profile is `profile` when given (a command-line --profile), else the file's
+    `[learning] profile`, else `default` (the command's own: roverd for run and sim, thesis
+    for experiment). A key the file sets always wins, so an ablation changes one lever.
+    """
+    learning = data.get("learning")
+    named = learning.get("profile") if isinstance(learning, dict) else None
+    chosen = profile or named or default
+    if chosen not in PROFILES:
+        return data  # validation reports the bad profile name with its key path
+    out = {key: dict(value) if isinstance(value, dict) else value for key, value in data.items()}
+    for section, keys in PROFILES[chosen].items():
+        current = out.setdefault(section, {})
+        if not isinstance(current, dict):
+            continue  # validation reports a section that is not a table
+        for key, value in keys.items():
+            current.setdefault(key, value)
+    out["learning"]["profile"] = chosen
+    return out
 
 
 def _key_path(loc: tuple[int | str, ...]) -> str:
@@ -289,22 +355,39 @@ def describe_errors(error: ValidationError, source: str) -> list[str]:
     return lines
 
 
-def parse_config(data: dict[str, Any], source: str = "<config>") -> RoverConfig:
-    """Validate a parsed TOML document; ConfigError lists every problem."""
+def parse_config(
+    data: dict[str, Any],
+    source: str = "<config>",
+    *,
+    profile: Profile | None = None,
+    default_profile: Profile = "roverd",
+) -> RoverConfig:
+    """Validate a parsed TOML document under a learning profile; ConfigError lists every problem."""
     try:
-        return RoverConfig.model_validate(data)
+        return RoverConfig.model_validate(apply_profile(data, profile, default_profile))
     except ValidationError as error:
         raise ConfigError("\n".join(describe_errors(error, source))) from None
 
 
-def load_config(path: Path | str | None = None) -> RoverConfig:
+def profile_defaults(profile: Profile) -> RoverConfig:
+    """The built-in defaults under a learning profile (`roverd` gives `RoverConfig()`)."""
+    return parse_config({}, f"profile {profile}", profile=profile)
+
+
+def load_config(
+    path: Path | str | None = None,
+    *,
+    profile: Profile | None = None,
+    default_profile: Profile = "roverd",
+) -> RoverConfig:
     """Load and validate a config file (the shipped config.toml when path is None).
 
     An installed package has no config.toml beside it; with no path it then uses the
     built-in defaults, which equal the shipped file's values (a test holds them equal).
+    `profile` and `default_profile` choose the learning profile as `apply_profile` says.
     """
     if path is None and not DEFAULT_CONFIG.exists():
-        return RoverConfig()
+        return parse_config({}, "built-in defaults", profile=profile, default_profile=default_profile)
     path = Path(path) if path is not None else DEFAULT_CONFIG
     try:
         text = path.read_text(encoding="utf-8")
@@ -316,4 +399,4 @@ def load_config(path: Path | str | None = None) -> RoverConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{path}: not valid TOML: {error}") from None
-    return parse_config(data, str(path))
+    return parse_config(data, str(path), profile=profile, default_profile=default_profile)

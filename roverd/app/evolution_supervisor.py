@@ -82,15 +82,18 @@ class ChunkResult:
     seconds: float = 0.0
 
 
-def snapshot_of(version: int, cases: TrainingCases, library: RoadLibrary) -> CaseSnapshot:
+def snapshot_of(
+    version: int, cases: TrainingCases, library: RoadLibrary, mirror: bool = False
+) -> CaseSnapshot:
     """A snapshot of cases and road library; builds the case table (call it off the loop).
 
     `TrainingCases.table` caches each case's cell integrals per road library, so only new
-    cases cost anything; the frames themselves never go to the worker.
+    cases cost anything; the stored cases themselves never go to the worker. `mirror` adds
+    every case mirrored, left and right swapped.
     """
     return CaseSnapshot(
         version=version,
-        table=cases.table(library),
+        table=cases.table(library, mirror=mirror),
         spec=library.spec.to_dict(),
         histograms=library.histograms,
         capacity=library.capacity,
@@ -198,7 +201,10 @@ class EvolutionSupervisor:
         reference_fitness: Callable[[], float] = lambda: math.inf,
         log: EventLog | None = None,
         executor_factory: Callable[[], Executor] = spawn_pool,
+        resume: bool = False,
     ) -> None:
+        """`resume`: a new start carries on the last session's lineage (its population, in the
+        worker) instead of a fresh one: coaching adds cases to a controller being refined."""
         from roverd.core.evolve import GAParams
 
         self.config = config
@@ -214,6 +220,8 @@ class EvolutionSupervisor:
         self._active = False
         self._data_version = 0
         self._sessions = itertools.count(1)
+        self._resume = resume
+        self._last_session: tuple[str, int] | None = None
         self.generation = 0
         self.best_fitness: float | None = None
         self.history: list[float] = []
@@ -282,17 +290,24 @@ class EvolutionSupervisor:
             process.terminate()
 
     async def _session(self) -> None:
-        session = f"s{next(self._sessions)}"
-        seed = self.config.seed + int(session[1:]) - 1
+        resumed = self._resume and self._last_session is not None
+        if resumed and self._last_session is not None:
+            session, seed = self._last_session
+            budget = self.generation + self.config.generations
+        else:
+            session = f"s{next(self._sessions)}"
+            seed = self.config.seed + int(session[1:]) - 1
+            budget = self.config.generations
+            self.generation, self.history, self.best_fitness = 0, [], None
+        self._last_session = (session, seed)
         layout = self.config.regions
         sent_version: int | None = None
         failures = 0
         reference = self._reference()
-        budget = self.config.generations
-        self.generation, self.history, self.best_fitness = 0, [], None
         self.running = True
         self.log(
             "evolution_started",
+            resumed=resumed,
             session=session,
             layout=layout,
             seed=seed,
@@ -413,17 +428,24 @@ class EvolutionSupervisor:
 
 
 def synthetic_training(
-    seed: int = 7, n_cases: int = 45, n_samples: int = 30
+    seed: int = 7, n_cases: int = 45, n_samples: int = 30, coached: int = 0
 ) -> tuple[TrainingCases, RoadLibrary]:
-    """Cases and a road library from synthetic road images (a blue band on a grey floor)."""
+    """Cases and a road library from synthetic road images (a blue band on a grey floor).
+
+    `n_cases` demonstrations, then `coached` approvals (as coaching in Autonomous stores).
+    The floor is per-pixel noise: the worst case for the compressed case store.
+    """
     from roverd.core.cases import TrainingCases
     from roverd.core.commands import Command
     from roverd.core.vision import RoadLibrary
 
     rng = np.random.default_rng(seed)
     library = RoadLibrary(capacity=n_samples)
-    cases = TrainingCases(per_command=max(1, n_cases // 3), min_per_command=1)
-    for i in range(max(n_cases, n_samples)):
+    cases = TrainingCases(
+        per_command=max(1, n_cases // 3), min_per_command=1, coached_per_command=-(-coached // 3)
+    )
+    total = n_cases + coached
+    for i in range(max(total, n_samples)):
         command = Command(i % 3)
         image = rng.integers(90, 140, size=(480, 640, 3), dtype=np.uint8)
         centre = 320 + {Command.FORWARD: 0, Command.LEFT: -150, Command.RIGHT: 150}[command]
@@ -434,8 +456,8 @@ def synthetic_training(
         image[420:, 270:370] = (200, 150, 60)
         if i < n_samples:
             library.add_sample(image)
-        if i < n_cases:
-            cases.add(image, command)
+        if i < total:
+            cases.add(image, command, source="demonstration" if i < n_cases else "approval")
     return cases, library
 
 

@@ -1,4 +1,4 @@
-"""The state directory: road library, training cases (frames PNG-compressed), controller, history.
+"""The state directory: road library, training cases (cell histograms), controller, history.
 
 Every write is atomic: the bytes go to a temporary file in the same directory, which is
 fsynced, renamed over the target and the directory fsynced, so a crash at any point leaves
@@ -13,7 +13,7 @@ import io
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,6 +33,9 @@ CASES_FILE = "cases.npz"
 CONTROLLER_FILE = "controller.json"
 HISTORY_FILE = "history.json"
 FORMAT_VERSION = 1
+# cases.npz: version 2 holds each case's packed cell histograms (roverd.core.cases) with the
+# histogram spec and each case's source; version 1 held PNG frames and is still read.
+CASES_VERSION = 2
 HISTORY_LIMIT = 5000  # best-fitness points kept; a long session is thinned, never unbounded
 
 
@@ -81,7 +84,9 @@ def _npz_bytes(arrays: dict[str, np.ndarray[Any, Any]]) -> bytes:
     return buffer.getvalue()
 
 
-def _read_npz(path: Path, kind: str) -> tuple[dict[str, Any], dict[str, np.ndarray[Any, Any]]]:
+def _read_npz(
+    path: Path, kind: str, versions: tuple[int, ...] = (FORMAT_VERSION,)
+) -> tuple[dict[str, Any], dict[str, np.ndarray[Any, Any]]]:
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
@@ -95,10 +100,10 @@ def _read_npz(path: Path, kind: str) -> tuple[dict[str, Any], dict[str, np.ndarr
         raise StateError(f"meta record unreadable ({error})") from None
     if not isinstance(meta, dict) or meta.get("format") != kind:
         raise StateError(f"meta format is not {kind!r}")
-    if meta.get("version") != FORMAT_VERSION:
+    if meta.get("version") not in versions:
         raise StateError(
-            f"format version {meta.get('version')!r} is not {FORMAT_VERSION} (written by "
-            "another roverd version)"
+            f"format version {meta.get('version')!r} is not {' or '.join(map(str, versions))} "
+            "(written by another roverd version)"
         )
     return meta, arrays
 
@@ -114,17 +119,31 @@ def encode_library(library: RoadLibrary) -> bytes:
     return _npz_bytes({"meta": _meta_array(meta), "histograms": library.histograms})
 
 
-def encode_cases(encoded: list[tuple[bytes, int]], serials: list[int] | None = None) -> bytes:
-    """The npz bytes of training cases given as (PNG bytes, command), oldest first, and when
-    each was stored (`serials`, kept so the "spread" replacement survives a restart)."""
-    sizes = np.array([len(png) for png, _ in encoded], dtype=np.int64)
+def encode_cases(
+    encoded: list[tuple[bytes, int]],
+    serials: list[int] | None = None,
+    sources: Sequence[str] | None = None,
+    spec: HistogramSpec | None = None,
+) -> bytes:
+    """The npz bytes of training cases given as (packed cell histograms, command), oldest
+    first; when each was stored (`serials`, so the "spread" replacement survives a restart),
+    where it came from (`sources`) and the histogram spec the cells were binned with."""
+    from roverd.core.vision import HistogramSpec
+
+    sizes = np.array([len(packed) for packed, _ in encoded], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    blob = np.frombuffer(b"".join(png for png, _ in encoded), dtype=np.uint8)
+    blob = np.frombuffer(b"".join(packed for packed, _ in encoded), dtype=np.uint8)
     commands = np.array([int(command) for _, command in encoded], dtype=np.int8)
-    meta = {"format": "roverd.cases", "version": FORMAT_VERSION, "count": len(encoded)}
+    meta = {
+        "format": "roverd.cases",
+        "version": CASES_VERSION,
+        "count": len(encoded),
+        "spec": (spec if spec is not None else HistogramSpec()).to_dict(),
+        "sources": list(sources) if sources is not None else ["demonstration"] * len(encoded),
+    }
     arrays: dict[str, np.ndarray[Any, Any]] = {
         "meta": _meta_array(meta),
-        "frames": blob,
+        "cells": blob,
         "offsets": offsets,
         "commands": commands,
     }
@@ -238,16 +257,39 @@ class StateStore:
             raise StateError(str(error)) from None
 
     def load_cases(
-        self, per_command: int, min_per_command: int, replacement: Replacement = "oldest"
+        self,
+        per_command: int,
+        min_per_command: int,
+        replacement: Replacement = "oldest",
+        coached_per_command: int = 0,
+        spec: HistogramSpec | None = None,
     ) -> TrainingCases:
-        """The stored training cases; StateError when unreadable."""
-        from roverd.core.cases import TrainingCases
+        """The stored training cases; StateError when unreadable or binned for another spec.
 
-        _, arrays = _read_npz(self.path(CASES_FILE), "roverd.cases")
+        A version-1 file (PNG frames) is read by binning its frames under `spec`.
+        """
+        from roverd.core.cases import TrainingCases, decode_frame, pack_cells
+        from roverd.core.vision import HistogramSpec
+
+        spec = spec if spec is not None else HistogramSpec()
+        meta, arrays = _read_npz(self.path(CASES_FILE), "roverd.cases", (1, CASES_VERSION))
+        version = meta["version"]
         try:
-            blob, offsets, commands = arrays["frames"], arrays["offsets"], arrays["commands"]
+            blob = arrays["frames" if version == 1 else "cells"]
+            offsets, commands = arrays["offsets"], arrays["commands"]
         except KeyError as error:
             raise StateError(f"array {error} missing") from None
+        sources = None
+        if version == CASES_VERSION:
+            try:
+                stored = HistogramSpec.from_dict(meta["spec"])
+            except (KeyError, TypeError, ValueError, RoverError) as error:
+                raise StateError(f"meta.spec: histogram spec unreadable ({error})") from None
+            if stored != spec:
+                raise StateError(f"meta.spec: cases binned with {stored}, not the configured [vision] {spec}")
+            sources = meta.get("sources")
+            if not isinstance(sources, list) or len(sources) != len(commands):
+                raise StateError("meta.sources: not one source per case")
         if offsets.ndim != 1 or len(offsets) != len(commands) + 1 or offsets[-1] != len(blob):
             raise StateError("frame offsets do not match the frame data")
         if np.any(np.diff(offsets) <= 0) or np.any((commands < 0) | (commands > 2)):
@@ -256,9 +298,14 @@ class StateStore:
         encoded = [
             (data[int(offsets[i]) : int(offsets[i + 1])], int(commands[i])) for i in range(len(commands))
         ]
+        if version == 1:
+            encoded = [(pack_cells(spec.cell_histograms(decode_frame(png))), c) for png, c in encoded]
         serials = arrays["serials"].tolist() if "serials" in arrays else None
         try:
-            return TrainingCases.from_encoded(encoded, per_command, min_per_command, replacement, serials)
+            return TrainingCases.from_encoded(
+                encoded, per_command, min_per_command, replacement, serials, sources,
+                coached_per_command, spec,
+            )
         except RoverError as error:
             raise StateError(str(error)) from None
 
@@ -299,12 +346,17 @@ class StateStore:
         per_command: int,
         min_per_command: int,
         replacement: Replacement = "oldest",
+        coached_per_command: int = 0,
     ) -> Restored:
         """Load every state file; a bad one is quarantined and left out."""
         restored = Restored()
+
+        def cases() -> TrainingCases:
+            return self.load_cases(per_command, min_per_command, replacement, coached_per_command, spec)
+
         loaders: list[tuple[str, Callable[[], Any], str]] = [
             (LIBRARY_FILE, lambda: self.load_library(spec, capacity), "library"),
-            (CASES_FILE, lambda: self.load_cases(per_command, min_per_command, replacement), "cases"),
+            (CASES_FILE, cases, "cases"),
             (CONTROLLER_FILE, self.load_controller, "controller"),
             (HISTORY_FILE, self.load_history, "history"),
         ]

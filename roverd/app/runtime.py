@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from collections import deque
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,11 +52,13 @@ if TYPE_CHECKING:
 
     from roverd.app.config import RoverConfig
     from roverd.core.cases import TrainingCases
-    from roverd.core.controller import Controller
+    from roverd.core.controller import Controller, Decider
     from roverd.core.vision import RoadLibrary
 
 LINK_CALL_TIMEOUT_S = 0.5  # a drive/stop call that takes longer counts as a link fault
 MOTOR_LOG_KEEP = 10_000  # newest motor actions kept in memory (a day of steps would be ~350k)
+INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
+INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
 
 
 @dataclass
@@ -85,6 +88,7 @@ class Session:
     decision: Command | None = None
     outputs: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     notice: str = ""
+    decider: Decider | None = None
 
 
 class _Shutdown(Exception):
@@ -139,15 +143,21 @@ class Runtime:
         self.side_tasks = tuple(side_tasks)
         v = config.vision
         self.spec = HistogramSpec(v.space, v.channels, v.bins, v.ranges)
+        c = config.cases
         self.session = Session(
             library=RoadLibrary(self.spec, v.capacity),
             cases=TrainingCases(
-                config.cases.per_command, config.cases.min_per_command, config.cases.replacement
+                c.per_command, c.min_per_command, c.replacement, c.coached_per_command, self.spec
             ),
         )
         self.machine = modes.ModeMachine(
-            modes.DriveTiming(config.drive.step_s, config.drive.decision_interval_s, config.drive.turn_step_s)
+            modes.DriveTiming(
+                config.drive.step_s, config.drive.decision_interval_s, config.drive.turn_step_s
+            ),
+            coaching=config.learning.coaching,
+            approval_window_s=config.learning.approval_window_s,
         )
+        self._interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
         self.events: asyncio.Queue[Any] = asyncio.Queue()
         self.stop_event = asyncio.Event()
         self.stop_reason = ""
@@ -160,6 +170,7 @@ class Runtime:
             reference_fitness=self._reference_fitness,
             log=self.log,
             executor_factory=executor_factory,
+            resume=config.learning.coaching,
         )
         self._cases_lock = asyncio.Lock()
         self._save_lock = asyncio.Lock()
@@ -190,7 +201,8 @@ class Runtime:
         self.store.prepare()
         c = self.config
         restored = self.store.restore(
-            self.spec, c.vision.capacity, c.cases.per_command, c.cases.min_per_command, c.cases.replacement
+            self.spec, c.vision.capacity, c.cases.per_command, c.cases.min_per_command,
+            c.cases.replacement, c.cases.coached_per_command,
         )
         if restored.library is not None:
             self.session.library = restored.library
@@ -351,7 +363,10 @@ class Runtime:
             elif isinstance(effect, modes.TakeRoadSample):
                 self._take_sample()
             elif isinstance(effect, modes.RecordCase):
-                self._record_case(effect.command)
+                self._record_case(effect.command, effect.kind)
+            elif isinstance(effect, modes.Intervened):
+                self._interventions.append(self.clock.now())
+                self.log("intervention", command=effect.command.letter, total=self.machine.interventions)
             elif isinstance(effect, modes.RequestDecision):
                 self._start_decision()
             elif isinstance(effect, modes.StartEvolution):
@@ -386,25 +401,30 @@ class Runtime:
         self._mark_dirty(LIBRARY_FILE)
         self.supervisor.data_changed()
 
-    def _record_case(self, command: Command) -> None:
+    def _record_case(self, command: Command, kind: modes.CaseKind = "demonstration") -> None:
         frame = self._fresh_frame("training case")
         if frame is not None and self._group is not None:
             # The frame is taken now; storing it runs beside the control loop, which must never
-            # wait for PNG compression or for the case table being built (a stop would wait too,
-            # and the step's drive would follow the stop).
-            self._start(self._group, "record", self._store_case(frame, command))
+            # wait for the cell histograms or for the case table being built (a stop would
+            # wait too, and the step's drive would follow the stop).
+            self._start(self._group, "record", self._store_case(frame, command, kind))
 
-    async def _store_case(self, frame: Frame, command: Command) -> None:
+    async def _store_case(
+        self, frame: Frame, command: Command, kind: modes.CaseKind = "demonstration"
+    ) -> None:
         cases = self.session.cases
         try:
             async with self._cases_lock:  # FIFO: cases are stored in the order they were taken
-                # PNG compression releases the GIL; off the loop it costs the loop nothing.
-                await asyncio.to_thread(cases.add, frame.image, command)
+                # Binning and compression run off the loop: they cost the loop nothing.
+                kept = await asyncio.to_thread(cases.add, frame.image, command, source=kind)
         except RoverError as error:
             self.log("rejected", request="training case", reason=str(error))
             return
         counts = cases.counts
-        self.log("case", command=command.letter, F=counts[0], L=counts[1], R=counts[2])
+        self.log("case", command=command.letter, kind=kind, kept=kept, F=counts[0], L=counts[1],
+                 R=counts[2], coached=sum(cases.coached_counts))
+        if not kept:
+            return
         self._mark_dirty(CASES_FILE)
         self.supervisor.data_changed()
         self.events.put_nowait(modes.CasesChanged(counts, cases.ready))
@@ -420,8 +440,12 @@ class Runtime:
                 frame = await self.devices.camera.next_frame(self._last_decided_seq)
             controller = self.session.controller
             if controller is not None:
+                decider = self.session.decider
+                if decider is None or decider.controller is not controller:
+                    decider = controller.decider(self.config.learning.hysteresis)
+                    self.session.decider = decider
                 outputs = controller.outputs(frame.image)
-                command = Command(int(outputs.argmax()))
+                command = decider.choose(outputs)
                 self._last_decided_seq = frame.seq
                 self.session.outputs = [float(x) for x in outputs]
                 self.session.decision = command
@@ -440,7 +464,9 @@ class Runtime:
             # keeps RecordCase from changing the cases meanwhile; the library changes only in
             # Train Vision, where no evolution runs, and is copied first anyway.
             library = self.session.library.copy()
-            return await asyncio.to_thread(snapshot_of, version, self.session.cases, library)
+            return await asyncio.to_thread(
+                snapshot_of, version, self.session.cases, library, self.config.learning.mirror
+            )
 
     def _reference_fitness(self) -> float:
         controller = self.session.controller
@@ -559,6 +585,7 @@ class Runtime:
         frame = camera.latest()
         h, w = (frame.image.shape[:2]) if frame is not None else (480, 640)
         counts = s.cases.counts
+        coached = s.cases.coached_counts
         return {
             "mode": m.mode.value,
             "estop": m.estop,
@@ -566,6 +593,13 @@ class Runtime:
             "road_capacity": s.library.capacity,
             "cases": {"F": counts[0], "L": counts[1], "R": counts[2]},
             "cases_capacity": s.cases.per_command,
+            "coaching": {
+                "enabled": m.coaching,
+                "corrections": s.cases.corrections,
+                "coached": {"F": coached[0], "L": coached[1], "R": coached[2]},
+                "interventions": m.interventions,
+                "per_minute": self.interventions_per_minute(),
+            },
             "evolution": {
                 **self.supervisor.progress.as_status(),
                 "error": self.supervisor.last_error,
@@ -579,6 +613,15 @@ class Runtime:
             "faults": dict(m.faults),
             "notice": s.notice,
         }
+
+    def interventions_per_minute(self) -> float:
+        """Coaching presses in the last minute (over the time since the first, if shorter)."""
+        now = self.clock.now()
+        recent = [t for t in self._interventions if now - t <= INTERVENTION_WINDOW_S]
+        if not recent:
+            return 0.0
+        span = max(now - recent[0], 1.0) if len(self._interventions) == len(recent) else INTERVENTION_WINDOW_S
+        return round(60.0 * len(recent) / min(span, INTERVENTION_WINDOW_S), 2)
 
     def _status_text(self) -> str:
         road = len(self.session.library)
@@ -653,9 +696,11 @@ class Runtime:
             jobs.append((LIBRARY_FILE, lambda: encode_library(library)))
         if CASES_FILE in names:
             async with self._cases_lock:
-                encoded = [(png, int(c)) for png, c in s.cases.encoded()]
+                encoded = [(cells, int(c)) for cells, c in s.cases.encoded()]
                 serials = s.cases.serials
-            jobs.append((CASES_FILE, lambda: encode_cases(encoded, serials)))
+                sources = s.cases.sources
+                spec = s.cases.spec
+            jobs.append((CASES_FILE, lambda: encode_cases(encoded, serials, sources, spec)))
         if CONTROLLER_FILE in names and s.controller is not None:
             text = s.controller.to_json()
             jobs.append((CONTROLLER_FILE, lambda: text.encode("utf-8")))
@@ -717,9 +762,10 @@ def _children(pid: int) -> list[int]:
 def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
     """Resident memory of `roverd run` with full libraries while evolution runs (MB).
 
-    The state directory holds 30 road samples, 45 training cases with their frames, a
-    controller and its history; a websocket client switches to Training so that evolution
-    runs in its worker process while the daemon's and the worker's RSS are sampled. With
+    The state directory holds 30 road samples, the roverd profile's full case library (45
+    demonstrations and 120 coached cases), a controller and its history; a websocket client
+    switches to Training so that evolution runs in its worker process while the daemon's and
+    the worker's RSS are sampled. With
     `sim` the daemon runs `--sim` (the simulated world is in memory too); without, it reads
     a video file through the OpenCV camera adapter and drives a serial link that is absent
     (it keeps reconnecting): the memory of the product on the rover.
@@ -740,7 +786,12 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
 
     with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
         state = Path(tmp)
-        cases, library = synthetic_training(seed=11, n_cases=45, n_samples=30)
+        from roverd.app.config import RoverConfig
+
+        full = RoverConfig().cases
+        cases, library = synthetic_training(
+            seed=11, n_cases=3 * full.per_command, n_samples=30, coached=3 * full.coached_per_command
+        )
         evolution = Evolution(
             RegionLayout.parse("fixed10"), GAParams(), cases.table(library), np.random.default_rng(2)
         )
@@ -748,10 +799,12 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
         store = StateStore(state, EventLog(echo=False))
         store.prepare()
         store.write(LIBRARY_FILE, encode_library(library))
-        store.write(CASES_FILE, encode_cases([(png, int(c)) for png, c in cases.encoded()]))
+        store.write(CASES_FILE, encode_cases(
+            [(cells, int(c)) for cells, c in cases.encoded()], cases.serials, cases.sources, cases.spec
+        ))
         store.write(CONTROLLER_FILE, evolution.controller(library).to_json().encode("utf-8"))
         store.write(HISTORY_FILE, encode_history({"fitness": evolution.history, "swaps": []}))
-        case_bytes = sum(len(png) for png, _ in cases.encoded())
+        case_bytes = cases.stored_bytes
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env.pop("NOTIFY_SOCKET", None)
         command = [sys.executable, "-m", "roverd.app.cli", "run"]
@@ -806,7 +859,8 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
         "rss_peak_mb": peak_main,
         "worker_rss_peak_mb": peak_worker,
         "rss_total_peak_mb": peak_main + peak_worker,
-        "case_frames_mb": case_bytes / 1e6,
+        "case_store_mb": case_bytes / 1e6,
+        "cases": float(len(cases)),
         "exit_code": float(process.returncode),
         "evolution_generations": float(generations),
     }

@@ -107,12 +107,12 @@ def bench_generation(seed: int = 0, generations: int = 300, naive_individuals: i
     naive_individual = (time.perf_counter() - t0) / naive_individuals
     naive_generation = naive_individual * params.population
 
-    stored = TrainingCases.from_encoded(cases.encoded())
+    stored = TrainingCases.from_encoded(cases.encoded(), spec=cases.spec)
     t0 = time.perf_counter()
-    decoded = list(stored.frames())
+    cells = list(stored.cells())
     decode = time.perf_counter() - t0
     t0 = time.perf_counter()
-    table = CaseTable(library.cell_integrals(decoded), stored.labels)
+    table = CaseTable(library.integrals_from_cells(cells), stored.labels)
     precompute = time.perf_counter() - t0
     t0 = time.perf_counter()
     evolution = Evolution(layout, params, table, np.random.default_rng(seed))
@@ -128,7 +128,8 @@ def bench_generation(seed: int = 0, generations: int = 300, naive_individuals: i
         "roverd_generation_ms": per_generation * 1e3,
         "generation_speedup": naive_generation / per_generation,
         "precompute_s": precompute,
-        "decode_stored_frames_s": decode,
+        "unpack_stored_cases_s": decode,
+        "stored_case_kb": stored.stored_bytes / len(stored) / 1e3,
         "generations": generations,
         "run_s": run_seconds,
         "whole_run_s": whole,

@@ -1,12 +1,17 @@
 """Training cases (frame, command): a bounded library per command, and the compact table evolution uses.
 
-Frames are kept PNG-compressed (lossless, so histograms are unchanged). Evolution never sees
-frames: it gets a CaseTable holding, per case, the cell integral image of every road
-model's summed probability, from which the value of any grid box is four lookups.
+A case keeps what evolution needs of its frame and nothing more: the colour histogram of
+each 20 px cell of the grid (`HistogramSpec.cell_histograms`), zlib-compressed, about 40 kB
+against 530-710 kB for the frame as PNG. It is exact: the value of any grid box under any
+road library is computed from it as from the frame, and a mirrored frame is the same cells
+in reversed column order. Evolution gets a CaseTable holding, per case, the cell integral
+image of every road model's summed probability, from which the value of any grid box is
+four lookups.
 """
 
 from __future__ import annotations
 
+import zlib
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -17,20 +22,68 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.core.commands import COMMANDS, Command
-from roverd.core.regions import CELL, FIXED_H, FIXED_W, GRID_H, GRID_W, TILE_H, TILE_W, RegionLayout
-from roverd.core.vision import ImageArray, RoadLibrary
+from roverd.core.regions import (
+    CELL,
+    FIXED_H,
+    FIXED_W,
+    FRAME_H,
+    FRAME_W,
+    GRID_H,
+    GRID_W,
+    TILE_H,
+    TILE_W,
+    RegionLayout,
+)
+from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
 from roverd.errors import InputError, StateError
 
 FloatArray = npt.NDArray[np.float32]
 IntArray = npt.NDArray[np.int64]
 
 
+# Mirroring a frame left-right swaps the two turn commands: (forward, left, right) -> (F, R, L).
+MIRRORED_COMMAND = np.array([int(Command.FORWARD), int(Command.RIGHT), int(Command.LEFT)], dtype=np.int64)
+
+
+def check_frame_size(frame_bgr: object, name: str = "frame_bgr") -> ImageArray:
+    """The frame, if it is a 640 x 480 BGR uint8 image; InputError naming the size otherwise."""
+    if not isinstance(frame_bgr, np.ndarray) or frame_bgr.dtype != np.uint8 or frame_bgr.ndim != 3:
+        raise InputError(f"{name}: expected an H x W x 3 uint8 BGR image")
+    h, w, channels = frame_bgr.shape
+    if (w, h, channels) != (FRAME_W, FRAME_H, 3):
+        raise InputError(
+            f"{name}: expected a {FRAME_W} x {FRAME_H} BGR frame (the region grid is {GRID_W} x "
+            f"{GRID_H} cells of {CELL} px), got {w} x {h} x {channels}; set [camera] width = "
+            f"{FRAME_W} and height = {FRAME_H}, or resize frames before they reach the core"
+        )
+    return frame_bgr
+
+
+def mirror_integrals(integrals: FloatArray) -> FloatArray:
+    """Cell integrals (C, 25, 33, k) of the left-right mirrored frames, exactly.
+
+    The 32-column grid is symmetric about the frame's centre, so mirroring a frame only
+    reverses the order of its cell columns; each cell's own histogram is unchanged.
+    """
+    whole = integrals.astype(np.float64)
+    cells = whole[:, 1:, 1:] - whole[:, :-1, 1:] - whole[:, 1:, :-1] + whole[:, :-1, :-1]
+    flipped = cells[:, :, ::-1]
+    out = np.zeros_like(whole)
+    out[:, 1:, 1:] = flipped.cumsum(axis=1).cumsum(axis=2)
+    return out.astype(np.float32)
+
+
 @dataclass(frozen=True)
 class CaseTable:
-    """What evolution needs of the training cases: cell integrals (C, 25, 33, k) and labels (C,)."""
+    """What evolution needs of the training cases: cell integrals (C, 25, 33, k) and labels (C,).
+
+    `fingerprint` is that of the road library the integrals were computed with ("" when the
+    table was built by hand): a controller must carry that library and no other.
+    """
 
     integrals: FloatArray
     labels: IntArray
+    fingerprint: str = ""
 
     def __post_init__(self) -> None:
         if self.integrals.ndim != 4 or self.integrals.shape[1:3] != (GRID_H + 1, GRID_W + 1):
@@ -42,6 +95,14 @@ class CaseTable:
 
     def __len__(self) -> int:
         return int(self.labels.shape[0])
+
+    def with_mirrored(self) -> CaseTable:
+        """This table followed by every case mirrored left-right, its turn label swapped."""
+        return CaseTable(
+            np.concatenate([self.integrals, mirror_integrals(self.integrals)]),
+            np.concatenate([self.labels, MIRRORED_COMMAND[self.labels]]),
+            self.fingerprint,
+        )
 
     def box_values(self, x0: IntArray, y0: IntArray, x1: IntArray, y1: IntArray) -> FloatArray:
         """Region values (C, *shape) of cell boxes [x0, x1) x [y0, y1): mean probability, max over models."""
@@ -122,31 +183,76 @@ def decode_frame(data: bytes) -> ImageArray:
     return np.asarray(image, dtype=np.uint8)
 
 
+CellArray = npt.NDArray[np.uint16]
+
+
+def pack_cells(cells: CellArray) -> bytes:
+    """Compressed bytes of a case's cell histograms (fast zlib; mostly zeros)."""
+    return zlib.compress(np.ascontiguousarray(cells, dtype="<u2").tobytes(), 1)
+
+
+def unpack_cells(data: bytes, spec: HistogramSpec) -> CellArray:
+    """The (24, 32, bins) cell histograms of `pack_cells` bytes; StateError when they do not fit."""
+    try:
+        raw = zlib.decompress(data)
+    except zlib.error as error:
+        raise StateError(f"stored cell histograms are not zlib data ({error})") from None
+    shape = (GRID_H, GRID_W, spec.total_bins)
+    if len(raw) != 2 * GRID_H * GRID_W * spec.total_bins:
+        raise StateError(
+            f"stored cell histograms hold {len(raw)} bytes, not the {2 * np.prod(shape)} of "
+            f"{shape[0]} x {shape[1]} cells x {shape[2]} bins ({spec}); was [vision] changed?"
+        )
+    cells = np.frombuffer(raw, dtype="<u2").reshape(shape)
+    if int(cells.sum(dtype=np.int64)) > FRAME_W * FRAME_H:
+        raise StateError("stored cell histograms count more pixels than a frame has")
+    return cells.astype(np.uint16)
+
+
+CaseSource = Literal["demonstration", "correction", "approval"]
+CASE_SOURCES: tuple[CaseSource, ...] = ("demonstration", "correction", "approval")
+
+
 @dataclass
 class _Case:
-    png: bytes
+    cells: bytes  # pack_cells of the frame's cell histograms
     command: Command
     serial: int
+    source: CaseSource = "demonstration"
 
 
-Replacement = Literal["oldest", "spread"]
+Replacement = Literal["oldest", "spread", "first"]
+REPLACEMENTS: tuple[Replacement, ...] = ("oldest", "spread", "first")
 
 
 @dataclass
 class TrainingCases:
-    """Bounded per-command library of (frame, command) cases.
+    """Bounded per-command library of (frame, command) cases, demonstrations and corrections.
 
-    When a command's 15 are full, `replacement="oldest"` (the thesis's bounded library)
-    drops its oldest case. `"spread"` drops instead the case whose neighbours in time are
-    closest together, so the kept cases stay spread over the whole drive: an operator
-    presses forward far more often than left or right, and with "oldest" all forward
-    cases end up from the last metre of road (docs/experiment.md).
+    Demonstrations (Training mode) fill `per_command` per command. When a command's are
+    full, `replacement="oldest"` (the thesis's bounded library) drops its oldest case;
+    `"spread"` drops the case whose neighbours in time are closest together, so the kept
+    cases stay spread over the whole drive (an operator presses forward far more often than
+    left or right, and with "oldest" all forward cases end up from the last metre of road,
+    docs/experiment.md); `"first"` keeps the first `per_command` and ignores the rest.
+
+    Coached cases come from Autonomous with the operator watching: a correction (the
+    operator's press overrode the controller: a state the rover reached by itself) or an
+    approval (the operator saw the controller's command and let it stand). They have their
+    own `coached_per_command` per command, replaced by the same rule, so they never push
+    demonstrations out. Keeping approvals beside corrections matters with a noisy operator:
+    corrections alone are exactly the steps where the operator's judgement disagreed with
+    the controller, so they over-represent the operator's errors (docs/experiment.md).
+    With 0, coached cases are not kept at all.
     """
 
     per_command: int = 15
     min_per_command: int = 10
     replacement: Replacement = "oldest"
+    coached_per_command: int = 0
+    spec: HistogramSpec = field(default_factory=HistogramSpec)
     _cases: dict[Command, deque[_Case]] = field(init=False, repr=False)
+    _coached: dict[Command, deque[_Case]] = field(init=False, repr=False)
     _serial: int = field(init=False, default=0, repr=False)
     _cache: dict[tuple[int, str], FloatArray] = field(init=False, default_factory=dict, repr=False)
 
@@ -155,25 +261,43 @@ class TrainingCases:
             raise InputError(
                 f"min_per_command {self.min_per_command} must be in 1..per_command ({self.per_command})"
             )
-        if self.replacement not in ("oldest", "spread"):
-            raise InputError(f"replacement {self.replacement!r}: use 'oldest' or 'spread'")
+        if self.replacement not in REPLACEMENTS:
+            raise InputError(f"replacement {self.replacement!r}: use one of {', '.join(REPLACEMENTS)}")
+        if self.coached_per_command < 0:
+            raise InputError(f"coached_per_command {self.coached_per_command}: must be >= 0")
         self._cases = {c: deque() for c in COMMANDS}
+        self._coached = {c: deque() for c in COMMANDS}
 
-    def add(self, frame_bgr: ImageArray, command: Command | int) -> None:
-        """Store one case; frames must be 640 x 480-style BGR images on the 20 px grid."""
-        if not isinstance(frame_bgr, np.ndarray) or frame_bgr.dtype != np.uint8 or frame_bgr.ndim != 3:
-            raise InputError("frame_bgr: expected an H x W x 3 uint8 BGR image")
-        self._append(encode_frame(frame_bgr), Command(command))
+    def add(
+        self, frame_bgr: ImageArray, command: Command | int, *, source: CaseSource = "demonstration"
+    ) -> bool:
+        """Store one case of a 640 x 480 BGR frame; False when the library did not keep it."""
+        frame = check_frame_size(frame_bgr)
+        return self._append(pack_cells(self.spec.cell_histograms(frame)), Command(command), source=source)
 
-    def _append(self, png: bytes, command: Command, serial: int | None = None) -> None:
+    def _append(
+        self, cells: bytes, command: Command, serial: int | None = None,
+        source: CaseSource = "demonstration",
+    ) -> bool:
+        if source not in CASE_SOURCES:
+            raise InputError(f"source {source!r}: use one of {', '.join(CASE_SOURCES)}")
         self._serial = max(self._serial + 1, serial or 0)
-        bucket = self._cases[command]
-        bucket.append(_Case(png, command, self._serial))
-        if len(bucket) > self.per_command:
-            del bucket[self._victim(bucket)]
+        case = _Case(cells, command, self._serial, source)
+        coached = source != "demonstration"
+        if coached and self.coached_per_command == 0:
+            return False
+        bucket = (self._coached if coached else self._cases)[command]
+        bucket.append(case)
+        if len(bucket) > (self.coached_per_command if coached else self.per_command):
+            victim = self._victim(bucket)
+            del bucket[victim]
+            return victim != len(bucket)
+        return True
 
     def _victim(self, bucket: deque[_Case]) -> int:
         """Index of the case to drop from an over-full bucket (ordered by time)."""
+        if self.replacement == "first":
+            return len(bucket) - 1
         if self.replacement == "oldest" or len(bucket) < 3:
             return 0
         serials = [case.serial for case in bucket]
@@ -182,13 +306,24 @@ class TrainingCases:
         return 1 + gaps.index(min(gaps))
 
     def __len__(self) -> int:
-        return sum(len(q) for q in self._cases.values())
+        return sum(len(q) for q in (*self._cases.values(), *self._coached.values()))
 
     @property
     def counts(self) -> tuple[int, int, int]:
-        """Cases per command: (forward, left, right)."""
+        """Demonstration cases per command: (forward, left, right), each at most `per_command`."""
         f, left, right = (len(self._cases[c]) for c in COMMANDS)
         return f, left, right
+
+    @property
+    def coached_counts(self) -> tuple[int, int, int]:
+        """Coached cases (corrections and approvals) kept per command: (forward, left, right)."""
+        f, left, right = (len(self._coached[c]) for c in COMMANDS)
+        return f, left, right
+
+    @property
+    def corrections(self) -> int:
+        """Corrections kept, all commands."""
+        return sum(1 for q in self._coached.values() for case in q if case.source == "correction")
 
     @property
     def ready(self) -> bool:
@@ -196,26 +331,37 @@ class TrainingCases:
         return min(self.counts) >= self.min_per_command
 
     def _ordered(self) -> list[_Case]:
-        return sorted((case for q in self._cases.values() for case in q), key=lambda c: c.serial)
+        every = [case for q in (*self._cases.values(), *self._coached.values()) for case in q]
+        return sorted(every, key=lambda c: c.serial)
 
     @property
     def labels(self) -> IntArray:
         """Commands of all cases, oldest first."""
         return np.array([int(c.command) for c in self._ordered()], dtype=np.int64)
 
-    def frames(self) -> Iterator[ImageArray]:
-        """Decoded frames of all cases, oldest first."""
+    def cells(self) -> Iterator[CellArray]:
+        """The cell histograms of all cases, oldest first."""
         for case in self._ordered():
-            yield decode_frame(case.png)
+            yield unpack_cells(case.cells, self.spec)
 
     def encoded(self) -> list[tuple[bytes, Command]]:
-        """(PNG bytes, command) of all cases, oldest first: what persistence stores."""
-        return [(c.png, c.command) for c in self._ordered()]
+        """(packed cell histograms, command) of all cases, oldest first: what persistence stores."""
+        return [(c.cells, c.command) for c in self._ordered()]
+
+    @property
+    def stored_bytes(self) -> int:
+        """Bytes the cases hold in memory (their packed cell histograms)."""
+        return sum(len(c.cells) for c in self._ordered())
 
     @property
     def serials(self) -> list[int]:
         """When each case (oldest first) was stored, counted in cases: the spacing "spread" keeps."""
         return [c.serial for c in self._ordered()]
+
+    @property
+    def sources(self) -> list[CaseSource]:
+        """Where each case (oldest first) came from: demonstration, correction or approval."""
+        return [c.source for c in self._ordered()]
 
     @classmethod
     def from_encoded(
@@ -225,21 +371,47 @@ class TrainingCases:
         min_per_command: int = 10,
         replacement: Replacement = "oldest",
         serials: Sequence[int] | None = None,
+        sources: Sequence[str] | None = None,
+        coached_per_command: int = 0,
+        spec: HistogramSpec | None = None,
     ) -> TrainingCases:
-        """Rebuild a library from `encoded()` output (oldest first), with its `serials` if known."""
-        if serials is not None and len(serials) != len(cases):
-            raise StateError(f"{len(serials)} serials for {len(cases)} training cases")
-        library = cls(per_command, min_per_command, replacement)
-        for i, (png, command) in enumerate(cases):
-            decode_frame(png)
-            library._append(png, Command(command), None if serials is None else int(serials[i]))
+        """Rebuild a library from `encoded()` output (oldest first), with its `serials` and
+        `sources` if known."""
+        for name, values in (("serials", serials), ("sources", sources)):
+            if values is not None and len(values) != len(cases):
+                raise StateError(f"{len(values)} {name} for {len(cases)} training cases")
+        if sources is not None and (bad := set(sources) - set(CASE_SOURCES)):
+            raise StateError(f"unknown case sources {sorted(bad)}: use {', '.join(CASE_SOURCES)}")
+        library = cls(per_command, min_per_command, replacement, coached_per_command,
+                      spec if spec is not None else HistogramSpec())
+        for i, (packed, command) in enumerate(cases):
+            try:
+                unpack_cells(packed, library.spec)
+            except StateError as error:
+                raise StateError(f"training case {i}: {error}") from None
+            library._append(
+                packed,
+                Command(command),
+                None if serials is None else int(serials[i]),
+                "demonstration" if sources is None else sources[i],  # type: ignore[arg-type]
+            )
         return library
 
-    def table(self, library: RoadLibrary) -> CaseTable:
-        """The compact form evolution needs; each case's integral is computed once per road library."""
+    def table(self, library: RoadLibrary, *, mirror: bool = False) -> CaseTable:
+        """The compact form evolution needs; each case's integral is computed once per road library.
+
+        `mirror` appends every case mirrored left-right with its turn label swapped (the felt
+        track, the camera and the road patch are symmetric, so a left case seen in a mirror is
+        a right case).
+        """
         ordered = self._ordered()
         if not ordered:
             raise InputError("no training cases yet: drive in Training mode first")
+        if library.spec != self.spec:
+            raise InputError(
+                f"library: road histograms use {library.spec} but the cases were binned with "
+                f"{self.spec}; build both from the same [vision] settings"
+            )
         fingerprint = library.fingerprint()
         live = {(case.serial, fingerprint) for case in ordered}
         self._cache = {key: value for key, value in self._cache.items() if key in live}
@@ -247,6 +419,8 @@ class TrainingCases:
         for case in ordered:
             key = (case.serial, fingerprint)
             if key not in self._cache:
-                self._cache[key] = library.cell_integrals([decode_frame(case.png)])[0]
+                cells = unpack_cells(case.cells, self.spec)
+                self._cache[key] = library.integrals_from_cells([cells])[0]
             integrals.append(self._cache[key])
-        return CaseTable(np.stack(integrals), self.labels)
+        table = CaseTable(np.stack(integrals), self.labels, fingerprint)
+        return table.with_mirrored() if mirror else table

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError
 
+from roverd.core.cases import check_frame_size
 from roverd.core.commands import Command
 from roverd.core.net import forward_one, n_weights
 from roverd.core.regions import Boxes, RegionLayout
@@ -72,8 +73,8 @@ class Controller:
             raise InputError("library: a controller needs at least one road histogram")
 
     def region_values(self, frame_bgr: ImageArray) -> npt.NDArray[np.float32]:
-        """Algorithm 1 over this controller's regions."""
-        return self.library.region_probabilities(frame_bgr, self.boxes)
+        """Algorithm 1 over this controller's regions, for a 640 x 480 BGR frame."""
+        return self.library.region_probabilities(check_frame_size(frame_bgr), self.boxes)
 
     def outputs(self, frame_bgr: ImageArray) -> npt.NDArray[np.float64]:
         """Net outputs (forward, left, right) for one frame."""
@@ -82,6 +83,10 @@ class Controller:
     def decide(self, frame_bgr: ImageArray) -> Command:
         """The command with the largest output."""
         return Command(int(np.argmax(self.outputs(frame_bgr))))
+
+    def decider(self, hysteresis: float = 0.0) -> Decider:
+        """A stateful decider for driving with this controller (see `Decider`)."""
+        return Decider(self, hysteresis)
 
     def to_json(self) -> str:
         """JSON text that `from_json` reads back to an identical controller."""
@@ -127,3 +132,39 @@ class Controller:
             )
         except (RoverError, ValueError) as error:
             raise StateError(f"{source}: {error}") from None
+
+
+class Decider:
+    """Decides frame after frame with one controller, with an optional hysteresis.
+
+    With `hysteresis` h > 0 the command changes only when the new winner's output leads the
+    previous command's output by at least h; otherwise the previous command is repeated.
+    A net whose outputs sit close together near a corner otherwise alternates left and
+    right, turning back and forth on the spot (the protocol's "no progress").
+    h = 0 is the thesis's plain argmax.
+    """
+
+    def __init__(self, controller: Controller, hysteresis: float = 0.0) -> None:
+        if not 0.0 <= hysteresis <= 1.0:
+            raise InputError(f"hysteresis {hysteresis}: must be in 0..1 (outputs are sigmoids)")
+        self.controller = controller
+        self.hysteresis = hysteresis
+        self.previous: Command | None = None
+
+    def reset(self) -> None:
+        """Forget the previous command (the rover was picked up or the mode changed)."""
+        self.previous = None
+
+    def choose(self, outputs: npt.ArrayLike) -> Command:
+        """The command for net outputs (forward, left, right), remembering it."""
+        out = np.asarray(outputs, dtype=np.float64)
+        best = Command(int(np.argmax(out)))
+        previous = self.previous
+        if previous is not None and best != previous and out[best] - out[previous] < self.hysteresis:
+            best = previous
+        self.previous = best
+        return best
+
+    def decide(self, frame_bgr: ImageArray) -> Command:
+        """The command for one 640 x 480 frame."""
+        return self.choose(self.controller.outputs(frame_bgr))

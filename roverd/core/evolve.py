@@ -77,6 +77,7 @@ class GAParams:
     weights: Literal["evolve", "backprop"] = "evolve"
     backprop_iterations: int = 40
     backprop_rate: float = 0.5
+    optimiser: Literal["ga", "self_adaptive"] = "ga"
 
     def __post_init__(self) -> None:
         if self.population < max(self.tournament, self.elitism + 1, 2):
@@ -103,9 +104,20 @@ class GenerationReport:
     mean_fitness: float
 
 
+# Self-adaptive weight steps: each individual's step lives in [STEP_MIN, STEP_MAX] and is
+# multiplied by exp(TAU * N(0, 1)) in every child (Schwefel's 1/sqrt(n) rule uses n ~ 45).
+STEP_MIN, STEP_MAX, TAU = 0.01, 2.0, 0.15
+
+
 class GeneticAlgorithm:
     """Generational GA as ask/tell: tournament of 3, the two best are parents, uniform crossover,
-    per-gene mutation, elitism. Fitness starts at 0.0, so the first selection is random."""
+    per-gene mutation, elitism. Fitness starts at 0.0, so the first selection is random.
+
+    `optimiser="ga"` mutates a weight by U[-mutation_step, mutation_step] (the thesis);
+    `"self_adaptive"` gives each individual its own step, inherited from its first parent
+    and perturbed log-normally, and mutates by N(0, step): steps that make better children
+    spread through the population (an evolution strategy's self-adaptation).
+    """
 
     def __init__(self, layout: RegionLayout, params: GAParams, rng: np.random.Generator) -> None:
         self.layout = layout
@@ -118,6 +130,8 @@ class GeneticAlgorithm:
         coords = layout.random_coords(rng, p).astype(np.float64)
         self.population: Array = np.concatenate([weights, coords], axis=1)
         self.fitness: Array = np.zeros(p)
+        self.steps: Array = np.full(p, params.mutation_step)
+        self._asked_steps: Array = self.steps
         self._coord_max = np.tile([GRID_W - 1, GRID_H - 1], layout.n_coord_genes // 2)
 
     def ask(self) -> Array:
@@ -132,13 +146,20 @@ class GeneticAlgorithm:
         second = np.take_along_axis(contestants, ranked[:, 1:2], axis=1)[:, 0]
         take_first = rng.random((m, self.n_genes)) < 0.5
         children = np.where(take_first, self.population[first], self.population[second])
-        self._mutate(children)
+        steps = self.steps[first]
+        if p.optimiser == "self_adaptive":
+            steps = np.clip(steps * np.exp(TAU * rng.standard_normal(m)), STEP_MIN, STEP_MAX)
+        self._mutate(children, steps)
+        self._asked_steps = np.concatenate([self.steps[order[: p.elitism]], steps])
         return np.concatenate([elite, children], axis=0)
 
-    def _mutate(self, children: Array) -> None:
+    def _mutate(self, children: Array, steps: Array) -> None:
         p, rng, w = self.params, self.rng, self.n_weights
         hit = rng.random(children.shape) < p.mutation_rate
-        noise = rng.uniform(-p.mutation_step, p.mutation_step, size=(children.shape[0], w))
+        if p.optimiser == "self_adaptive":
+            noise = rng.standard_normal((children.shape[0], w)) * steps[:, None]
+        else:
+            noise = rng.uniform(-p.mutation_step, p.mutation_step, size=(children.shape[0], w))
         children[:, :w] += np.where(hit[:, :w], noise, 0.0)
         if self.layout.n_coord_genes:
             step = p.coordinate_step
@@ -155,6 +176,8 @@ class GeneticAlgorithm:
             )
         self.population = population
         self.fitness = fitness
+        if self._asked_steps.shape == fitness.shape:
+            self.steps = self._asked_steps
 
 
 @dataclass
@@ -236,6 +259,12 @@ class Evolution:
         """The current best as a Controller that can drive."""
         from roverd.core.controller import Controller
 
+        if self.table.fingerprint and library.fingerprint() != self.table.fingerprint:
+            raise InputError(
+                "library: this is not the road library the case table was built from (its "
+                "fingerprint differs); pass the library given to cases.table(), or rebuild the "
+                "table with this one and evolve on it"
+            )
         genome, score = self.best
         w = self.ga.n_weights
         info = {"generation": self.generation, "layout": self.layout.name, **(provenance or {})}

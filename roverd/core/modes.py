@@ -5,6 +5,13 @@ Modes: Idle (plain remote control), TrainVision (each drive step samples road), 
 cases), Autonomous (the controller picks each step) and a latched EStop that only an
 explicit reset clears.
 
+Coaching (`coaching=True`, the roverd profile): in Autonomous a held command overrides the
+controller for the steps it is held and each such step is recorded as a correction; the
+mode stays Autonomous and evolution keeps running on the new cases. With an
+`approval_window_s`, a step the controller drives within that time after the operator's
+last correction is recorded as an approval: the operator is watching and let it stand.
+Without coaching (the thesis), a press in Autonomous takes over to Idle.
+
 Driving is step-wise as on the thesis robot: a step drives one command for `step_s`, then
 the motors stop; the next step starts `interval_s` after the previous one began. A held
 manual command repeats steps; in Autonomous the machine asks for a decision each interval.
@@ -19,7 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import TypeAlias
+from typing import Literal, TypeAlias
 
 from roverd.core.commands import Command
 from roverd.errors import InputError
@@ -185,9 +192,20 @@ class TakeRoadSample:
     """Add the bottom-centre patch of the newest frame to the road library."""
 
 
+CaseKind = Literal["demonstration", "correction", "approval"]
+
+
 @dataclass(frozen=True, slots=True)
 class RecordCase:
-    """Store (newest frame, `command`) as a training case."""
+    """Store (newest frame, `command`) as a training case of `kind`."""
+
+    command: Command
+    kind: CaseKind = "demonstration"
+
+
+@dataclass(frozen=True, slots=True)
+class Intervened:
+    """The operator overrode the controller in Autonomous with `command` (one press)."""
 
     command: Command
 
@@ -232,6 +250,7 @@ Effect: TypeAlias = (
     | EmergencyStop
     | TakeRoadSample
     | RecordCase
+    | Intervened
     | RequestDecision
     | StartEvolution
     | StopEvolution
@@ -252,8 +271,16 @@ class ModeMachine:
         *,
         cases_ready: bool = False,
         has_controller: bool = False,
+        coaching: bool = False,
+        approval_window_s: float = 0.0,
     ) -> None:
+        if approval_window_s < 0:
+            raise InputError(f"approval_window_s {approval_window_s}: must be >= 0")
         self.timing = timing
+        self.coaching = coaching
+        self.approval_window_s = approval_window_s
+        self.interventions = 0
+        self._last_correction_at: float | None = None
         self.mode = Mode.IDLE
         self.held: Command | None = None
         self.motion: Command | None = None
@@ -327,7 +354,7 @@ class ModeMachine:
             if not continuing:
                 effects.append(StopMotors("step end"))
         if self._wants_step() and self._next_step_at is not None and now >= self._next_step_at:
-            if self.mode.manual and self.held is not None:
+            if self.held is not None and (self.mode.manual or self._coached):
                 effects.extend(self._begin_step(self.held, now))
             elif self.mode is Mode.AUTONOMOUS:
                 self.awaiting_decision = True
@@ -336,6 +363,10 @@ class ModeMachine:
 
     # ------------------------------------------------------------------ handlers
 
+    @property
+    def _coached(self) -> bool:
+        return self.coaching and self.mode is Mode.AUTONOMOUS
+
     def _wants_step(self) -> bool:
         if self.faults or self._step_ends_at is not None:
             return False
@@ -343,12 +374,17 @@ class ModeMachine:
             return self.held is not None
         return self.mode is Mode.AUTONOMOUS and not self.awaiting_decision
 
-    def _begin_step(self, command: Command, now: float) -> list[Effect]:
+    def _begin_step(self, command: Command, now: float, decided: bool = False) -> list[Effect]:
         effects: list[Effect] = []
         if self.mode is Mode.TRAIN_VISION:
             effects.append(TakeRoadSample())
         elif self.mode is Mode.TRAINING:
             effects.append(RecordCase(command))
+        elif self._coached and not decided:
+            self._last_correction_at = now
+            effects.append(RecordCase(command, "correction"))
+        elif self._coached and self._watching(now):
+            effects.append(RecordCase(command, "approval"))
         effects.append(Drive(command))
         self.motion = command
         self._step_ends_at = now + self.timing.duration(command)
@@ -359,7 +395,7 @@ class ModeMachine:
         if self.mode is Mode.ESTOP:
             return [Rejected(f"drive {command.letter}", "e-stop latched; reset first")]
         effects: list[Effect] = []
-        if self.mode is Mode.AUTONOMOUS:
+        if self.mode is Mode.AUTONOMOUS and not self.coaching:
             effects.extend(self._set_mode(Mode.IDLE, now, "manual takeover"))
         if self.held == command:
             return effects  # a repeat: the step schedule carries on in tick()
@@ -367,11 +403,19 @@ class ModeMachine:
         if self.faults:
             effects.append(Rejected(f"drive {command.letter}", self._fault_text()))
             return effects
+        if self._coached:
+            self.interventions += 1
+            effects.append(Intervened(command))
+            self.awaiting_decision = False  # a decision still on its way is not driven
         if self.motion is not None or (self._step_ends_at is None and self._due(now)):
             # A new command takes effect at once, even in the middle of a step.
             self._step_ends_at = None
             effects.extend(self._begin_step(command, now))
         return effects
+
+    def _watching(self, now: float) -> bool:
+        last = self._last_correction_at
+        return last is not None and now - last <= self.approval_window_s
 
     def _due(self, now: float) -> bool:
         return self._next_step_at is None or now >= self._next_step_at
@@ -379,7 +423,7 @@ class ModeMachine:
     def _released(self, reason: str) -> list[Effect]:
         self.held = None
         if not self.mode.manual:
-            return []
+            return []  # an override step in Autonomous runs to its end; the controller resumes
         self.motion = None
         self._step_ends_at = None
         return [StopMotors(f"released: {reason}")]
@@ -417,7 +461,7 @@ class ModeMachine:
             ]
         effects: list[Effect] = [StopMotors(f"mode {mode.value}")]
         self._halt()
-        if self.evolving and mode is not Mode.TRAINING:
+        if self.evolving and mode is not Mode.TRAINING and not (self.coaching and mode is Mode.AUTONOMOUS):
             self.evolving = False
             effects.append(StopEvolution(f"mode {mode.value}"))
         effects.append(ModeChanged(self.mode, mode, reason))
@@ -429,6 +473,7 @@ class ModeMachine:
         return effects
 
     def _halt(self) -> None:
+        self._last_correction_at = None
         self.held = None
         self.motion = None
         self.awaiting_decision = False
@@ -441,13 +486,14 @@ class ModeMachine:
         self.awaiting_decision = False
         if self.faults:
             return []
-        if command is None:
+        if command is None or (self.held is not None and self._coached):
             self._next_step_at = now + self.timing.interval_s
             return []
-        return self._begin_step(command, now)
+        return self._begin_step(command, now, decided=True)
 
     def _maybe_start_evolution(self) -> list[Effect]:
-        if self.mode is Mode.TRAINING and self.cases_ready and not self.evolving:
+        learning = self.mode is Mode.TRAINING or self._coached
+        if learning and self.cases_ready and not self.evolving:
             self.evolving = True
             return [StartEvolution()]
         return []

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -111,16 +112,35 @@ class HistogramSpec:
 
         Values outside a channel's range map to `total_bins` or more, so the summed
         index of such a pixel is at least `total_bins` (the "no bin" slot). The bin of a
-        value is floor((v - lo) * bins / (hi - lo)), OpenCV's rule for uniform bins.
+        value is OpenCV's for uniform bins, computed as OpenCV computes it.
         """
         strides = np.cumprod((1, *self.bins[::-1]))[:-1][::-1]
         lut = np.empty((len(self.channels), 256), dtype=np.int64)
         values = np.arange(256, dtype=np.float64)
         for i, ((lo, hi), nbins, stride) in enumerate(zip(self.ranges, self.bins, strides, strict=True)):
-            idx = np.floor((values - lo) * nbins / (hi - lo)).astype(np.int64)
-            valid = (values >= lo) & (values < hi) & (idx >= 0) & (idx < nbins)
+            # OpenCV's calcHistLookupTables_8u: floor(v * t - t * lo) with t = bins / (hi - lo),
+            # in double precision, clamped to the bins; the rounding at bin edges is its own.
+            t = nbins / (float(hi) - float(lo))
+            idx = np.clip(np.floor(values * t + (-t * lo)).astype(np.int64), 0, nbins - 1)
+            valid = (values >= lo) & (values < hi)
             lut[i] = np.where(valid, idx * stride, self.total_bins)
         return lut
+
+    def cell_histograms(self, image_bgr: ImageArray, name: str = "frame_bgr") -> npt.NDArray[np.uint16]:
+        """Pixel counts per bin of every 20 px cell: (rows, cols, total_bins) uint16.
+
+        Everything Algorithm 1 needs of a frame for boxes on the grid, whatever the road
+        library: a box's histogram is the sum of its cells'. Exactly `histogram` of each cell.
+        """
+        h, w = image_bgr.shape[:2]
+        if h % CELL or w % CELL:
+            raise InputError(f"{name}: size {w}x{h} is not a multiple of the {CELL} px grid")
+        rows, cols = h // CELL, w // CELL
+        total = self.total_bins
+        cell_of = (np.arange(h)[:, None] // CELL) * cols + np.arange(w)[None, :] // CELL
+        flat = cell_of * (total + 1) + self.bin_index(image_bgr)  # "no bin" pixels go to slot `total`
+        counts = np.bincount(flat.ravel(), minlength=rows * cols * (total + 1))
+        return counts.reshape(rows, cols, total + 1)[:, :, :total].astype(np.uint16)
 
     def bin_index(self, image_bgr: ImageArray) -> npt.NDArray[np.int64]:
         """Flat bin index of every pixel (H x W); `total_bins` for pixels outside the ranges."""
@@ -257,24 +277,22 @@ class RoadLibrary:
         Shape (F, rows + 1, cols + 1, k) float32. The summed probability of any grid-aligned
         box is then four lookups; divided by the pixel count it is Algorithm 1's region value.
         """
+        cells = [self.spec.cell_histograms(_check_frame(raw, f"frames_bgr[{j}]"), f"frames_bgr[{j}]")
+                 for j, raw in enumerate(frames_bgr)]
+        return self.integrals_from_cells(cells)
+
+    def integrals_from_cells(self, cells: Sequence[npt.NDArray[np.uint16]]) -> FloatArray:
+        """`cell_integrals` of frames given by their cell histograms (`HistogramSpec.cell_histograms`)."""
         models = self.models()
         out: list[FloatArray] = []
-        for j, raw in enumerate(frames_bgr):
-            frame = _check_frame(raw, f"frames_bgr[{j}]")
-            h, w = frame.shape[:2]
-            if h % CELL or w % CELL:
-                raise InputError(f"frames_bgr[{j}]: size {w}x{h} is not a multiple of the {CELL} px grid")
-            rows, cols = h // CELL, w // CELL
-            converted = self.spec.convert(frame)
-            cell_hist = np.empty((rows * cols, self.spec.total_bins), dtype=np.float32)
-            channels, bins, ranges = list(self.spec.channels), list(self.spec.bins), self.spec.flat_ranges
-            for r in range(rows):
-                band = converted[r * CELL : (r + 1) * CELL]
-                for c in range(cols):
-                    cell_hist[r * cols + c] = cv2.calcHist(
-                        [band[:, c * CELL : (c + 1) * CELL]], channels, None, bins, ranges
-                    ).ravel()
-            sums = (cell_hist @ models.T).reshape(rows, cols, -1)
+        for j, hist in enumerate(cells):
+            if hist.ndim != 3 or hist.shape[2] != self.spec.total_bins:
+                raise InputError(
+                    f"cells[{j}]: expected (rows, cols, {self.spec.total_bins}) for {self.spec}, "
+                    f"got {hist.shape}"
+                )
+            rows, cols = hist.shape[:2]
+            sums = (hist.reshape(rows * cols, -1).astype(np.float32) @ models.T).reshape(rows, cols, -1)
             integral = np.zeros((rows + 1, cols + 1, sums.shape[2]), dtype=np.float64)
             integral[1:, 1:] = sums.cumsum(axis=0, dtype=np.float64).cumsum(axis=1)
             out.append(integral.astype(np.float32))

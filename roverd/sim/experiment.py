@@ -117,6 +117,11 @@ class SetResult:
     best_fitness: float
     failed: dict[str, list[int]]
     seconds: float
+    profile: str = "thesis"
+    presses: int = 0
+    teaching_minutes: float = 0.0
+    interventions: tuple[int, ...] = ()
+    learning_seconds: float = 0.0
 
     @property
     def success(self) -> float:
@@ -143,6 +148,11 @@ def run_set(task: RunTask) -> SetResult:
         best_fitness=result.best_fitness,
         failed={lap.direction: [corner for corner, _ in lap.failed] for lap in result.laps},
         seconds=result.seconds,
+        profile=result.profile,
+        presses=result.presses,
+        teaching_minutes=result.teaching_minutes,
+        interventions=result.interventions,
+        learning_seconds=result.learning_seconds,
     )
 
 
@@ -171,11 +181,23 @@ class ConfigurationResult:
         """The best set (most corners; the first of equals)."""
         return max(self.sets, key=lambda s: (s.success, -s.set_number))
 
+    @property
+    def interval(self) -> tuple[float, float]:
+        """A 95 % interval of the mean success per set (Student's t over the sets)."""
+        return mean_interval([s.success for s in self.sets])
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of `roverd experiment --json`."""
         c, best = self.config, self.best
+        n = len(self.sets)
+        low, high = self.interval
         return {
             "config": c.name,
+            "profile": self.sets[0].profile if self.sets else "",
+            "presses": sum(s.presses for s in self.sets) / n,
+            "teaching_minutes": sum(s.teaching_minutes for s in self.sets) / n,
+            "learning_seconds_max": max(s.learning_seconds for s in self.sets),
+            "success_interval": [low, high],
             "regions": c.regions,
             "weights": c.weights,
             "generations": c.generations,
@@ -195,6 +217,26 @@ class ConfigurationResult:
             "thesis_coverage": c.thesis_coverage,
             "per_set": [asdict(s) | {"success": s.success} for s in self.sets],
         }
+
+
+# Two-sided 97.5 % quantiles of Student's t for 1..30 degrees of freedom (then ~normal).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def mean_interval(values: Sequence[float]) -> tuple[float, float]:
+    """The 95 % confidence interval of the mean of `values` (t distribution), clipped to 0..1."""
+    n = len(values)
+    if n == 0:
+        return (0.0, 0.0)
+    mean = sum(values) / n
+    if n == 1:
+        return (mean, mean)
+    sd = (sum((v - mean) ** 2 for v in values) / (n - 1)) ** 0.5
+    t = _T975[n - 2] if n - 1 <= len(_T975) else 1.96
+    half = t * sd / n**0.5
+    return (max(0.0, mean - half), min(1.0, mean + half))
 
 
 def local_executor(workers: int | None = None) -> ProcessPoolExecutor:
@@ -278,17 +320,20 @@ def _pct(value: float | None) -> str:
 def format_table(rows: Sequence[ConfigurationResult]) -> str:
     """Our table beside the thesis's, as Markdown."""
     lines = [
-        "| configuration | generations | success | thesis | best set | thesis best | "
-        "coverage (best set) | thesis coverage | middle third (best set) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| configuration | profile | generations | success | 95 % interval | thesis | best set | "
+        "thesis best | coverage (best set) | thesis coverage | middle third (best set) | presses |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         c, best = row.config, row.best
+        low, high = row.interval
+        presses = sum(s.presses for s in row.sets) / len(row.sets)
         lines.append(
-            f"| {c.label or c.name} (`{c.name}`) | {c.generations_label} | {_pct(row.success)} "
-            f"({row.corners_passed}/{row.corners_total}) | {_pct(c.thesis_success)} | "
+            f"| {c.label or c.name} (`{c.name}`) | {best.profile} | {c.generations_label} | "
+            f"{_pct(row.success)} ({row.corners_passed}/{row.corners_total}) | "
+            f"{100 * low:.1f}-{100 * high:.1f} % | {_pct(c.thesis_success)} | "
             f"{_pct(best.success)} | {_pct(c.thesis_best_set)} | {_pct(best.coverage)} | "
-            f"{_pct(c.thesis_coverage)} | {_pct(best.middle_third)} |"
+            f"{_pct(c.thesis_coverage)} | {_pct(best.middle_third)} | {presses:.0f} |"
         )
     return "\n".join(lines)
 
@@ -302,5 +347,6 @@ def progress_line(result: SetResult, done: int, total: int) -> str:
     return (
         f"[{done}/{total}] {result.config} set {result.set_number} (seed {result.seed}): "
         f"{result.corners_passed}/{result.corners_total} corners ({100 * result.success:.1f} %), "
-        f"fitness {result.best_fitness:.3f}, {failed}, {result.seconds:.1f} s"
+        f"fitness {result.best_fitness:.3f}, {result.presses} presses, {failed}, "
+        f"{result.seconds:.1f} s"
     )

@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.app.config import RoverConfig, SimConfig
-from roverd.core.cases import TrainingCases
+from roverd.core.cases import CaseTable, TrainingCases
 from roverd.core.controller import Controller
 from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout, coverage, middle_third_share
@@ -39,8 +39,8 @@ from roverd.errors import InputError
 from roverd.sim.protocol import Course, Driver, LapResult, run_lap
 from roverd.sim.render import Renderer
 from roverd.sim.rover import RoverParams, SimRover, rover_from_config
-from roverd.sim.teacher import Teacher, collect_road_samples
-from roverd.sim.track import Pose, Track, builtin_track, wrap_angle
+from roverd.sim.teacher import CoachingPass, Teacher, collect_road_samples
+from roverd.sim.track import BUILTIN_TRACKS, Pose, Track, builtin_track, wrap_angle
 from roverd.sim.world import World
 
 ImageU8 = npt.NDArray[np.uint8]
@@ -127,7 +127,23 @@ class SessionResult:
     teacher_steps: int
     laps: tuple[LapRecord, ...]
     controller_json: str = field(repr=False)
+    profile: str = "thesis"
+    coaching_steps: int = 0  # steps the operator watched the rover drive the training track
+    interventions: tuple[int, ...] = ()  # operator presses per coaching pass
+    corrections_kept: int = 0
+    decision_interval_s: float = 0.5
     seconds: float = 0.0  # wall time: the one number a seed does not fix
+    learning_seconds: float = 0.0  # wall time from the last case to the final controller
+
+    @property
+    def presses(self) -> int:
+        """Operator presses: every demonstration step plus every coaching intervention."""
+        return self.teacher_steps + sum(self.interventions)
+
+    @property
+    def teaching_minutes(self) -> float:
+        """The operator's time in simulated minutes: demonstration plus coaching, step by step."""
+        return (self.teacher_steps + self.coaching_steps) * self.decision_interval_s / 60.0
 
     @property
     def success(self) -> float:
@@ -154,6 +170,13 @@ class SessionResult:
             "road_samples": self.road_samples,
             "case_counts": list(self.case_counts),
             "teacher_steps": self.teacher_steps,
+            "profile": self.profile,
+            "presses": self.presses,
+            "coaching_steps": self.coaching_steps,
+            "interventions": list(self.interventions),
+            "corrections_kept": self.corrections_kept,
+            "teaching_minutes": round(self.teaching_minutes, 2),
+            "learning_seconds": round(self.learning_seconds, 3),
             "laps": [
                 {
                     "direction": lap.direction,
@@ -221,7 +244,7 @@ class PoolEvolution:
 
 def load_track(name_or_path: str) -> Track:
     """A built-in track by name, else a track file."""
-    if name_or_path in ("training", "testing"):
+    if name_or_path in BUILTIN_TRACKS:
         return builtin_track(name_or_path)
     return Track.load(Path(name_or_path))
 
@@ -244,11 +267,12 @@ class ControllerDriver:
 
     def __init__(
         self, renderer: Renderer, rover: SimRover, controller: Controller, sim: SimConfig,
-        rng: np.random.Generator,
+        rng: np.random.Generator, hysteresis: float = 0.0,
     ) -> None:
         self.renderer = renderer
         self.rover = rover
         self.controller = controller
+        self.decider = controller.decider(hysteresis)
         self.sim = sim
         self.rng = rng
         self.commands = [0, 0, 0]
@@ -261,11 +285,12 @@ class ControllerDriver:
         placed = Pose(pose.x + float(dx), pose.y + float(dy), wrap_angle(pose.heading + dh))
         self.rover.place(placed)
         self.renderer.reset()
+        self.decider.reset()
         return placed
 
     def step(self) -> Pose:
         frame = self.renderer.render(self.rover.pose, self.rng, self.rover.yaw_rate)
-        command = self.controller.decide(frame)
+        command = self.decider.decide(frame)
         self.commands[int(command)] += 1
         self.rover.step(command)
         return self.rover.pose
@@ -298,21 +323,26 @@ def run_session(
     progress: Progress | None = None,
     on_controller: Callable[[Controller], None] | None = None,
 ) -> SessionResult:
-    """Run one training set end to end; same spec and config, same numbers."""
+    """Run one training set end to end; same spec and config, same numbers.
+
+    With `config` None the built-in defaults of the `roverd` profile apply.
+    """
     config = config if config is not None else RoverConfig()
     say = progress if progress is not None else (lambda _line: None)
     runner = runner if runner is not None else InlineEvolution()
+    learning = config.learning
     t0 = time.perf_counter()
     sim = config.sim
-    seeds = np.random.SeedSequence([spec.seed, 0x0A0E]).spawn(3)
-    evolution_rng, test_rng, place_rng = (np.random.default_rng(s) for s in seeds)
+    seeds = np.random.SeedSequence([spec.seed, 0x0A0E]).spawn(4)
+    evolution_rng, test_rng, place_rng, coach_rng = (np.random.default_rng(s) for s in seeds)
     layout, params = _layout_and_params(spec, config)
 
     training = world_for(builtin_track("training"), sim)
     rover_rng, drive_rng = np.random.default_rng(spec.seed).spawn(2)  # as teacher.teach does
     teacher = Teacher(sim)
     rover = rover_from_config(training.track.point_at(0.0), sim, rover_rng)
-    drive = teacher.drive_session(training, rover, Renderer(training, sim), drive_rng)
+    training_renderer = Renderer(training, sim)
+    drive = teacher.drive_session(training, rover, training_renderer, drive_rng)
 
     # 1. Train Vision
     library = RoadLibrary(histogram_spec(config), capacity=config.vision.capacity)
@@ -321,7 +351,14 @@ def run_session(
 
     # 2. Training, with evolution from the moment every command has 10 cases
     per_command = config.cases.per_command
-    cases = TrainingCases(per_command, config.cases.min_per_command, config.cases.replacement)
+    cases = TrainingCases(
+        per_command, config.cases.min_per_command, config.cases.replacement,
+        config.cases.coached_per_command, library.spec,
+    )
+
+    def table() -> CaseTable:
+        return cases.table(library, mirror=learning.mirror)
+
     evolution: Evolution | None = None
     started_at = 0
     running = False
@@ -335,7 +372,7 @@ def run_session(
         cases.add(frame, command)
         training_steps += 1
         if evolution is None and cases.ready:
-            evolution = Evolution(layout, params, cases.table(library), evolution_rng)
+            evolution = Evolution(layout, params, table(), evolution_rng)
             started_at = len(cases)
             say(f"training: every command has {config.cases.min_per_command} cases "
                 f"({_counts(cases)}): evolution starts")
@@ -351,7 +388,7 @@ def run_session(
         if evolution is not None and owed >= 1 and evolution.generation < spec.generations:
             chunk = min(int(owed), spec.generations - evolution.generation)
             owed -= chunk
-            evolution.set_table(cases.table(library))
+            evolution.set_table(table())
             runner.start(evolution, chunk)
             running = True
     drive.close()
@@ -362,15 +399,47 @@ def run_session(
             f"the teacher gave cases {_counts(cases)}: fewer than "
             f"{config.cases.min_per_command} of some command, so evolution never started"
         )
-    evolution.set_table(cases.table(library))
+    learning_started = time.perf_counter()
+    evolution.set_table(table())
     while_training = evolution.generation
     say(f"training: library complete ({_counts(cases)}) after {training_steps} drive commands; "
         f"{while_training} generations ran while cases arrived")
     chunk_size = max(1, config.evolution.chunk_generations)
-    while evolution.generation < spec.generations:
-        runner.start(evolution, min(chunk_size, spec.generations - evolution.generation))
-        evolution = runner.collect()
-        _announce(evolution, library, say, on_controller, f"of {spec.generations}")
+
+    def evolve_until(target: int, note: str) -> Evolution:
+        assert evolution is not None
+        current = evolution
+        while current.generation < target:
+            runner.start(current, min(chunk_size, target - current.generation))
+            current = runner.collect()
+            _announce(current, library, say, on_controller, note)
+        return current
+
+    evolution = evolve_until(spec.generations, f"of {spec.generations}")
+
+    # 3. Coaching: the operator follows the rover on the training track and corrects it
+    interventions: list[int] = []
+    coaching_steps = 0
+    laps = learning.coaching_laps if learning.coaching else 0
+    coach_rover = rover_from_config(training.track.point_at(0.0), sim, coach_rng)
+    cap = _coaching_cap(training.track, RoverParams.from_config(sim))
+    for lap_number in range(laps):
+        decider = evolution.controller(library).decider(learning.hysteresis)
+        coached = teacher.coach_pass(
+            training, coach_rover, training_renderer, coach_rng, decider.decide,
+            direction=1 if lap_number % 2 == 0 else -1, max_steps=cap, on_reset=decider.reset,
+        )
+        _store_coached(cases, coached, learning.approval_window_s, config.drive.decision_interval_s)
+        interventions.append(coached.interventions)
+        coaching_steps += coached.steps
+        learning_started = time.perf_counter()
+        evolution.set_table(table())
+        target = evolution.generation + learning.coaching_generations
+        evolution = evolve_until(target, f"coaching pass {lap_number + 1}")
+        say(f"coaching pass {lap_number + 1} of {laps}: {coached.interventions} interventions in "
+            f"{coached.steps} steps, {coached.placements} put back; corrections kept "
+            f"{cases.corrections}")
+    learning_seconds = time.perf_counter() - learning_started
 
     _genome, best_fitness = evolution.best
     controller = evolution.controller(
@@ -378,7 +447,7 @@ def run_session(
     )
     boxes = controller.boxes
 
-    # 3. Test laps
+    # 4. Test laps, unaided
     test_track = load_track(spec.track)
     course = Course(test_track)
     world = world_for(test_track, sim)
@@ -386,15 +455,15 @@ def run_session(
     rover_params = RoverParams.from_config(sim)
     rover = SimRover(Pose(0.0, 0.0, 0.0), rover_params, test_rng)
     cap = decision_cap(course, rover_params)
-    laps = []
+    laps_driven = []
     for direction in course.directions:
-        driver = ControllerDriver(renderer, rover, controller, sim, place_rng)
+        driver = ControllerDriver(renderer, rover, controller, sim, place_rng, learning.hysteresis)
         lap = run_lap(course, direction, driver, max_decisions=cap)
         say(f"test {direction}: passed {len(lap.passed)} of {len(course.corners)} corners; "
             f"failed {', '.join(f'{f.corner} ({f.reason})' for f in lap.failed) or 'none'}; "
             f"{lap.decisions} decisions")
-        laps.append(LapRecord.from_lap(lap))
-    passed = sum(len(lap.passed) for lap in laps)
+        laps_driven.append(LapRecord.from_lap(lap))
+    passed = sum(len(lap.passed) for lap in laps_driven)
     return SessionResult(
         track=test_track.name,
         regions=layout.name,
@@ -413,10 +482,37 @@ def run_session(
         road_samples=len(library),
         case_counts=cases.counts,
         teacher_steps=vision_steps + training_steps,
-        laps=tuple(laps),
+        laps=tuple(laps_driven),
         controller_json=controller.to_json(),
+        profile=learning.profile,
+        coaching_steps=coaching_steps,
+        interventions=tuple(interventions),
+        corrections_kept=cases.corrections,
+        decision_interval_s=config.drive.decision_interval_s,
         seconds=time.perf_counter() - t0,
+        learning_seconds=learning_seconds,
     )
+
+
+def _store_coached(
+    cases: TrainingCases, coached: CoachingPass, window_s: float, interval_s: float
+) -> None:
+    """Store a pass's presses as corrections and, as the daemon does, the steps the rover
+    drove within `window_s` of the last press as approvals."""
+    last_press: int | None = None
+    for step, (frame, command, pressed) in enumerate(coached.watched):
+        if pressed:
+            last_press = step
+            cases.add(frame, command, source="correction")
+        elif last_press is not None and (step - last_press) * interval_s <= window_s:
+            cases.add(frame, command, source="approval")
+
+
+def _coaching_cap(track: Track, params: RoverParams) -> int:
+    """Steps a coaching pass may take: DECISION_CAP_FACTOR x a perfect driver's steps."""
+    turning = sum(abs(c.turn_deg) for c in track.corners)
+    ideal = track.length / params.forward_step_m + math.radians(turning) / params.turn_step
+    return math.ceil(DECISION_CAP_FACTOR * ideal)
 
 
 def _counts(cases: TrainingCases) -> str:

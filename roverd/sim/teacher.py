@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Generator, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Generator, Iterator
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +58,24 @@ class TeachingResult:
     vision_steps: int
     training_steps: int
     placements: int
+
+
+@dataclass
+class CoachingPass:
+    """One pass of the operator following the rover: what it corrected and what it cost."""
+
+    direction: int
+    steps: int = 0
+    placements: int = 0
+    # Every step the operator watched: (frame, the operator's command, whether it pressed).
+    # Not pressing is a judgement too: the operator saw the rover's command and let it stand.
+    watched: list[tuple[ImageU8, Command, bool]] = field(default_factory=list, repr=False)
+    finished: bool = False
+
+    @property
+    def interventions(self) -> int:
+        """Presses: steps where the operator overrode the rover."""
+        return sum(1 for _frame, _command, pressed in self.watched if pressed)
 
 
 class Teacher:
@@ -123,6 +141,57 @@ class Teacher:
         self.placements += 1
         self._misjudgement = p.noise * float(rng.standard_normal())
 
+    def coach_pass(
+        self,
+        world: World,
+        rover: SimRover,
+        renderer: Renderer,
+        rng: np.random.Generator,
+        choose: Callable[[ImageU8], Command],
+        direction: int = 1,
+        max_steps: int = 1000,
+        on_reset: Callable[[], None] | None = None,
+    ) -> CoachingPass:
+        """Follow the rover driving itself over one pass of an open track, correcting it.
+
+        Each step the rover decides (`choose(frame)`); the operator judges the same moment
+        with its own noisy judgement (`decide`, the person model of the demonstration) and
+        presses only when that differs from what the rover is doing. A press drives the
+        operator's command instead and becomes a correction (frame, command). Off the felt,
+        the operator puts the rover back on the centreline, as when demonstrating;
+        `on_reset` is then called (the rover's decider forgets its last command).
+        """
+        track = world.track
+        self.place(track, rover, _start_of(track), direction, rng)
+        renderer.reset()
+        if on_reset is not None:
+            on_reset()
+        odometer = rover.odometer
+        lap = CoachingPass(direction)
+        while lap.steps < max_steps:
+            pose = rover.pose
+            frame = renderer.render(pose, rng, yaw_rate=rover.yaw_rate)
+            own = choose(frame)
+            judged = self.decide(track, pose, direction, rng)
+            lap.watched.append((frame, judged, judged != own))
+            rover.step(judged)
+            lap.steps += 1
+            pose = rover.pose
+            s = track.progress(pose.x, pose.y, direction)
+            if not track.on_track(pose.x, pose.y):
+                self.place(track, rover, s, direction, rng)
+                lap.placements += 1
+                if on_reset is not None:
+                    on_reset()
+                continue
+            if track.closed:
+                lap.finished = rover.odometer - odometer >= track.length
+            else:
+                lap.finished = s >= track.length - END_MARGIN_M
+            if lap.finished:
+                break
+        return lap
+
     def drive_session(
         self,
         world: World,
@@ -139,11 +208,7 @@ class Teacher:
         direction; the rover is put down at the start of each pass.
         """
         track = world.track
-        if track.closed:
-            first = track.stretches[0]
-            start = ((first.s0 + first.s1) / 2.0) % track.length
-        else:
-            start = START_IN_M
+        start = _start_of(track)
         self.place(track, rover, start, direction, rng)
         renderer.reset()
         pass_start = rover.odometer
@@ -169,6 +234,14 @@ class Teacher:
                 direction = -direction
                 self.place(track, rover, start, direction, rng)
                 pass_start = rover.odometer
+
+
+def _start_of(track: Track) -> float:
+    """Where a pass starts: the middle of the first stretch of a loop, just in on an open track."""
+    if track.closed:
+        first = track.stretches[0]
+        return ((first.s0 + first.s1) / 2.0) % track.length
+    return START_IN_M
 
 
 def collect_road_samples(
@@ -237,7 +310,7 @@ def teach(
     session = teacher.drive_session(world, rover, renderer, drive_rng)
     library = RoadLibrary(spec if spec is not None else HistogramSpec(), capacity)
     vision_steps = collect_road_samples(library, session, samples)
-    cases = TrainingCases(per_command, min_per_command)
+    cases = TrainingCases(per_command, min_per_command, spec=library.spec)
     training_steps = collect_training_cases(cases, session, cfg.teacher_max_steps)
     session.close()
     return TeachingResult(library, cases, vision_steps, training_steps, teacher.placements)

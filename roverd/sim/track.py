@@ -27,7 +27,7 @@ FloatArray = npt.NDArray[np.float64]
 
 # A vertex whose centreline turns by less than this is not a corner (collinear points).
 CORNER_MIN_TURN_DEG = 1.0
-BUILTIN_TRACKS: tuple[str, ...] = ("training", "testing")
+BUILTIN_TRACKS: tuple[str, ...] = ("training", "testing", "validation")
 
 
 @dataclass(frozen=True, slots=True)
@@ -417,7 +417,7 @@ def wrap_angle(angle: float) -> float:
 
 
 def builtin_track(name: str) -> Track:
-    """A track shipped with roverd: `training` or `testing`."""
+    """A track shipped with roverd: `training`, `testing` or `validation` (for choosing defaults)."""
     if name not in BUILTIN_TRACKS:
         raise TrackError(f"no built-in track {name!r}; use one of {', '.join(BUILTIN_TRACKS)}")
     resource = resources.files("roverd.sim").joinpath("tracks").joinpath(f"{name}.json")

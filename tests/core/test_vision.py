@@ -71,7 +71,7 @@ def test_fast_region_probabilities_match_backprojection(
     reference = region_probabilities_as_written(library, frame, box_array)
     assert fast.shape == (len(boxes),)
     assert fast.dtype == np.float32
-    np.testing.assert_allclose(fast, reference, atol=2e-3)
+    np.testing.assert_allclose(fast, reference, atol=1e-6)
     assert np.all((fast >= 0) & (fast <= 1))
 
 
@@ -87,7 +87,9 @@ def test_cell_integrals_give_grid_box_values(spec: HistogramSpec) -> None:
     x0, y0, x1, y1 = cells.T
     sums = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
     got = sums.max(axis=1) / ((x1 - x0) * (y1 - y0) * CELL * CELL)
-    np.testing.assert_allclose(got, expected, atol=2e-3)
+    # float32 integral images hold sums of up to 307,200 pixel probabilities (a few 0.01 of
+    # rounding), which a 20 x 20 px clipped box divides by only 400 px: up to ~1e-4 of a mean
+    np.testing.assert_allclose(got, expected, atol=1e-4)
 
 
 def test_sample_takes_bottom_centre_patch_and_normalises_to_one() -> None:

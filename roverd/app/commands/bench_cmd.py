@@ -64,17 +64,17 @@ def _print_generation(r: dict[str, Any]) -> None:
         f"{r['whole_run_naive_s'] / 3600:.1f} h naive: {r['whole_run_speedup']:,.0f}x"
     )
     print(
-        f"  (decoding the 45 stored PNG frames, done once when the daemon restores them: "
-        f"{r['decode_stored_frames_s']:.2f} s)"
+        f"  (unpacking the 45 stored cases' cell histograms, {r['stored_case_kb']:.0f} kB a case: "
+        f"{r['unpack_stored_cases_s']:.2f} s)"
     )
 
 
 def _print_memory(r: dict[str, Any], title: str) -> None:
-    print(f"{title} (30 road samples, 45 cases with frames, controller history, evolving):")
+    print(f"{title} (30 road samples, {r['cases']:.0f} cases, controller history, evolving):")
     print(
         f"  daemon idle {r['rss_idle_mb']:.0f} MB, peak {r['rss_peak_mb']:.0f} MB; evolution worker "
         f"{r['worker_rss_peak_mb']:.0f} MB; together {r['rss_total_peak_mb']:.0f} MB "
-        f"(the 45 case frames take {r['case_frames_mb']:.0f} MB as PNG)"
+        f"(the cases take {r['case_store_mb']:.1f} MB as packed cell histograms)"
     )
 
 

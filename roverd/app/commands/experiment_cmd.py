@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from roverd.app.commands.arguments import whole_number
-from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.app.config import DEFAULT_CONFIG, PROFILE_NAMES, load_config
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -61,6 +61,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="configuration file for the simulator and evolution",
     )
     parser.add_argument(
+        "--profile",
+        choices=PROFILE_NAMES,
+        default=None,
+        help="learning profile for the keys the settings file leaves out (default: the file's "
+        "[learning] profile, else thesis)",
+    )
+    parser.add_argument(
         "--json", action="store_true", help="print one JSON list (an object per configuration) on stdout"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -80,11 +87,8 @@ def run(args: argparse.Namespace) -> int:
     )
     from roverd.sim.session import load_track
 
-    settings = (
-        RoverConfig()
-        if Path(args.settings) == DEFAULT_CONFIG and not DEFAULT_CONFIG.exists()
-        else load_config(args.settings)
-    )
+    path = None if Path(args.settings) == DEFAULT_CONFIG else args.settings
+    settings = load_config(path, profile=args.profile, default_profile="thesis")
     configs = [configuration(name) for name in args.configs] if args.configs else list(THESIS)
     load_track(args.track)  # a bad track file fails before anything is started
 

@@ -10,7 +10,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from roverd.app.commands.arguments import whole_number
-from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.app.config import DEFAULT_CONFIG, PROFILE_NAMES, RoverConfig, load_config
 from roverd.core.controller import Controller
 from roverd.core.regions import RegionLayout
 from roverd.errors import InputError
@@ -58,6 +58,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     parser.add_argument(
         "--seed", type=whole_number(0, "seed"), default=1, help="training set seed (default 1)"
     )
+    parser.add_argument(
+        "--profile",
+        choices=PROFILE_NAMES,
+        default=None,
+        help="learning profile for the keys the config file leaves out (default: the file's "
+        "[learning] profile, else roverd)",
+    )
     parser.add_argument("--out", default="sim-report", help="report directory (default sim-report)")
     parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="configuration file")
     parser.add_argument(
@@ -67,10 +74,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     parser.set_defaults(func=run)
 
 
-def _load(path: str) -> RoverConfig:
-    if Path(path) == DEFAULT_CONFIG and not DEFAULT_CONFIG.exists():
-        return RoverConfig()
-    return load_config(path)
+def _load(path: str, profile: str | None) -> RoverConfig:
+    chosen = None if Path(path) == DEFAULT_CONFIG else path
+    return load_config(chosen, profile=profile, default_profile="roverd")  # type: ignore[arg-type]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -84,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         run_session,
     )
 
-    config = _load(args.config)
+    config = _load(args.config, args.profile)
     evo = config.evolution
     spec = SessionSpec(
         regions=args.regions or evo.regions,
@@ -123,7 +129,9 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{result.corners_passed} of {result.corners_total} corners "
             f"({100 * result.success:.2f} %) with {result.regions}, {result.generations} "
-            f"generations, seed {result.seed}; coverage {100 * result.coverage:.1f} %, "
-            f"best fitness {result.best_fitness:.4f}; report: {report}"
+            f"generations, seed {result.seed}, profile {result.profile}; coverage "
+            f"{100 * result.coverage:.1f} %, best fitness {result.best_fitness:.4f}; teaching "
+            f"{result.presses} presses in {result.teaching_minutes:.1f} simulated minutes; "
+            f"report: {report}"
         )
     return 0
