@@ -92,6 +92,7 @@ class LearningConfig(Section):
     coaching_laps: int = Field(6, ge=0, le=1000)
     coaching_generations: int = Field(100, ge=0, le=100000)
     hysteresis: float = Field(0.0, ge=0.0, le=1.0)
+    reversal_forward: bool = True
 
 
 class RemoteConfig(Section):
@@ -293,7 +294,7 @@ PROFILES: dict[Profile, dict[str, dict[str, Any]]] = {
     "thesis": {
         "learning": {
             "mirror": False, "coaching": False, "approval_window_s": 0.0, "coaching_laps": 0,
-            "coaching_generations": 0, "hysteresis": 0.0,
+            "coaching_generations": 0, "hysteresis": 0.0, "reversal_forward": False,
         },
         "cases": {"per_command": 15, "replacement": "oldest", "coached_per_command": 0},
         "evolution": {"mutation_step": 0.1, "coordinate_step": 2, "optimiser": "ga"},
@@ -301,7 +302,7 @@ PROFILES: dict[Profile, dict[str, dict[str, Any]]] = {
     "roverd": {
         "learning": {
             "mirror": True, "coaching": True, "approval_window_s": 10.0, "coaching_laps": 6,
-            "coaching_generations": 100, "hysteresis": 0.0,
+            "coaching_generations": 100, "hysteresis": 0.0, "reversal_forward": True,
         },
         "cases": {"per_command": 15, "replacement": "spread", "coached_per_command": 40},
         "evolution": {"mutation_step": 0.5, "coordinate_step": 1, "optimiser": "ga"},

@@ -434,17 +434,20 @@ class Runtime:
             self._start(self._group, "decision", self._decide())
 
     async def _decide(self) -> None:
+        from roverd.core.controller import Decider
+
         command: Command | None = None
         try:
             async with asyncio.timeout(self.config.camera.stale_after_s):
                 frame = await self.devices.camera.next_frame(self._last_decided_seq)
             controller = self.session.controller
             if controller is not None:
+                outputs = controller.outputs(frame.image)
                 decider = self.session.decider
                 if decider is None or decider.controller is not controller:
-                    decider = controller.decider(self.config.learning.hysteresis)
+                    learning = self.config.learning
+                    decider = Decider(controller, learning.hysteresis, learning.reversal_forward)
                     self.session.decider = decider
-                outputs = controller.outputs(frame.image)
                 command = decider.choose(outputs)
                 self._last_decided_seq = frame.seq
                 self.session.outputs = [float(x) for x in outputs]

@@ -84,9 +84,9 @@ class Controller:
         """The command with the largest output."""
         return Command(int(np.argmax(self.outputs(frame_bgr))))
 
-    def decider(self, hysteresis: float = 0.0) -> Decider:
+    def decider(self, hysteresis: float = 0.0, reversal_forward: bool = False) -> Decider:
         """A stateful decider for driving with this controller (see `Decider`)."""
-        return Decider(self, hysteresis)
+        return Decider(self, hysteresis, reversal_forward)
 
     def to_json(self) -> str:
         """JSON text that `from_json` reads back to an identical controller."""
@@ -134,21 +134,30 @@ class Controller:
             raise StateError(f"{source}: {error}") from None
 
 
-class Decider:
-    """Decides frame after frame with one controller, with an optional hysteresis.
+_OPPOSITE = {Command.LEFT: Command.RIGHT, Command.RIGHT: Command.LEFT}
 
-    With `hysteresis` h > 0 the command changes only when the new winner's output leads the
+
+class Decider:
+    """Decides frame after frame with one controller; the thesis's argmax, and two options.
+
+    `reversal_forward`: a turn straight after the opposite turn becomes a forward step. A net
+    that says "left" at one heading and "right" one turn step further right has told us the
+    road lies between the two headings, so it is ahead. Without this, such a net turns back
+    and forth on the spot near a corner until the protocol fails it for "no progress".
+
+    `hysteresis` h > 0: the command changes only when the new winner's output leads the
     previous command's output by at least h; otherwise the previous command is repeated.
-    A net whose outputs sit close together near a corner otherwise alternates left and
-    right, turning back and forth on the spot (the protocol's "no progress").
-    h = 0 is the thesis's plain argmax.
+    Both off is the thesis's plain argmax.
     """
 
-    def __init__(self, controller: Controller, hysteresis: float = 0.0) -> None:
+    def __init__(
+        self, controller: Controller, hysteresis: float = 0.0, reversal_forward: bool = False
+    ) -> None:
         if not 0.0 <= hysteresis <= 1.0:
             raise InputError(f"hysteresis {hysteresis}: must be in 0..1 (outputs are sigmoids)")
         self.controller = controller
         self.hysteresis = hysteresis
+        self.reversal_forward = reversal_forward
         self.previous: Command | None = None
 
     def reset(self) -> None:
@@ -162,6 +171,8 @@ class Decider:
         previous = self.previous
         if previous is not None and best != previous and out[best] - out[previous] < self.hysteresis:
             best = previous
+        if self.reversal_forward and previous is not None and _OPPOSITE.get(previous) == best:
+            best = Command.FORWARD
         self.previous = best
         return best
 

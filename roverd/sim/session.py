@@ -267,12 +267,12 @@ class ControllerDriver:
 
     def __init__(
         self, renderer: Renderer, rover: SimRover, controller: Controller, sim: SimConfig,
-        rng: np.random.Generator, hysteresis: float = 0.0,
+        rng: np.random.Generator, hysteresis: float = 0.0, reversal_forward: bool = False,
     ) -> None:
         self.renderer = renderer
         self.rover = rover
         self.controller = controller
-        self.decider = controller.decider(hysteresis)
+        self.decider = controller.decider(hysteresis, reversal_forward)
         self.sim = sim
         self.rng = rng
         self.commands = [0, 0, 0]
@@ -424,7 +424,7 @@ def run_session(
     coach_rover = rover_from_config(training.track.point_at(0.0), sim, coach_rng)
     cap = _coaching_cap(training.track, RoverParams.from_config(sim))
     for lap_number in range(laps):
-        decider = evolution.controller(library).decider(learning.hysteresis)
+        decider = evolution.controller(library).decider(learning.hysteresis, learning.reversal_forward)
         coached = teacher.coach_pass(
             training, coach_rover, training_renderer, coach_rng, decider.decide,
             direction=1 if lap_number % 2 == 0 else -1, max_steps=cap, on_reset=decider.reset,
@@ -457,7 +457,9 @@ def run_session(
     cap = decision_cap(course, rover_params)
     laps_driven = []
     for direction in course.directions:
-        driver = ControllerDriver(renderer, rover, controller, sim, place_rng, learning.hysteresis)
+        driver = ControllerDriver(
+            renderer, rover, controller, sim, place_rng, learning.hysteresis, learning.reversal_forward
+        )
         lap = run_lap(course, direction, driver, max_decisions=cap)
         say(f"test {direction}: passed {len(lap.passed)} of {len(course.corners)} corners; "
             f"failed {', '.join(f'{f.corner} ({f.reason})' for f in lap.failed) or 'none'}; "

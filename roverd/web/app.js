@@ -291,6 +291,10 @@
       const outs = Array.isArray(status.outputs) ? status.outputs : [];
       ["out-f", "out-l", "out-r"].forEach((id, i) => { $(id).value = num(outs[i], 0); });
     }
+    const coach = status.coaching || {};
+    $("coaching").classList.toggle("hidden", !(auto && coach.enabled));
+    $("corrections").textContent = num(coach.corrections, 0);
+    $("per-minute").textContent = num(coach.per_minute, 0).toFixed(1);
     updateRole();
     drawView();
   }

@@ -7,35 +7,79 @@ from pathlib import Path
 import pytest
 
 from roverd.app.cli import main
-from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.app.config import DEFAULT_CONFIG, PROFILES, RoverConfig, load_config, profile_defaults
 from roverd.errors import ConfigError
 
 
 def test_shipped_config_loads_with_thesis_defaults() -> None:
-    config = load_config(DEFAULT_CONFIG)
+    config = load_config(DEFAULT_CONFIG, default_profile="thesis")
+    assert config.learning.profile == "thesis"
     assert config.evolution.population == 75
     assert config.evolution.mutation_rate == 0.2
+    assert config.evolution.mutation_step == 0.1
     assert config.evolution.tournament == 3
     assert config.evolution.elitism == 2
     assert config.cases.per_command == 15 and config.cases.min_per_command == 10
+    assert config.cases.replacement == "oldest" and config.cases.coached_per_command == 0
+    assert not config.learning.mirror and not config.learning.coaching
     assert config.vision.capacity == 30 and config.vision.patch == 50
     assert config.vision.spec().bins == (30, 32)
 
 
 def test_shipped_config_equals_the_built_in_defaults() -> None:
     assert load_config(DEFAULT_CONFIG) == RoverConfig()
+    assert load_config(DEFAULT_CONFIG, profile="thesis") == profile_defaults("thesis")
+
+
+def test_the_roverd_profile_is_the_models_own_defaults() -> None:
+    assert profile_defaults("roverd") == RoverConfig()
+    for section, keys in PROFILES["roverd"].items():
+        for key, value in keys.items():
+            assert getattr(getattr(RoverConfig(), section), key) == value, f"[{section}] {key}"
+
+
+def test_profile_selection_from_file_command_line_and_default(tmp_path: Path) -> None:
+    named = write(tmp_path, '[learning]\nprofile = "thesis"\n')
+    assert load_config(named).learning.profile == "thesis"  # the file names it
+    assert load_config(named, profile="roverd").learning.profile == "roverd"  # --profile wins
+    plain = write(tmp_path, "[cases]\nmin_per_command = 5\n")
+    assert load_config(plain).cases.replacement == "spread"  # run and sim: roverd
+    thesis = load_config(plain, default_profile="thesis")  # experiment: thesis
+    assert thesis.cases.replacement == "oldest" and thesis.evolution.mutation_step == 0.1
+    assert thesis.cases.min_per_command == 5
+
+
+def test_a_key_the_file_sets_wins_over_the_profile(tmp_path: Path) -> None:
+    """Ablation: one lever of the roverd profile switched off, everything else kept."""
+    path = write(tmp_path, "[learning]\nmirror = false\n[evolution]\nmutation_step = 0.2\n")
+    config = load_config(path, profile="roverd")
+    assert not config.learning.mirror and config.evolution.mutation_step == 0.2
+    assert config.learning.coaching and config.cases.replacement == "spread"
+    bad = write(tmp_path, '[learning]\nprofile = "fast"\n')
+    with pytest.raises(ConfigError, match="learning.profile"):
+        load_config(bad)
 
 
 def test_shipped_config_sets_every_key_of_every_section() -> None:
-    """Every setting is in config.toml (with its comment), so a user can see and change it."""
+    """Every setting is in config.toml (with its comment), so a user can see and change it.
+
+    A key a learning profile decides is shown commented out ("# key = value"), so that the
+    profile decides it unless a user sets it.
+    """
     import tomllib
 
-    data = tomllib.loads(DEFAULT_CONFIG.read_text())
+    text_all = DEFAULT_CONFIG.read_text()
+    data = tomllib.loads(text_all)
     for name, field in RoverConfig.model_fields.items():
         assert name in data, f"config.toml lacks section [{name}]"
         section_type = field.annotation
+        decided = set(PROFILES["roverd"].get(name, {})) | ({"profile"} if name == "learning" else set())
         for key in section_type.model_fields:  # type: ignore[union-attr]
-            assert key in data[name], f"config.toml lacks [{name}] {key}"
+            if key in decided:
+                assert key not in data[name], f"config.toml sets [{name}] {key}: the profile decides it"
+                assert f"\n# {key} = " in text_all, f"config.toml does not show [{name}] {key}"
+            else:
+                assert key in data[name], f"config.toml lacks [{name}] {key}"
     text = DEFAULT_CONFIG.read_text().splitlines()
     for i, line in enumerate(text):
         if "=" in line and not line.lstrip().startswith("#") and not line.startswith("["):

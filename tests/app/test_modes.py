@@ -167,3 +167,52 @@ def test_release_in_autonomous_keeps_driving() -> None:
     m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
     assert m.handle(modes.Released("driver disconnected"), 0.1) == []
     assert m.mode is Mode.AUTONOMOUS
+
+
+def coached(window: float = 0.0) -> ModeMachine:
+    m = ModeMachine(TIMING, has_controller=True, cases_ready=True, coaching=True, approval_window_s=window)
+    m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    return m
+
+
+def test_coaching_press_overrides_one_step_and_records_a_correction() -> None:
+    m = coached()
+    effects = m.handle(modes.DriveHeld(L), 0.1)  # a decision is pending: it is overridden
+    assert effects == [modes.Intervened(L), modes.RecordCase(L, "correction"), modes.Drive(L)]
+    assert m.mode is Mode.AUTONOMOUS and m.interventions == 1
+    assert m.handle(modes.Decided(F), 0.15) == []  # the pending decision is not driven
+    assert m.handle(modes.DriveHeld(L), 0.2) == []  # a repeat of the held press
+    assert kinds(m.tick(0.4)) == ["StopMotors"]
+    # held over the next interval: another overridden step, another correction
+    assert m.tick(0.6) == [modes.RecordCase(L, "correction"), modes.Drive(L)]
+    assert m.handle(modes.Released("up"), 0.7) == []  # the step runs to its end
+    assert kinds(m.tick(0.9)) == ["StopMotors"]
+    assert kinds(m.tick(1.1)) == ["RequestDecision"]  # the controller drives again
+    assert m.handle(modes.Decided(R), 1.15) == [modes.Drive(R)]  # no window: no approval
+    assert m.interventions == 1
+
+
+def test_steps_within_the_approval_window_are_recorded_as_approvals() -> None:
+    m = coached(window=1.0)
+    assert m.handle(modes.Decided(F), 0.05) == [modes.Drive(F)]  # nobody corrected yet
+    m.handle(modes.DriveHeld(R), 0.6)
+    m.handle(modes.Released("up"), 0.7)
+    m.tick(1.0)
+    assert kinds(m.tick(1.2)) == ["RequestDecision"]
+    assert m.handle(modes.Decided(F), 1.25) == [modes.RecordCase(F, "approval"), modes.Drive(F)]
+    m.tick(1.6)
+    m.tick(1.75)
+    assert m.handle(modes.Decided(F), 1.8) == [modes.Drive(F)]  # 1.2 s after the press: too late
+    with pytest.raises(InputError, match="approval_window_s"):
+        ModeMachine(TIMING, approval_window_s=-1.0)
+
+
+def test_coaching_keeps_evolution_running_into_autonomous_and_starts_it_there() -> None:
+    m = ModeMachine(TIMING, has_controller=True, coaching=True)
+    m.handle(modes.ModeRequested(Mode.TRAINING), 0.0)
+    assert m.handle(modes.CasesChanged((10, 10, 10), True), 0.0) == [modes.StartEvolution()]
+    assert "StopEvolution" not in kinds(m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.1))
+    assert "StopEvolution" in kinds(m.handle(modes.ModeRequested(Mode.IDLE), 0.2))
+    assert modes.StartEvolution() in m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.3)
+    thesis = ModeMachine(TIMING, has_controller=True, cases_ready=True)
+    assert "StartEvolution" not in kinds(thesis.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0))

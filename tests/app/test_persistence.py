@@ -138,6 +138,58 @@ def test_case_serials_are_stored_for_the_spread_replacement(tmp_path, trained) -
     assert restored.cases.serials == serials
 
 
+def test_coached_cases_keep_their_sources_across_a_restart(tmp_path) -> None:
+    cases, _ = synthetic_training(seed=6, n_cases=6, n_samples=1, coached=3)
+    store = StateStore(tmp_path, MemoryLog())
+    store.prepare()
+    encoded = [(cells, int(c)) for cells, c in cases.encoded()]
+    store.write(CASES_FILE, encode_cases(encoded, cases.serials, cases.sources, cases.spec))
+    restored = store.restore(SPEC, 30, 2, 1, "oldest", coached_per_command=1)
+    assert restored.cases is not None
+    assert restored.cases.sources == cases.sources
+    assert restored.cases.coached_counts == (1, 1, 1)
+
+
+def test_cases_binned_for_another_spec_are_quarantined_with_the_field(tmp_path) -> None:
+    from roverd.core.cases import TrainingCases
+
+    other = HistogramSpec(bins=(10, 8))
+    cases = TrainingCases(spec=other)
+    cases.add(np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8), 0)
+    log = MemoryLog()
+    store = StateStore(tmp_path, log)
+    store.prepare()
+    store.write(CASES_FILE, encode_cases([(c, int(k)) for c, k in cases.encoded()], spec=other))
+    restored = store.restore(SPEC, 30, 15, 10)
+    assert restored.cases is None and len(restored.quarantined) == 1
+    assert "meta.spec" in log.events("state_quarantined")[0]["reason"]
+
+
+def test_version_1_cases_with_png_frames_are_read_and_binned(tmp_path) -> None:
+    """A state directory written before the cell-histogram store still restores."""
+    import io
+
+    from roverd.core.cases import encode_frame
+
+    frame = np.random.default_rng(2).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    png = encode_frame(frame)
+    meta = {"format": "roverd.cases", "version": 1, "count": 1}
+    buffer = io.BytesIO()
+    np.savez(
+        buffer,
+        meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
+        frames=np.frombuffer(png, np.uint8),
+        offsets=np.array([0, len(png)], np.int64),
+        commands=np.array([1], np.int8),
+    )
+    store = StateStore(tmp_path, MemoryLog())
+    store.prepare()
+    store.write(CASES_FILE, buffer.getvalue())
+    restored = store.restore(SPEC, 30, 15, 10)
+    assert restored.cases is not None and restored.cases.counts == (0, 1, 0)
+    np.testing.assert_array_equal(next(restored.cases.cells()), SPEC.cell_histograms(frame))
+
+
 async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None:
     cases, library, controller = trained
     config = small_config()
@@ -154,7 +206,7 @@ async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None
     assert len(second.session.library) == len(library)
     restored = second.session.controller
     assert restored is not None and restored.fitness == controller.fitness
-    frame = next(iter(cases.frames()))
+    frame = np.random.default_rng(8).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     np.testing.assert_allclose(restored.outputs(frame), controller.outputs(frame), rtol=1e-6)
     assert second.machine.has_controller
     assert second.status()["regions"] == controller.boxes.tolist()

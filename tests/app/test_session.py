@@ -73,10 +73,11 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path) -> 
         await wait_until(lambda: remote.status["evolution"]["generation"] > 0, 5.0, "progress")  # type: ignore[index]
         assert len(remote.status["regions"]) == 3  # type: ignore[arg-type]
 
-        # Autonomous: the controller decides; its decisions go out as drive lines.
+        # Autonomous: the controller decides; its decisions go out as drive lines. With
+        # coaching (the roverd profile) evolution goes on, waiting for corrections.
         remote.send(rm.SetMode("autonomous", "phone"))
         await wait_until(lambda: rt.machine.mode.value == "autonomous", 2.0, "autonomous")
-        await wait_until(lambda: bool(log.events("evolution_ended")), 5.0, "evolution ends")
+        assert not log.events("evolution_ended")
         start = len(rt.motor_log)
         mark = len(board.written)
         await wait_until(
@@ -90,6 +91,33 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path) -> 
             assert f"D{left},{right}\n" in sent
         assert rt.session.decision is not None
         assert len(remote.status["outputs"]) == 3  # type: ignore[arg-type]
+
+        # Coaching: a press overrides the controller for that step and is stored as a
+        # correction; the mode stays Autonomous and evolution carries on with the new case.
+        await wait_until(lambda: not remote.status["evolution"]["running"], 30.0, "budget used")  # type: ignore[index]
+        budget = rt.supervisor.generation
+        start = len(rt.motor_log)
+        remote.send(rm.Drive(Command.LEFT, "phone"))
+        await wait_until(lambda: rt.session.cases.corrections >= 1, 3.0, "correction stored")
+        remote.send(rm.Release("released"))
+        assert rt.machine.mode.value == "autonomous"
+        assert ("drive", *config.drive.left) in rt.motor_log[start:]
+        assert log.events("intervention")[0]["command"] == "L"
+        assert "correction" in rt.session.cases.sources
+        # the steps the controller drives next, with the operator watching, are approvals
+        await wait_until(lambda: "approval" in rt.session.cases.sources, 3.0, "approval stored")
+        coaching = remote.status["coaching"]
+        assert coaching["enabled"] and coaching["corrections"] >= 1  # type: ignore[index]
+        assert coaching["interventions"] >= 1 and coaching["per_minute"] > 0  # type: ignore[index]
+        await wait_until(lambda: rt.supervisor.generation > budget, 30.0, "evolution on the correction")
+        assert len(log.events("evolution_started")) == 1  # the same session went on
+        # Leaving Autonomous ends the session; coming back resumes the same lineage.
+        remote.send(rm.SetMode("idle", "phone"))
+        await wait_until(lambda: bool(log.events("evolution_ended")), 10.0, "evolution ends")
+        remote.send(rm.SetMode("autonomous", "phone"))
+        await wait_until(lambda: len(log.events("evolution_started")) == 2, 5.0, "evolution resumes")
+        first, second = log.events("evolution_started")
+        assert second["resumed"] == "true" and second["session"] == first["session"]
     assert board.lines()[-1] == "S"  # the stop is the last line written
     assert runtime.log.events("stopped")[0]["code"] == "0"
     assert (tmp_path / "controller.json").exists() and (tmp_path / "cases.npz").exists()

@@ -51,8 +51,9 @@ def test_bounded_per_command_and_ready_at_ten() -> None:
     cases.add(frame_with(2, rng), Command.RIGHT)
     assert cases.ready
     assert len(cases) == 35
-    assert [n for n, label in zip(kept_numbers_any(cases, 20), cases.labels, strict=True)
-            if label == 0][0] == 5  # the oldest five forwards went
+    assert [n for n, label in zip(kept_numbers_any(cases, 20), cases.labels, strict=True) if label == 0][
+        0
+    ] == 5  # the oldest five forwards went
 
 
 def kept_numbers_any(cases: TrainingCases, count: int) -> list[int]:

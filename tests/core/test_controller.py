@@ -64,3 +64,48 @@ def test_bad_json_names_the_field(edit: object, message: str) -> None:
     edit(data)  # type: ignore[operator]
     with pytest.raises(StateError, match=message):
         Controller.from_json(json.dumps(data), source="controller.json")
+
+
+@pytest.mark.parametrize(("width", "height"), [(1280, 720), (320, 240)])
+def test_deciding_on_a_frame_of_another_size_names_the_size(width: int, height: int) -> None:
+    from roverd.errors import InputError
+
+    with pytest.raises(InputError, match=f"640 x 480 .*got {width} x {height}"):
+        make_controller().decide(np.zeros((height, width, 3), np.uint8))
+
+
+def test_decider_is_argmax_by_default_and_forward_on_a_turn_reversal() -> None:
+    from roverd.core.controller import Decider
+
+    controller = make_controller()
+    plain = Decider(controller)
+    assert [plain.choose(o) for o in ([0, 1, 0], [0, 0, 1], [0, 1, 0])] == [
+        Command.LEFT,
+        Command.RIGHT,
+        Command.LEFT,
+    ]
+    smooth = controller.decider(reversal_forward=True)
+    got = [smooth.choose(o) for o in ([0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 1, 0], [1, 0, 0], [0, 1, 0])]
+    # R right after L becomes F; then R is no reversal; L after R becomes F; L after F stands
+    assert got == [
+        Command.LEFT,
+        Command.FORWARD,
+        Command.RIGHT,
+        Command.FORWARD,
+        Command.FORWARD,
+        Command.LEFT,
+    ]
+    smooth.reset()
+    assert smooth.choose([0, 0, 1]) == Command.RIGHT  # after a reset nothing is a reversal
+
+
+def test_decider_hysteresis_keeps_the_command_until_a_clear_lead() -> None:
+    controller = make_controller()
+    decider = controller.decider(hysteresis=0.2)
+    assert decider.choose([0.5, 0.6, 0.1]) == Command.LEFT
+    assert decider.choose([0.7, 0.6, 0.1]) == Command.LEFT  # forward leads by 0.1 only
+    assert decider.choose([0.9, 0.6, 0.1]) == Command.FORWARD
+    from roverd.errors import InputError
+
+    with pytest.raises(InputError, match="hysteresis"):
+        controller.decider(hysteresis=2.0)

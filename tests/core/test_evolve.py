@@ -110,7 +110,7 @@ def test_ga_learns_when_one_region_decides_the_command() -> None:
 
     Separating three levels needs weights of about 10; the thesis's mutation step of 0.1
     moves a weight at most 0.1 a generation, which takes ~250-400 generations even with
-    the regions given (measured, see docs/evolution.md), so this uses a step of 0.5.
+    the regions given (measured, see docs/core.md), so this uses a step of 0.5.
     """
     table = synthetic_table(np.random.default_rng(1))
     evolution = run("fixed2", 0, 200, table, mutation_step=0.5)
@@ -190,3 +190,37 @@ def test_set_table_rescores_current_generation() -> None:
 def test_params_validation() -> None:
     with pytest.raises(InputError, match="population"):
         GAParams(population=2, tournament=3)
+
+
+def test_self_adaptive_steps_are_inherited_perturbed_and_bounded() -> None:
+    from roverd.core.evolve import STEP_MAX, STEP_MIN
+
+    table = synthetic_table(np.random.default_rng(1))
+    evolution = run("fixed2", 0, 200, table, mutation_step=0.5, optimiser="self_adaptive")
+    steps = evolution.ga.steps
+    assert steps.shape == (75,) and np.all((steps >= STEP_MIN) & (steps <= STEP_MAX))
+    assert len(np.unique(steps)) > 10  # each individual carries its own step now
+    assert evolution.best[1] < 0.1  # and it learns the deciding region as the plain GA does
+    again = run("fixed2", 0, 200, table, mutation_step=0.5, optimiser="self_adaptive")
+    np.testing.assert_array_equal(again.ga.steps, steps)  # seeded like everything else
+    plain = run("fixed2", 0, 5, table, mutation_step=0.5)
+    assert np.all(plain.ga.steps == 0.5)
+
+
+def test_controller_refuses_a_library_other_than_the_tables() -> None:
+    from roverd.core.cases import TrainingCases
+    from roverd.core.vision import RoadLibrary
+
+    rng = np.random.default_rng(3)
+    library = RoadLibrary()
+    library.add_patch(np.full((50, 50, 3), (200, 150, 70), np.uint8))
+    cases = TrainingCases(per_command=1, min_per_command=1)
+    for command in range(3):
+        cases.add(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), command)
+    evolution = Evolution(RegionLayout.parse("fixed2"), GAParams(population=8), cases.table(library), rng)
+    evolution.run(1)
+    assert evolution.controller(library).fitness == evolution.best[1]
+    other = library.copy()
+    other.add_patch(np.full((50, 50, 3), (90, 90, 90), np.uint8))
+    with pytest.raises(InputError, match="not the road library the case table was built from"):
+        evolution.controller(other)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from roverd.app.cli import main
-from roverd.app.config import RoverConfig, SimConfig
+from roverd.app.config import SimConfig, profile_defaults
 from roverd.errors import InputError
 from roverd.sim.experiment import (
     THESIS,
@@ -27,8 +27,12 @@ LOOP = {
     "points": [[0.0, 0.0], [1.5, -0.4], [2.2, 0.9], [0.9, 1.6]],
 }
 # The Dask test is about the executor path, not the camera: a clean camera renders faster.
-QUICK = RoverConfig(
-    sim=SimConfig(auto_exposure=False, white_balance_drift=False, motion_blur=False, sensor_noise=False)
+QUICK = profile_defaults("thesis").model_copy(
+    update={
+        "sim": SimConfig(
+            auto_exposure=False, white_balance_drift=False, motion_blur=False, sensor_noise=False
+        )
+    }
 )
 
 pytestmark = pytest.mark.timeout(240)
@@ -69,7 +73,9 @@ def test_rows_sum_corners_and_take_coverage_from_the_best_set() -> None:
     assert data["best_set"] == pytest.approx(20 / 24) and data["best_set_number"] == 2
     assert data["coverage"] == 0.08 and data["thesis_success"] == pytest.approx(0.7833)
     table = format_table([row])
-    assert "| 3 fixed regions (`fixed3`) | 200 | 81.94 % (59/72) | 78.33 % | 83.33 % |" in table
+    assert "| 3 fixed regions (`fixed3`) | thesis | 200 | 81.94 % (59/72) | 76.0-87.9 % | 78.33 % |" in table
+    low, high = row.interval  # 95 % of the mean of 19/24, 20/24, 20/24 (t with 2 degrees of freedom)
+    assert low == pytest.approx(0.8194 - 4.303 * 0.02406 / 3**0.5, abs=1e-3) and high > row.success
 
 
 def test_dask_local_cluster_runs_the_experiment_command(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from roverd.app.cli import main
-from roverd.app.config import RoverConfig
+from roverd.app.config import RoverConfig, parse_config, profile_defaults
 from roverd.sim.session import SessionSpec, run_session
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
@@ -45,6 +45,8 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
         "4",
         "--seed",
         "7",
+        "--profile",
+        "thesis",
         "--out",
         str(out),
         "--json",
@@ -60,6 +62,8 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
     assert 0 < summary["coverage"] <= 3 * 120 * 80 / (640 * 480)
     assert 0 <= summary["best_fitness"] <= 1
     assert summary["case_counts"] == [15, 15, 15] and summary["road_samples"] == 30
+    assert summary["profile"] == "thesis" and summary["interventions"] == []
+    assert summary["presses"] == summary["teacher_steps"]  # no coaching in the thesis
     assert 10 * 3 <= summary["evolution_started_at"] < 45 + summary["teacher_steps"]
     # The report: markdown, numbers, controller and three pictures.
     report = (out / "report.md").read_text(encoding="utf-8")
@@ -75,10 +79,11 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
     assert json.loads((out / "controller.json").read_text(encoding="utf-8"))["layout"] == "fixed3"
 
     # Same seed, same numbers: evolution inline this time (the command used a process pool).
-    again = run_session(SessionSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))).to_dict(
-        full=True
-    )
-    for key in ("seconds",):
+    again = run_session(
+        SessionSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file)),
+        profile_defaults("thesis"),
+    ).to_dict(full=True)
+    for key in ("seconds", "learning_seconds"):
         again.pop(key)
         full.pop(key)
     assert again == full
@@ -95,21 +100,56 @@ def test_bad_track_file_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 def test_controller_sees_what_evolution_saw() -> None:
     """The driving controller's outputs on the training frames give the fitness evolution reported."""
+    from roverd.core.cases import TrainingCases
     from roverd.core.evolve import Evolution, GAParams, fitness
     from roverd.core.regions import RegionLayout
+    from roverd.sim.render import Renderer
     from roverd.sim.session import world_for
     from roverd.sim.teacher import teach
     from roverd.sim.track import builtin_track
 
     config = RoverConfig()
-    result = teach(world_for(builtin_track("training"), config.sim), config.sim, seed=3)
-    table = result.cases.table(result.library)
-    for name in ("static32", "fixed3", "variable2"):
-        evolution = Evolution(
-            RegionLayout.parse(name), GAParams.from_config(config.evolution), table,
-            np.random.default_rng(0),
-        )
-        evolution.run(3)
-        controller = evolution.controller(result.library)
-        outputs = np.array([controller.outputs(frame) for frame in result.cases.frames()])
-        assert fitness(outputs, result.cases.labels) == pytest.approx(evolution.best[1], abs=1e-4)
+    world = world_for(builtin_track("training"), config.sim)
+    result = teach(world, config.sim, seed=3)
+    frames, labels = [], []
+    cases = TrainingCases(spec=result.library.spec)
+    renderer = Renderer(world, config.sim)
+    rng = np.random.default_rng(3)
+    for i, s in enumerate(np.linspace(0.3, world.track.length - 0.5, 12)):
+        frame = renderer.render_clean(world.track.point_at(float(s)))
+        frames.append(frame)
+        labels.append(i % 3)
+        cases.add(frame, i % 3)
+    for mirror in (False, True):
+        table = cases.table(result.library, mirror=mirror)
+        for name in ("static32", "fixed3", "variable2"):
+            evolution = Evolution(
+                RegionLayout.parse(name), GAParams.from_config(config.evolution), table, rng
+            )
+            evolution.run(3)
+            controller = evolution.controller(result.library)
+            shown = frames + ([np.ascontiguousarray(f[:, ::-1]) for f in frames] if mirror else [])
+            outputs = np.array([controller.outputs(frame) for frame in shown])
+            assert fitness(outputs, table.labels) == pytest.approx(evolution.best[1], abs=1e-4)
+
+
+def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loop_file: Path) -> None:
+    """Coaching passes follow the first controller: presses and steps are counted, coached
+    cases reach evolution, and the test laps stay unaided."""
+    config = parse_config({"learning": {"coaching_laps": 2, "coaching_generations": 3}}, profile="roverd")
+    spec = SessionSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
+    result = run_session(spec, config)
+    assert result.profile == "roverd"
+    assert len(result.interventions) == 2 and all(n > 0 for n in result.interventions)
+    assert result.presses == result.teacher_steps + sum(result.interventions)
+    assert result.coaching_steps > sum(result.interventions)  # most steps the rover drove itself
+    assert result.generations == 4 + 2 * 3  # each pass's cases were evolved on
+    assert 0 < result.corrections_kept <= sum(result.interventions)
+    minutes = (result.teacher_steps + result.coaching_steps) * 0.5 / 60
+    assert result.teaching_minutes == pytest.approx(minutes)
+    again = run_session(spec, config)
+    assert (again.interventions, again.corners_passed, again.best_fitness) == (
+        result.interventions,
+        result.corners_passed,
+        result.best_fitness,
+    )
