@@ -56,7 +56,7 @@ def test_a_key_the_file_sets_wins_over_the_profile(tmp_path: Path) -> None:
     assert not config.learning.mirror and config.evolution.mutation_step == 0.2
     assert config.learning.coaching and config.cases.replacement == "spread"
     bad = write(tmp_path, '[learning]\nprofile = "fast"\n')
-    with pytest.raises(ConfigError, match="learning.profile"):
+    with pytest.raises(ConfigError, match=r"learning\.profile"):
         load_config(bad)
 
 

@@ -51,9 +51,8 @@ def test_bounded_per_command_and_ready_at_ten() -> None:
     cases.add(frame_with(2, rng), Command.RIGHT)
     assert cases.ready
     assert len(cases) == 35
-    assert [n for n, label in zip(kept_numbers_any(cases, 20), cases.labels, strict=True) if label == 0][
-        0
-    ] == 5  # the oldest five forwards went
+    forwards = [n for n, label in zip(kept_numbers_any(cases, 20), cases.labels, strict=True) if label == 0]
+    assert forwards == list(range(5, 20))  # the oldest five forwards went
 
 
 def kept_numbers_any(cases: TrainingCases, count: int) -> list[int]:
