@@ -137,3 +137,58 @@ def bench_generation(seed: int = 0, generations: int = 300, naive_individuals: i
         "whole_run_speedup": naive_generation * generations / whole,
         "best_fitness": evolution.best[1],
     }
+
+
+def bench_learning(seed: int = 0) -> dict[str, Any]:
+    """The roverd profile's learning from the last case to the final controller, one core.
+
+    Full libraries (the profile's demonstrations and coached cases, mirrored), the case
+    table already built for all but the newest case, as in the daemon and the simulator:
+    the newest case's cells are summed, the table mirrored, `coaching_generations` more
+    generations run and the controller is built. The baseline, in the same process, is the
+    thesis profile's whole evolution: 300 generations on its 45 cases.
+    """
+    from roverd.app.config import RoverConfig, profile_defaults
+
+    roverd, thesis = RoverConfig(), profile_defaults("thesis")
+    rng = np.random.default_rng(seed)
+    library = RoadLibrary()
+    for _ in range(30):
+        library.add_sample(felt_track_frame(rng))
+    c = roverd.cases
+    cases = TrainingCases(c.per_command, 1, c.replacement, c.coached_per_command, library.spec)
+    for i in range(3 * c.per_command):
+        cases.add(felt_track_frame(rng, COMMANDS[i % 3]), COMMANDS[i % 3])
+    for i in range(3 * c.coached_per_command - 1):
+        cases.add(felt_track_frame(rng, COMMANDS[i % 3]), COMMANDS[i % 3], source="approval")
+    layout = RegionLayout.parse(roverd.evolution.regions)
+    evolution = Evolution(
+        layout, GAParams.from_config(roverd.evolution), cases.table(library, mirror=True), rng
+    )
+    evolution.run(20)
+    cases.add(felt_track_frame(rng, Command.LEFT), Command.LEFT, source="correction")  # the last case
+    t0 = time.perf_counter()
+    evolution.set_table(cases.table(library, mirror=roverd.learning.mirror))
+    table_s = time.perf_counter() - t0
+    evolution.run(roverd.learning.coaching_generations)
+    evolution.controller(library)
+    learning_s = time.perf_counter() - t0
+
+    base_cases = TrainingCases(thesis.cases.per_command, 1, spec=library.spec)
+    for i in range(3 * thesis.cases.per_command):
+        base_cases.add(felt_track_frame(rng, COMMANDS[i % 3]), COMMANDS[i % 3])
+    t0 = time.perf_counter()
+    base = Evolution(layout, GAParams.from_config(thesis.evolution), base_cases.table(library), rng)
+    base.run(300)
+    base.controller(library)
+    thesis_s = time.perf_counter() - t0
+    return {
+        "cases": len(cases),
+        "table_cases": len(evolution.table),
+        "generations": roverd.learning.coaching_generations,
+        "table_s": table_s,
+        "learning_s": learning_s,
+        "thesis_cases": len(base_cases),
+        "thesis_whole_evolution_s": thesis_s,
+        "ratio_to_thesis": learning_s / thesis_s,
+    }

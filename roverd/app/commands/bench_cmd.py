@@ -13,7 +13,7 @@ import cv2
 
 from roverd.app.evolution_supervisor import bench_loop_lag
 from roverd.app.runtime import bench_memory
-from roverd.bench.core import bench_generation, bench_vision
+from roverd.bench.core import bench_generation, bench_learning, bench_vision
 from roverd.sim.render import bench_render
 
 Section = tuple[str, Callable[[], dict[str, Any]]]
@@ -24,6 +24,7 @@ def sections() -> list[Section]:
     return [
         ("vision", bench_vision),
         ("generation", bench_generation),
+        ("learning", bench_learning),
         ("render", bench_render),
         ("loop_lag", bench_loop_lag),
         ("memory", partial(bench_memory, sim=False)),
@@ -87,6 +88,18 @@ def _print_loop_lag(r: dict[str, Any]) -> None:
     )
 
 
+def _print_learning(r: dict[str, Any]) -> None:
+    print(
+        f"roverd profile, from the last case to the final controller ({r['cases']} cases, "
+        f"{r['table_cases']} with mirrors, {r['generations']} generations), one core:"
+    )
+    print(
+        f"  {r['learning_s']:.2f} s (table {r['table_s']:.2f} s); the thesis profile's whole "
+        f"evolution (300 generations, {r['thesis_cases']} cases) {r['thesis_whole_evolution_s']:.2f} s "
+        f"in the same run: {r['ratio_to_thesis']:.1f}x"
+    )
+
+
 def _print_render(r: dict[str, Any]) -> None:
     print("Simulator camera, 640x480 (testing track, half the frames turning):")
     print(
@@ -102,6 +115,7 @@ PRINTERS: dict[str, Callable[[dict[str, Any]], None]] = {
     "memory_sim": lambda r: _print_memory(r, "roverd run --sim (the simulated world in memory too)"),
     "vision": _print_vision,
     "generation": _print_generation,
+    "learning": _print_learning,
 }
 
 
