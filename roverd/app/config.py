@@ -6,6 +6,9 @@ every problem with its TOML key path and what is allowed.
 
 from __future__ import annotations
 
+import ipaddress
+import re
+import socket
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -15,6 +18,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -26,9 +30,23 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config.toml"
 
 
 class Section(BaseModel):
-    """Base of every config section: frozen, unknown keys rejected."""
+    """Base of every config section: frozen, unknown keys rejected, no booleans as numbers."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_as_number(cls, value: Any, info: ValidationInfo) -> Any:
+        # TOML has real booleans; `port = true` must not become port 1.
+        if isinstance(value, bool) and info.field_name is not None:
+            annotation = cls.model_fields[info.field_name].annotation
+            if annotation is not bool:
+                raise ValueError(f"expected a {_kind_of(annotation)}, got the boolean {str(value).lower()}")
+        return value
+
+
+def _kind_of(annotation: Any) -> str:
+    return {int: "whole number", float: "number", str: "string"}.get(annotation, "value of another type")
 
 
 class VisionConfig(Section):
@@ -54,6 +72,15 @@ class CasesConfig(Section):
     min_per_command: int = Field(10, ge=1, le=1000)
     replacement: Literal["oldest", "spread", "first"] = "spread"
     coached_per_command: int = Field(40, ge=0, le=1000)
+
+    @model_validator(mode="after")
+    def _min_fits(self) -> CasesConfig:
+        if self.min_per_command > self.per_command:
+            raise ValueError(
+                f"min_per_command ({self.min_per_command}) must be <= per_command "
+                f"({self.per_command}): evolution could never start"
+            )
+        return self
 
 
 class EvolutionConfig(Section):
@@ -95,6 +122,29 @@ class LearningConfig(Section):
     reversal_forward: bool = True
 
 
+_HOST_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
+
+
+def check_host(host: str) -> str:
+    """`host` if it is a literal IP address or a host name that resolves; ValueError otherwise."""
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    labels = host.rstrip(".").split(".")
+    if not host or len(host) > 253 or not all(_HOST_LABEL.match(label) for label in labels):
+        raise ValueError(
+            f"{host!r} is neither an IP address nor a host name; use e.g. 0.0.0.0 (every "
+            "interface), 127.0.0.1 or a name such as rover.local"
+        )
+    try:
+        socket.getaddrinfo(host, None)
+    except (OSError, UnicodeError) as error:
+        raise ValueError(f"host name {host!r} does not resolve ({error}); use an IP address") from None
+    return host
+
+
 class RemoteConfig(Section):
     """The phone page and websocket, the BLE remote, pairing and dead-man limits (docs/remote.md)."""
 
@@ -110,6 +160,11 @@ class RemoteConfig(Section):
     ble_name: str = ""
     ble_address: str = ""
     ble_reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)
+
+    @field_validator("host")
+    @classmethod
+    def _host_usable(cls, value: str) -> str:
+        return check_host(value)
 
 
 class CameraConfig(Section):
@@ -349,8 +404,8 @@ def describe_errors(error: ValidationError, source: str) -> list[str]:
             parent = _key_path(item["loc"][:-1])
             what = f"unknown key; remove it or check the spelling (section {parent})"
         else:
-            what = item["msg"]
-            if "input" in item and kind != "missing":
+            what = item["msg"].removeprefix("Value error, ")
+            if "input" in item and kind != "missing" and not isinstance(item["input"], dict):
                 what += f" (got {item['input']!r})"
         lines.append(f"{source}: {path}: {what}")
     return lines
@@ -394,6 +449,11 @@ def load_config(
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file; pass --config FILE") from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(
+            f"{path}: the byte at offset {error.start} (0x{error.object[error.start]:02x}) is not UTF-8; "
+            "save the file as UTF-8 text"
+        ) from None
     except OSError as error:
         raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
     try:

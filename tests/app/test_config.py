@@ -104,7 +104,7 @@ def write(tmp_path: Path, text: str) -> Path:
         ),
         (
             "[evolution]\nregions = 'blobs'\n",
-            "evolution.regions: Value error, regions 'blobs' not understood",
+            "evolution.regions: regions 'blobs' not understood",
         ),
         ("[evolution]\nweights = 'magic'\n", "evolution.weights: Input should be 'evolve' or 'backprop'"),
         ("[vision]\nbins = [30]\n", "need one entry per channel"),
@@ -146,3 +146,42 @@ def test_config_is_frozen() -> None:
     config = load_config()
     with pytest.raises(Exception, match="frozen"):
         config.evolution.population = 3  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (
+            "[cases]\nper_command = 5\nmin_per_command = 10\n",
+            "cases: min_per_command (10) must be <= per_command (5)",
+        ),
+        ('[remote]\nhost = "not a host!!"\n', "remote.host: 'not a host!!' is neither an IP address"),
+        (
+            '[remote]\nhost = "no-such-host.invalid"\n',
+            "remote.host: host name 'no-such-host.invalid' does not resolve",
+        ),
+        ("[remote]\nport = true\n", "remote.port: expected a whole number, got the boolean true"),
+        (
+            "[evolution]\nmutation_step = false\n",
+            "evolution.mutation_step: expected a number, got the boolean false",
+        ),
+    ],
+)
+def test_check_refuses_what_run_would_refuse(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, expected: str
+) -> None:
+    path = write(tmp_path, text)
+    assert main(["config", "check", str(path)]) == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_literal_addresses_and_resolvable_names_pass(tmp_path: Path) -> None:
+    for host in ("0.0.0.0", "127.0.0.1", "::1", "localhost"):
+        assert load_config(write(tmp_path, f'[remote]\nhost = "{host}"\n')).remote.host == host
+
+
+def test_a_file_that_is_not_utf8_names_the_byte(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b'[remote]\nhost = "caf\xe9"\n')
+    assert main(["config", "check", str(path)]) == 2
+    assert "the byte at offset 20 (0xe9) is not UTF-8" in capsys.readouterr().err
