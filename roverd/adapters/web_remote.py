@@ -243,6 +243,17 @@ class WebRemote:
         return response
 
     def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        method = getattr(request, "method", "GET")
+        if method not in ("GET", "HEAD"):
+            refused = connection.respond(HTTPStatus.METHOD_NOT_ALLOWED, "only GET and HEAD are served\n")
+            refused.headers["Allow"] = "GET, HEAD"
+            return refused
+        response = self._route(connection, request)
+        if method == "HEAD" and response is not None:
+            response.body = b""  # the headers (Content-Length included) as for GET, no body
+        return response
+
+    def _route(self, connection: ServerConnection, request: Request) -> Response | None:
         given, in_query = presented_token(request)
         valid = token_matches(given, self._token)
         path = urlsplit(request.path).path

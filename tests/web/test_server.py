@@ -90,11 +90,11 @@ async def send(ws: ClientConnection, **message: object) -> None:
 
 
 def http_get(
-    port: int, path: str, headers: dict[str, str] | None = None
+    port: int, path: str, headers: dict[str, str] | None = None, method: str = "GET"
 ) -> tuple[int, dict[str, str], bytes]:
     conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
     try:
-        conn.request("GET", path, headers=headers or {})
+        conn.request(method, path, headers=headers or {})
         response = conn.getresponse()
         return response.status, dict(response.getheaders()), response.read()
     finally:
@@ -126,6 +126,23 @@ async def test_token_in_query_serves_the_page_and_sets_a_cookie(served: Served) 
     )
     assert status == 200 and headers["Content-Type"].startswith("text/javascript")
     assert b"WebSocket" in body
+
+
+async def test_methods_other_than_get_and_head_get_405(served: Served) -> None:
+    auth = {"Cookie": f"roverd_token={TOKEN}"}
+    for method in ("POST", "PUT", "DELETE", "PATCH", "OPTIONS"):
+        status, headers, body = await asyncio.to_thread(http_get, served.port, "/", auth, method)
+        assert status == 405, method
+        assert headers["Allow"] == "GET, HEAD" and b"app.js" not in body
+
+
+async def test_head_gets_the_headers_of_get_and_no_body(served: Served) -> None:
+    auth = {"Cookie": f"roverd_token={TOKEN}"}
+    got = await asyncio.to_thread(http_get, served.port, "/app.js", auth)
+    head = await asyncio.to_thread(http_get, served.port, "/app.js", auth, "HEAD")
+    assert head[0] == got[0] == 200
+    assert head[1]["Content-Length"] == got[1]["Content-Length"] == str(len(got[2]))
+    assert head[2] == b"" and len(got[2]) > 1000
 
 
 async def test_only_the_page_files_are_served(served: Served) -> None:
