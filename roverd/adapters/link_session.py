@@ -124,13 +124,18 @@ class ReconnectingMotorLink:
             await self._flush()
 
     def emergency_stop(self) -> None:
+        """Send `!` now; LinkError when there is no connection to send it on."""
         self._protocol.emergency_stop(self._clock.now())
         stream = self._stream
-        if stream is not None:
-            data = self._protocol.data_to_send()
-            if data:
-                stream.write_urgent(data)
-            self._wake.set()
+        if stream is None:
+            raise LinkError(
+                f"{self._name}: e-stop not sent, the link is down (the firmware stops the "
+                "motors 0.5 s after the last line it got)"
+            )
+        data = self._protocol.data_to_send()
+        if data:
+            stream.write_urgent(data)
+        self._wake.set()
 
     async def run(self) -> None:
         backoff = self._config.reconnect_initial_s

@@ -285,11 +285,23 @@ class Runtime:
         if self.on_force is not None:
             self.on_force()
 
-    def _emergency(self, reason: str) -> None:
-        with contextlib.suppress(Exception):
+    def emergency(self, reason: str) -> bool:
+        """The out-of-band stop, now; False (logged `estop_failed`, a link fault) if it failed."""
+        return self._emergency(reason)
+
+    def _emergency(self, reason: str) -> bool:
+        try:
             self.devices.link.emergency_stop()
+        except Exception as error:  # any failure is reported, never taken for a stop
+            detail = f"{type(error).__name__}: {error}"
+            self._motor_record("estop_failed", 0, 0)
+            self.log("estop_failed", level="error", reason=reason, error=detail,
+                     fix="the firmware stops the motors 0.5 s after the last line; check the link")
+            self.events.put_nowait(modes.FaultRaised("link", f"e-stop failed: {detail}"))
+            return False
         self._motor_record("estop", 0, 0)
         self.log("motor", action="estop", reason=reason)
+        return True
 
     # ------------------------------------------------------------------ motors
 

@@ -119,3 +119,16 @@ async def test_a_silent_board_is_declared_lost_and_reconnected(board: PtyBoard) 
 async def test_opening_a_missing_port_names_the_port_and_the_fix(tmp_path: Path) -> None:
     with pytest.raises(LinkError, match=r"ttyGONE: cannot open .*link\.port"):
         await open_serial_stream(str(tmp_path / "ttyGONE"), 115200)
+
+
+def test_estop_without_a_connection_raises_instead_of_pretending() -> None:
+    from roverd.adapters.link_session import ReconnectingMotorLink
+    from roverd.app.config import LinkConfig
+    from roverd.errors import LinkError
+
+    async def never() -> object:
+        raise OSError("no port")
+
+    link = ReconnectingMotorLink(never, LinkConfig(), name="test serial")  # type: ignore[arg-type]
+    with pytest.raises(LinkError, match="test serial: e-stop not sent, the link is down"):
+        link.emergency_stop()

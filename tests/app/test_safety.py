@@ -21,6 +21,7 @@ from app_fakes import (
 from roverd.core import modes
 from roverd.core import remote as rm
 from roverd.core.commands import Command
+from roverd.errors import LinkError
 
 pytestmark = pytest.mark.timeout(30)
 CONFIG = small_config()
@@ -162,3 +163,27 @@ async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp
         assert drives(link) == 0
         remote.send(rm.SetMode("idle", "c1"))
         await wait_until(lambda: runtime.machine.mode.value == "idle", 2, "still answering")
+
+
+class _UnpluggedEstopLink(FakeLink):
+    """A link whose out-of-band stop cannot be sent."""
+
+    def emergency_stop(self) -> None:
+        self._record("estop_attempt")
+        raise LinkError("fake serial: e-stop not sent, the link is down")
+
+
+async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), _UnpluggedEstopLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    async with Running(runtime), feeding(camera):
+        remote.send(rm.Stop("c1"))
+        await wait_until(lambda: bool(runtime.log.events("estop_failed")), 2.0, "estop_failed")
+        failed = runtime.log.events("estop_failed")[0]
+        assert "e-stop not sent" in failed["error"] and failed["reason"] == "stop from c1"
+        assert not [e for e in runtime.log.events("motor") if e.get("action") == "estop"]
+        assert ("estop_failed", 0, 0) in runtime.motor_log and ("estop", 0, 0) not in runtime.motor_log
+        await wait_until(lambda: "link" in runtime.machine.faults, 2.0, "link fault")
+        assert "e-stop failed" in runtime.machine.faults["link"]
+        assert runtime.machine.estop  # the latch holds all the same
+        assert runtime.emergency("by hand") is False

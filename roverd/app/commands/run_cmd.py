@@ -144,7 +144,7 @@ def run_daemon(args: argparse.Namespace) -> int:
             signals["count"] += 1
             if signals["count"] > 1:
                 log("shutdown_forced", level="error", reason=f"second {name}")
-                runtime._emergency(f"second {name}")
+                runtime.emergency(f"second {name}")
                 force()
             runtime.request_stop(name)
 
