@@ -174,7 +174,11 @@ class Runtime:
         )
         self._cases_lock = asyncio.Lock()
         self._save_lock = asyncio.Lock()
-        self._dirty: set[str] = set()
+        # Every change of a state file bumps its version; a save records the version it copied.
+        # A file is dirty while its newest version is not the one written, so a change made
+        # during a write is never marked clean by that write.
+        self._changed: dict[str, int] = {}
+        self._written: dict[str, int] = {}
         self._dirty_event = asyncio.Event()
         self._beats: dict[str, float] = {}
         self._camera_stale = False
@@ -262,7 +266,7 @@ class Runtime:
         deadline = loop.time() + self.config.runtime.grace_s
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(self.config.runtime.grace_s / 2):
-                await self._save(set(self._dirty))
+                await self._save(self.dirty())
         # Stage 2: every loop but the link ends, the final stop goes out, then the link ends.
         others = [t for n, t in self._tasks.items() if n not in ("stopper", "link")]
         for task in others:
@@ -475,13 +479,11 @@ class Runtime:
 
     async def _snapshot(self, version: int) -> CaseSnapshot:
         async with self._cases_lock:
-            # The table build decodes new frames and sums their cells: off the loop. The lock
-            # keeps RecordCase from changing the cases meanwhile; the library changes only in
-            # Train Vision, where no evolution runs, and is copied first anyway.
+            # Copies are taken under the lock in an instant; the table is built from them off
+            # the loop and off the lock, so recording a case never waits behind evolution.
+            cases = self.session.cases.copy()
             library = self.session.library.copy()
-            return await asyncio.to_thread(
-                snapshot_of, version, self.session.cases, library, self.config.learning.mirror
-            )
+        return await asyncio.to_thread(snapshot_of, version, cases, library, self.config.learning.mirror)
 
     def _reference_fitness(self) -> float:
         controller = self.session.controller
@@ -685,16 +687,19 @@ class Runtime:
     # ------------------------------------------------------------------ persistence
 
     def _mark_dirty(self, name: str) -> None:
-        self._dirty.add(name)
+        self._changed[name] = self._changed.get(name, 0) + 1
         self._dirty_event.set()
+
+    def dirty(self) -> set[str]:
+        """The state files whose newest change is not on disk yet."""
+        return {name for name, version in self._changed.items() if self._written.get(name) != version}
 
     async def _persist_loop(self) -> None:
         while True:
             await self._dirty_event.wait()
             await asyncio.sleep(self.config.runtime.save_delay_s)  # coalesce a burst of changes
             self._dirty_event.clear()
-            names, self._dirty = set(self._dirty), set()
-            await self._save(names)
+            await self._save(self.dirty())
 
     def _write(self, name: str, encode: Callable[[], bytes]) -> None:
         self.store.write(name, encode())
@@ -704,32 +709,36 @@ class Runtime:
             await self._save_unlocked(names)
 
     async def _save_unlocked(self, names: set[str]) -> None:
-        jobs: list[tuple[str, Callable[[], bytes]]] = []
+        jobs: list[tuple[str, int, Callable[[], bytes]]] = []
         s = self.session
         if LIBRARY_FILE in names:
+            version = self._changed.get(LIBRARY_FILE, 0)  # taken with the copy, on the loop
             library = s.library.copy()
-            jobs.append((LIBRARY_FILE, lambda: encode_library(library)))
+            jobs.append((LIBRARY_FILE, version, lambda: encode_library(library)))
         if CASES_FILE in names:
             async with self._cases_lock:
+                version = self._changed.get(CASES_FILE, 0)
                 encoded = [(cells, int(c)) for cells, c in s.cases.encoded()]
                 serials = s.cases.serials
                 sources = s.cases.sources
                 spec = s.cases.spec
-            jobs.append((CASES_FILE, lambda: encode_cases(encoded, serials, sources, spec)))
+            jobs.append((CASES_FILE, version, lambda: encode_cases(encoded, serials, sources, spec)))
         if CONTROLLER_FILE in names and s.controller is not None:
+            version = self._changed.get(CONTROLLER_FILE, 0)
             text = s.controller.to_json()
-            jobs.append((CONTROLLER_FILE, lambda: text.encode("utf-8")))
+            jobs.append((CONTROLLER_FILE, version, lambda: text.encode("utf-8")))
         if HISTORY_FILE in names:
+            version = self._changed.get(HISTORY_FILE, 0)
             history = {
                 "fitness": list(s.history.get("fitness", [])),
                 "swaps": list(s.history.get("swaps", [])),
             }
-            jobs.append((HISTORY_FILE, lambda: encode_history(history)))
-        for name, encode in jobs:
+            jobs.append((HISTORY_FILE, version, lambda: encode_history(history)))
+        for name, version, encode in jobs:
             try:
                 await asyncio.to_thread(self._write, name, encode)
             except OSError as error:
-                self._mark_dirty(name)
+                self._dirty_event.set()  # still dirty: the persist loop tries again
                 self.log(
                     "state_save_failed",
                     level="error",
@@ -738,7 +747,7 @@ class Runtime:
                     fix="check free space and permissions of the state directory",
                 )
             else:
-                self._dirty.discard(name)
+                self._written[name] = max(self._written.get(name, 0), version)
 
 
 # --------------------------------------------------------------------------- the benchmark

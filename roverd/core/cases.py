@@ -294,6 +294,18 @@ class TrainingCases:
             return victim != len(bucket)
         return True
 
+    def copy(self) -> TrainingCases:
+        """A copy to build a table from while this library takes new cases (cases are immutable;
+        the table cache is shared, so what the copy computes serves this library too)."""
+        other = TrainingCases(
+            self.per_command, self.min_per_command, self.replacement, self.coached_per_command, self.spec
+        )
+        other._cases = {c: deque(q) for c, q in self._cases.items()}
+        other._coached = {c: deque(q) for c, q in self._coached.items()}
+        other._serial = self._serial
+        other._cache = self._cache
+        return other
+
     def _victim(self, bucket: deque[_Case]) -> int:
         """Index of the case to drop from an over-full bucket (ordered by time)."""
         if self.replacement == "first":
@@ -414,7 +426,10 @@ class TrainingCases:
             )
         fingerprint = library.fingerprint()
         live = {(case.serial, fingerprint) for case in ordered}
-        self._cache = {key: value for key, value in self._cache.items() if key in live}
+        # Pruned in place, as copies share the cache: a case newer than this copy has no entry
+        # yet, so nothing the original still needs is lost.
+        for key in [key for key in self._cache if key not in live]:
+            self._cache.pop(key, None)
         integrals = []
         for case in ordered:
             key = (case.serial, fingerprint)

@@ -210,3 +210,50 @@ async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None
     np.testing.assert_allclose(restored.outputs(frame), controller.outputs(frame), rtol=1e-6)
     assert second.machine.has_controller
     assert second.status()["regions"] == controller.boxes.tolist()
+
+
+async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path, trained) -> None:
+    """The save race: a case recorded during the cases.npz write must not be marked clean."""
+    import threading
+
+    cases, library, _ = trained
+    runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
+    runtime.session.cases = cases
+    runtime._mark_dirty(CASES_FILE)
+    entered, gate = threading.Event(), threading.Event()
+    real_write = runtime.store.write
+
+    def slow_write(name: str, data: bytes) -> None:
+        entered.set()
+        gate.wait(5.0)
+        real_write(name, data)
+
+    runtime.store.write = slow_write  # type: ignore[method-assign]
+    saving = asyncio.create_task(runtime._save(runtime.dirty()))
+    await asyncio.to_thread(entered.wait, 5.0)
+    runtime._mark_dirty(CASES_FILE)  # a case arrives while the older copy is being written
+    gate.set()
+    await saving
+    assert runtime.dirty() == {CASES_FILE}
+    await runtime._save(runtime.dirty())
+    assert runtime.dirty() == set()
+
+
+async def test_recording_never_waits_behind_the_evolution_snapshot(tmp_path, monkeypatch) -> None:
+    import roverd.app.runtime as runtime_module
+
+    cases, library = synthetic_training(seed=7, n_cases=30, n_samples=3)
+    runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
+    runtime.session.cases, runtime.session.library = cases, library
+    held_while_building: list[bool] = []
+    real = runtime_module.snapshot_of
+
+    def watched(*args, **kwargs):  # type: ignore[no-untyped-def]
+        held_while_building.append(runtime._cases_lock.locked())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runtime_module, "snapshot_of", watched)
+    data = await runtime._snapshot(1)
+    assert held_while_building == [False]  # the table is built from a copy, off the lock
+    assert len(data.table) == 60  # 30 cases and their mirrors (the roverd profile)
+    assert len(cases._cache) == 30  # what the copy computed serves the library itself
