@@ -216,7 +216,7 @@ async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path, tra
     """The save race: a case recorded during the cases.npz write must not be marked clean."""
     import threading
 
-    cases, library, _ = trained
+    cases, _, _ = trained
     runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
     runtime.session.cases = cases
     runtime._mark_dirty(CASES_FILE)
