@@ -16,9 +16,10 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, StrictInt, ValidationError
 
 from roverd.app.logs import EventLog
 from roverd.errors import RoverError, StateError
@@ -150,6 +151,23 @@ def encode_cases(
     if serials is not None:
         arrays["serials"] = np.array(serials, dtype=np.int64)
     return _npz_bytes(arrays)
+
+
+class _SwapModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    generation: StrictInt = Field(ge=0)
+    fitness: FiniteFloat
+    t: FiniteFloat
+
+
+class _HistoryModel(BaseModel):
+    """history.json as restore accepts it: a bad field is quarantined, never a later crash."""
+
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["roverd.history"]
+    version: Literal[1]
+    fitness: list[FiniteFloat] = []
+    swaps: list[_SwapModel] = []
 
 
 def encode_history(history: dict[str, Any]) -> bytes:
@@ -325,19 +343,18 @@ class StateStore:
             raise StateError(f"not a controller ({type(error).__name__}: {error})") from None
 
     def load_history(self) -> dict[str, Any]:
-        """The stored history; StateError when unreadable."""
+        """The stored history, validated field by field; StateError naming the bad field."""
         try:
-            body = json.loads(self.path(HISTORY_FILE).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError) as error:
+            text = self.path(HISTORY_FILE).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as error:
             raise StateError(f"unreadable ({error})") from None
-        if not isinstance(body, dict) or body.get("format") != "roverd.history":
-            raise StateError("not a roverd history file")
-        if body.get("version") != FORMAT_VERSION:
-            raise StateError(f"format version {body.get('version')!r} is not {FORMAT_VERSION}")
-        fitness = body.get("fitness", [])
-        if not isinstance(fitness, list) or not all(isinstance(v, int | float) for v in fitness):
-            raise StateError("fitness is not a list of numbers")
-        return {k: v for k, v in body.items() if k not in ("format", "version")}
+        try:
+            model = _HistoryModel.model_validate_json(text)
+        except ValidationError as error:
+            first = error.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+            raise StateError(f"{where}: {first['msg']}") from None
+        return {"fitness": list(model.fitness), "swaps": [s.model_dump() for s in model.swaps]}
 
     def restore(
         self,

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError
 from roverd.core.cases import check_frame_size
 from roverd.core.commands import Command
 from roverd.core.net import forward_one, n_weights
-from roverd.core.regions import Boxes, RegionLayout
+from roverd.core.regions import GRID_H, GRID_W, Boxes, RegionLayout
 from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
 from roverd.errors import InputError, RoverError, StateError
 
@@ -117,13 +117,30 @@ class Controller:
             where = ".".join(str(p) for p in first["loc"]) or "(top level)"
             raise StateError(f"{source}: {where}: {first['msg']}") from None
         try:
+            layout = RegionLayout.parse(model.layout)
+        except RoverError as error:
+            raise StateError(f"{source}: layout: {error}") from None
+        if len(model.coords) != layout.n_coord_genes:
+            raise StateError(
+                f"{source}: coords: layout {layout.name} needs {layout.n_coord_genes} grid "
+                f"coordinates, got {len(model.coords)}"
+            )
+        for i, value in enumerate(model.coords):
+            high = (GRID_W if i % 2 == 0 else GRID_H) - 1
+            if not 0 <= value <= high:
+                axis = "x" if i % 2 == 0 else "y"
+                raise StateError(
+                    f"{source}: coords.{i}: {axis} = {value} is off the grid (0..{high}); the file "
+                    "was not written by roverd or was changed by hand"
+                )
+        try:
             spec = HistogramSpec.from_dict(model.spec.model_dump())
             shape = tuple(model.histograms_shape)
             raw = base64.b64decode(model.histograms_b64, validate=True)
             hists = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
             library = RoadLibrary.from_histograms(spec, hists, model.capacity)
             return cls(
-                RegionLayout.parse(model.layout),
+                layout,
                 np.array(model.coords, dtype=np.int64),
                 np.array(model.weights, dtype=np.float64),
                 library,

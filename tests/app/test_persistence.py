@@ -75,7 +75,7 @@ def test_interrupted_write_loses_nothing_already_saved(tmp_path, trained) -> Non
     [
         (CASES_FILE, b"not an archive at all", "not a readable npz archive"),
         (CONTROLLER_FILE, b'{"format": "roverd-controller", "version": 1}', "layout"),
-        (HISTORY_FILE, b"{truncated", "unreadable"),
+        (HISTORY_FILE, b"{truncated", "Invalid JSON"),
     ],
 )
 def test_corrupt_file_is_quarantined_reported_and_skipped(tmp_path, name, content, reason) -> None:
@@ -257,3 +257,41 @@ async def test_recording_never_waits_behind_the_evolution_snapshot(tmp_path, mon
     assert held_while_building == [False]  # the table is built from a copy, off the lock
     assert len(data.table) == 60  # 30 cases and their mirrors (the roverd profile)
     assert len(cases._cache) == 30  # what the copy computed serves the library itself
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"fitness": [0.5], "swaps": "x"}, "swaps"),
+        ({"fitness": [0.5, "NaN"], "swaps": []}, "fitness.1"),
+        ({"fitness": [1e400], "swaps": []}, "fitness.0"),
+        ({"fitness": [], "swaps": [{"generation": "7", "fitness": 0.3, "t": 1.0}]}, "swaps.0.generation"),
+        ({"fitness": [], "swaps": [], "extra": 1}, "extra"),
+    ],
+)
+def test_a_bad_history_field_is_quarantined_with_its_name(tmp_path, body, field) -> None:
+    log = MemoryLog()
+    store = StateStore(tmp_path, log)
+    store.prepare()
+    text = json.dumps({"format": "roverd.history", "version": 1, **body}).replace('"NaN"', "NaN")
+    store.write(HISTORY_FILE, text.encode())
+    restored = store.restore(SPEC, 30, 15, 10)
+    assert restored.history in ({}, None) or restored.history == {"fitness": [], "swaps": []}
+    assert len(restored.quarantined) == 1
+    assert log.events("state_quarantined")[0]["reason"].startswith(field)
+
+
+def test_controller_coordinates_off_the_grid_are_refused_not_clamped(tmp_path, trained) -> None:
+    _, _, controller = trained
+    data = json.loads(controller.to_json())
+    data["coords"][0] = 10**9
+    log = MemoryLog()
+    store = StateStore(tmp_path, log)
+    store.prepare()
+    store.write(CONTROLLER_FILE, json.dumps(data).encode())
+    restored = store.restore(SPEC, 30, 15, 10)
+    assert restored.controller is None and len(restored.quarantined) == 1
+    assert "coords.0: x = 1000000000 is off the grid (0..31)" in log.events("state_quarantined")[0]["reason"]
+    data["coords"] = data["coords"][:-1]
+    store.write(CONTROLLER_FILE, json.dumps(data).encode())
+    assert store.restore(SPEC, 30, 15, 10).controller is None
