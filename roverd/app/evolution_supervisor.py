@@ -15,10 +15,9 @@ import asyncio
 import contextlib
 import itertools
 import math
-import multiprocessing
 import time
 from collections.abc import Awaitable, Callable
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -28,6 +27,7 @@ import numpy.typing as npt
 
 from roverd.app.logs import EventLog
 from roverd.errors import RoverError
+from roverd.workers import spawn_pool
 
 if TYPE_CHECKING:
     from roverd.app.config import EvolutionConfig
@@ -159,11 +159,6 @@ def _warm_up() -> int:
     import roverd.core.evolve  # noqa: F401  (import the heavy modules once, off the clock)
 
     return 0
-
-
-def spawn_pool() -> ProcessPoolExecutor:
-    """A one-worker pool with the spawn start method (no fork of a threaded process)."""
-    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
 
 
 # --------------------------------------------------------------------------- the loop side

@@ -11,7 +11,6 @@ teacher drives (a paired comparison); the thesis drove new sets for each table.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import re
 from collections.abc import Callable, Iterator, Sequence
@@ -24,6 +23,7 @@ from roverd.app.config import RoverConfig
 from roverd.core.regions import RegionLayout
 from roverd.errors import InputError, ToolMissingError
 from roverd.sim.session import SessionSpec, run_session
+from roverd.workers import spawn_pool
 
 Weights = Literal["evolve", "backprop"]
 
@@ -240,9 +240,9 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float]:
 
 
 def local_executor(workers: int | None = None) -> ProcessPoolExecutor:
-    """A process pool with the spawn start method (safe with OpenCV and threads)."""
+    """A spawn process pool (safe with OpenCV and threads) whose workers end with this process."""
     n = workers if workers is not None else (os.cpu_count() or 1)
-    return ProcessPoolExecutor(max_workers=max(1, n), mp_context=multiprocessing.get_context("spawn"))
+    return spawn_pool(max(1, n))
 
 
 @contextmanager

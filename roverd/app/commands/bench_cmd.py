@@ -12,8 +12,8 @@ from typing import Any
 import cv2
 
 from roverd.app.evolution_supervisor import bench_loop_lag
-from roverd.app.runtime import bench_memory
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
+from roverd.bench.daemon import bench_memory
 from roverd.sim.render import bench_render
 
 Section = tuple[str, Callable[[], dict[str, Any]]]

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from roverd.app.commands.arguments import whole_number
@@ -116,8 +114,9 @@ def run(args: argparse.Namespace) -> int:
                 f"generation {controller.provenance.get('generation')}"
             )
 
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+    from roverd.workers import spawn_pool
+
+    with spawn_pool() as pool:
         result = run_session(spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap)
     frame, _pose = first_frame(spec, config)
     controller = Controller.from_json(result.controller_json)

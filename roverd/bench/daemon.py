@@ -1,0 +1,186 @@
+"""Benchmarks of the daemon as a process: resident memory with full libraries while evolving."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from roverd.app.logs import EventLog
+from roverd.app.persistence import (
+    CASES_FILE,
+    CONTROLLER_FILE,
+    HISTORY_FILE,
+    LIBRARY_FILE,
+    StateStore,
+    encode_cases,
+    encode_history,
+    encode_library,
+)
+from roverd.errors import RoverError
+
+if TYPE_CHECKING:
+    from roverd.core.cases import TrainingCases
+
+
+def write_full_state(state: Path) -> TrainingCases:
+    """A state directory with full libraries: 30 road samples, the roverd profile's whole case
+    library (demonstrations and coached cases), a controller and its history."""
+    import numpy as np
+
+    from roverd.app.config import RoverConfig
+    from roverd.app.evolution_supervisor import synthetic_training
+    from roverd.core.evolve import Evolution, GAParams
+    from roverd.core.regions import RegionLayout
+
+    full = RoverConfig().cases
+    cases, library = synthetic_training(
+        seed=11, n_cases=3 * full.per_command, n_samples=30, coached=3 * full.coached_per_command
+    )
+    evolution = Evolution(
+        RegionLayout.parse("fixed10"), GAParams(), cases.table(library), np.random.default_rng(2)
+    )
+    evolution.run(20)
+    store = StateStore(state, EventLog(echo=False))
+    store.prepare()
+    store.write(LIBRARY_FILE, encode_library(library))
+    store.write(CASES_FILE, encode_cases(
+        [(cells, int(c)) for cells, c in cases.encoded()], cases.serials, cases.sources, cases.spec
+    ))
+    store.write(CONTROLLER_FILE, evolution.controller(library).to_json().encode("utf-8"))
+    store.write(HISTORY_FILE, encode_history({"fitness": evolution.history, "swaps": []}))
+    return cases
+
+
+def rss_mb(pid: int) -> float:
+    """Resident set size of a process in MB (Linux /proc), 0 when it is gone."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as handle:
+            for line in handle:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def children(pid: int) -> list[int]:
+    """Child processes of every thread of `pid` (a pool spawned from a thread is its child)."""
+    import os
+
+    found: list[int] = []
+    try:
+        threads = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return found
+    for tid in threads:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children", encoding="ascii") as handle:
+                found.extend(int(p) for p in handle.read().split())
+        except OSError:
+            continue
+    return found
+
+
+def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
+    """Resident memory of `roverd run` with full libraries while evolution runs (MB).
+
+    The state directory holds 30 road samples, the roverd profile's full case library (45
+    demonstrations and 120 coached cases), a controller and its history; a websocket client
+    switches to Training so that evolution runs in its worker process while the daemon's and
+    the worker's RSS are sampled. With `sim` the daemon runs `--sim` (the simulated world is
+    in memory too); without, it reads a video file through the OpenCV camera adapter and
+    drives a serial link that is absent (it keeps reconnecting): the memory of the product
+    on the rover.
+    """
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    from roverd.app.logs import parse_line
+
+    with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
+        state = Path(tmp)
+        cases = write_full_state(state)
+        case_bytes = cases.stored_bytes
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop("NOTIFY_SOCKET", None)
+        command = [sys.executable, "-m", "roverd.app.cli", "run"]
+        command += ["--state-dir", str(state), "--port", "0"]
+        if sim:
+            command.append("--sim")
+        else:
+            command += ["--config", str(_bench_device_config(state))]
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
+        )
+        assert process.stdout is not None
+        url = ""
+        try:
+            for line in process.stdout:
+                if line.startswith("event=listening"):
+                    url = parse_line(line)["url"]
+                    break
+            if not url:
+                raise RoverError("bench_memory: the daemon did not start listening")
+            idle = rss_mb(process.pid)
+
+            async def drive_training() -> tuple[float, float]:
+                from websockets.asyncio.client import connect
+
+                port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
+                token = url.split("token=", 1)[1]
+                peak_main = peak_worker = 0.0
+                uri = f"ws://127.0.0.1:{port}/ws?token={token}"
+                async with connect(uri) as ws:
+                    await ws.send(json.dumps({"v": 1, "type": "claim"}))
+                    await ws.send(json.dumps({"v": 1, "type": "mode", "mode": "training"}))
+                    end = asyncio.get_running_loop().time() + seconds
+                    while asyncio.get_running_loop().time() < end:
+                        peak_main = max(peak_main, rss_mb(process.pid))
+                        workers = children(process.pid)
+                        peak_worker = max([peak_worker] + [rss_mb(p) for p in workers])
+                        await asyncio.sleep(0.1)
+                return peak_main, peak_worker
+
+            peak_main, peak_worker = asyncio.run(drive_training())
+            process.send_signal(signal.SIGTERM)
+            out, _ = process.communicate(timeout=30)
+            ended = [parse_line(x) for x in out.splitlines() if x.startswith("event=evolution_")]
+            generations = max([int(e.get("generation", 0) or 0) for e in ended] + [0])
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    return {
+        "rss_idle_mb": idle,
+        "rss_peak_mb": peak_main,
+        "worker_rss_peak_mb": peak_worker,
+        "rss_total_peak_mb": peak_main + peak_worker,
+        "case_store_mb": case_bytes / 1e6,
+        "cases": float(len(cases)),
+        "exit_code": float(process.returncode),
+        "evolution_generations": float(generations),
+    }
+
+
+def _bench_device_config(directory: Path) -> Path:
+    """A config file for the real adapters: a video file as camera, an absent serial port."""
+    import cv2
+    import numpy as np
+
+    video = directory / "bench.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (640, 480))
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        writer.write(rng.integers(0, 255, size=(480, 640, 3), dtype=np.uint8))
+    writer.release()
+    config = directory / "bench.toml"
+    config.write_text(
+        f'[camera]\nsource = "{video}"\n[link]\nkind = "serial"\nport = "{directory / "no-such-port"}"\n',
+        encoding="utf-8",
+    )
+    return config
