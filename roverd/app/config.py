@@ -115,7 +115,7 @@ class LearningConfig(Section):
     profile: Literal["thesis", "roverd"] = "roverd"
     mirror: bool = True
     coaching: bool = True
-    approval_window_s: float = Field(10.0, ge=0.0, le=3600.0)
+    approval_window_s: float = Field(30.0, ge=0.0, le=3600.0)
     coaching_laps: int = Field(3, ge=0, le=1000)
     coaching_generations: int = Field(100, ge=0, le=100000)
     hysteresis: float = Field(0.0, ge=0.0, le=1.0)
@@ -356,7 +356,7 @@ PROFILES: dict[Profile, dict[str, dict[str, Any]]] = {
     },
     "roverd": {
         "learning": {
-            "mirror": True, "coaching": True, "approval_window_s": 10.0, "coaching_laps": 3,
+            "mirror": True, "coaching": True, "approval_window_s": 30.0, "coaching_laps": 3,
             "coaching_generations": 100, "hysteresis": 0.0, "reversal_forward": True,
         },
         "cases": {"per_command": 15, "replacement": "spread", "coached_per_command": 40},
