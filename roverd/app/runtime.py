@@ -56,6 +56,7 @@ if TYPE_CHECKING:
 
 LINK_CALL_TIMEOUT_S = 0.5  # a drive/stop call that takes longer counts as a link fault
 MOTOR_LOG_KEEP = 10_000  # newest motor actions kept in memory (a day of steps would be ~350k)
+TRANSIENT_TASKS = ("record", "sample", "decision")  # short tasks the control loop starts
 INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
 INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
 
@@ -185,6 +186,7 @@ class Runtime:
         self._last_decided_seq = -1
         self._last_status_text = ""
         self._tasks: dict[str, asyncio.Task[Any]] = {}
+        self._transient: set[asyncio.Task[Any]] = set()
         self.motor_log: list[tuple[str, int, int]] = []  # (action, left, right), newest last
         self.exit_code = 0
         self._stopping = False
@@ -250,7 +252,13 @@ class Runtime:
         return self.exit_code
 
     def _start(self, group: asyncio.TaskGroup, name: str, coro: Any) -> None:
-        self._tasks[name] = group.create_task(coro, name=name)
+        task = group.create_task(coro, name=name)
+        if name in TRANSIENT_TASKS:
+            # many at once: each is kept until done, so the stopper can wait for every one
+            self._transient.add(task)
+            task.add_done_callback(self._transient.discard)
+        else:
+            self._tasks[name] = task
 
     # ------------------------------------------------------------------ stopping
 
@@ -265,9 +273,14 @@ class Runtime:
         deadline = loop.time() + self.config.runtime.grace_s
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(self.config.runtime.grace_s / 2):
+                # cases and samples taken before the stop are stored, then everything saved
+                pending = [t for t in self._transient if t.get_name() != "decision"]
+                if pending:
+                    await asyncio.wait(pending)
                 await self._save(self.dirty())
         # Stage 2: every loop but the link ends, the final stop goes out, then the link ends.
         others = [t for n, t in self._tasks.items() if n not in ("stopper", "link")]
+        others += list(self._transient)
         for task in others:
             task.cancel()
         _, pending = await asyncio.wait(others, timeout=max(0.1, deadline - loop.time()))
@@ -405,10 +418,15 @@ class Runtime:
 
     def _take_sample(self) -> None:
         frame = self._fresh_frame("road sample")
-        if frame is None:
-            return
+        if frame is not None and self._group is not None:
+            self._start(self._group, "sample", self._store_sample(frame))
+
+    async def _store_sample(self, frame: Frame) -> None:
+        library = self.session.library
         try:
-            self.session.library.add_sample(frame.image, self.config.vision.patch)
+            # the histogram is computed off the loop; the library changes only on the loop
+            hist = await asyncio.to_thread(library.sample_histogram, frame.image, self.config.vision.patch)
+            self.session.library.add_histogram(hist)
         except RoverError as error:
             self.log("rejected", request="road sample", reason=str(error))
             return
@@ -457,7 +475,8 @@ class Runtime:
                 frame = await self.devices.camera.next_frame(self._last_decided_seq)
             controller = self.session.controller
             if controller is not None:
-                outputs = controller.outputs(frame.image)
+                # Algorithm 1 and the net cost ~1 ms here, several on a Pi: off the loop.
+                outputs = await asyncio.to_thread(controller.outputs, frame.image)
                 decider = self.session.decider
                 if decider is None or decider.controller is not controller:
                     learning = self.config.learning

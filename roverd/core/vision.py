@@ -238,21 +238,35 @@ class RoadLibrary:
 
     def add_sample(self, frame_bgr: ImageArray, patch: int = 50) -> FloatArray:
         """Sample the road patch at the bottom centre of a frame; returns its histogram."""
+        return self.add_histogram(self.sample_histogram(frame_bgr, patch))
+
+    def sample_histogram(self, frame_bgr: ImageArray, patch: int = 50) -> FloatArray:
+        """The road sample `add_sample` would add, without adding it (pure: any thread)."""
         frame = _check_frame(frame_bgr)
         x0, y0, x1, y1 = sample_box(frame.shape[0], frame.shape[1], patch)
-        return self.add_patch(frame[y0:y1, x0:x1])
+        return self.patch_histogram(frame[y0:y1, x0:x1])
 
-    def add_patch(self, patch_bgr: ImageArray) -> FloatArray:
-        """Add the max-normalised histogram of any BGR patch; returns it."""
+    def patch_histogram(self, patch_bgr: ImageArray) -> FloatArray:
+        """The max-normalised histogram of any BGR patch (pure: any thread)."""
         patch = _check_frame(patch_bgr, "patch_bgr")
         hist = self.spec.histogram(patch)
         peak = float(hist.max())
         if peak <= 0:
             raise InputError("patch_bgr: no pixel of the patch falls inside the histogram ranges")
-        normalised = (hist / peak).astype(np.float32)
-        self._hists.append(normalised)
+        return (hist / peak).astype(np.float32)
+
+    def add_patch(self, patch_bgr: ImageArray) -> FloatArray:
+        """Add the max-normalised histogram of any BGR patch; returns it."""
+        return self.add_histogram(self.patch_histogram(patch_bgr))
+
+    def add_histogram(self, histogram: FloatArray) -> FloatArray:
+        """Add a max-normalised histogram of this library's spec (from `sample_histogram`)."""
+        hist = np.asarray(histogram, dtype=np.float32)
+        if hist.shape != self.spec.bins or not np.isfinite(hist).all() or hist.min() < 0 or hist.max() != 1:
+            raise InputError(f"histogram: expected a max-normalised {self.spec.bins} histogram")
+        self._hists.append(hist)
         self._version += 1
-        return normalised
+        return hist
 
     def _require_samples(self) -> None:
         if not self._hists:

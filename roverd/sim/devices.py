@@ -145,13 +145,22 @@ class SimCamera:
         self._slot.publish(frame)
         return frame
 
+    async def _capture_off_loop(self) -> None:
+        # Rendering costs milliseconds a frame: it runs in a thread, so the loop that the
+        # lag watchdog guards never waits for it. Pose and publication stay on the loop.
+        pose, t = self.body.advance(), self.body.clock.now()
+        yaw_rate = self.body.rover.yaw_rate
+        image = await asyncio.to_thread(self.renderer.render, pose, self.rng, yaw_rate)
+        self._seq += 1
+        self._slot.publish(Frame(image=image, t=t, seq=self._seq))
+
     async def _loop(self) -> None:
         clock = self.body.clock
         period = 1.0 / self._fps
         next_t = clock.now() + period
         while True:
             await clock.sleep(next_t - clock.now())
-            self.capture()
+            await self._capture_off_loop()
             # frames that could not be rendered in time are skipped, never queued
             next_t = max(next_t + period, clock.now())
 

@@ -17,9 +17,27 @@ def test_bench_vision_reports_every_layout_as_json(capsys: pytest.CaptureFixture
     for row in result["vision"].values():
         assert row["as_written_ms"] > 0 and row["roverd_ms"] > 0
         assert row["speedup"] == pytest.approx(row["as_written_ms"] / row["roverd_ms"])
-        assert row["max_abs_diff"] < 2e-3  # the fast path is exact, on the bench's frames too
+        assert row["max_abs_diff"] < 1e-6  # the fast path is exact, on the bench's frames too
 
 
-def test_bench_lists_the_budget_sections() -> None:
+def test_every_budget_has_a_section_and_every_section_prints() -> None:
+    from roverd.app.commands.bench_cmd import PRINTERS
+
     names = [name for name, _ in sections()]
-    assert names == ["vision", "generation", "render", "loop_lag", "memory", "memory_sim"]
+    # the brief's budgets: memory (real adapters), deciding (vision), loop lag, learning time
+    assert {"memory", "vision", "loop_lag", "learning"} <= set(names)
+    assert len(names) == len(set(names))
+    assert set(names) <= set(PRINTERS)
+
+
+def test_bench_learning_times_the_roverd_profile_against_the_thesis(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["bench", "--only", "learning", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)["learning"]
+    assert result["cases"] > result["thesis_cases"] == 45
+    assert result["table_cases"] == 2 * result["cases"]  # mirrored
+    assert result["learning_s"] > 0 and result["thesis_whole_evolution_s"] > 0
+    assert result["ratio_to_thesis"] == pytest.approx(
+        result["learning_s"] / result["thesis_whole_evolution_s"]
+    )
