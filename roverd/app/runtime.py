@@ -274,9 +274,9 @@ class Runtime:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(self.config.runtime.grace_s / 2):
                 # cases and samples taken before the stop are stored, then everything saved
-                pending = [t for t in self._transient if t.get_name() != "decision"]
-                if pending:
-                    await asyncio.wait(pending)
+                storing = [t for t in self._transient if t.get_name() != "decision"]
+                if storing:
+                    await asyncio.wait(storing)
                 await self._save(self.dirty())
         # Stage 2: every loop but the link ends, the final stop goes out, then the link ends.
         others = [t for n, t in self._tasks.items() if n not in ("stopper", "link")]

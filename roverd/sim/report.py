@@ -32,6 +32,7 @@ REGION = (0, 255, 255)
 FRAME_FILE = "frame_regions.png"
 CURVE_FILE = "fitness_curve.png"
 MAP_FILE = "track_map.png"
+COACHING_FILE = "interventions.png"
 
 
 def _text(
@@ -144,6 +145,35 @@ def draw_track_map(
     return img
 
 
+def draw_interventions(counts: Sequence[int], steps: int, size: tuple[int, int] = (720, 360)) -> Image:
+    """Operator presses per coaching pass as bars: a falling curve is the rover learning."""
+    w, h = size
+    left, right, top, bottom = 60, 20, 40, 45
+    img = np.full((h, w, 3), 255, np.uint8)
+    pw, ph = w - left - right, h - top - bottom
+    hi = max(max(counts, default=1), 1)
+    hi = int(math.ceil(hi / 10) * 10)
+    for k in range(6):
+        v = hi * k / 5
+        y = int(top + ph * (1 - v / hi))
+        cv2.line(img, (left, y), (left + pw, y), GRID, 1)
+        _text(img, f"{v:.0f}", (15, y + 4), 0.4, INK)
+    cv2.rectangle(img, (left, top), (left + pw, top + ph), INK, 1)
+    n = max(len(counts), 1)
+    slot = pw / n
+    for i, count in enumerate(counts):
+        x0 = int(left + slot * i + slot * 0.2)
+        x1 = int(left + slot * (i + 1) - slot * 0.2)
+        y = int(top + ph * (1 - count / hi))
+        cv2.rectangle(img, (x0, y), (x1, top + ph), (180, 90, 0), -1)
+        _text(img, str(count), (x0 + 4, max(top + 12, y - 6)), 0.45, INK)
+        _text(img, f"pass {i + 1}", ((x0 + x1) // 2 - 22, top + ph + 18), 0.4, INK)
+    title = "operator presses per coaching pass (the training track, the rover driving)"
+    _text(img, title, (left, 18), 0.5, INK)
+    _text(img, f"{steps} steps watched in all", (left, 34), 0.4, (120, 120, 120))
+    return img
+
+
 def _write_png(path: Path, image: Image) -> None:
     if not cv2.imwrite(str(path), image):
         raise InputError(f"{path}: could not write the image; check the directory is writable")
@@ -158,6 +188,19 @@ def render_markdown(result: SessionResult) -> str:
         for lap in r.laps
     )
     boxes = "\n".join(f"| {i + 1} | {b[0]} | {b[1]} | {b[2]} | {b[3]} |" for i, b in enumerate(r.boxes))
+    coaching = ""
+    if r.interventions:
+        coaching = f"""
+## Coaching
+
+After the first controller, the operator followed the rover over {len(r.interventions)} passes
+of the training track and pressed where its own judgement differed from the rover's
+command: {", ".join(map(str, r.interventions))} presses. Each press is a correction and the
+steps the rover drove while watched are approvals; evolution went on from its population
+after each pass. The test laps below are unaided.
+
+![interventions per coaching pass]({COACHING_FILE})
+"""
     return f"""# roverd sim: {r.regions} on `{r.track}`, seed {r.seed}
 
 Score: **{r.corners_passed} of {r.corners_total} corners** ({100 * r.success:.2f} %).
@@ -172,8 +215,12 @@ Score: **{r.corners_passed} of {r.corners_total} corners** ({100 * r.success:.2f
 | road samples | {r.road_samples} |
 | training cases (F, L, R) | {", ".join(str(c) for c in r.case_counts)} |
 | evolution started at | {r.evolution_started_at} cases |
-| wall time | {r.seconds:.1f} s |
-
+| learning profile | {r.profile} |
+| operator presses | {r.presses} ({r.teacher_steps} demonstrating, {sum(r.interventions)} coaching) |
+| operator time | {r.teaching_minutes:.1f} simulated minutes |
+| coached cases kept | {r.corrections_kept} corrections |
+| wall time | {r.seconds:.1f} s (learning after the last case {r.learning_seconds:.2f} s) |
+{coaching}
 ## Test laps (thesis 4.2.3)
 
 Started midway between corners 3 and 4; a failed corner is skipped by placing the rover
@@ -219,7 +266,9 @@ def write_report(
         raise InputError(f"{out}: cannot create the report directory: {error.strerror}") from None
     marks = []
     if result.generations_while_training:
-        marks.append((result.generations_while_training, "all 45 cases in"))
+        marks.append((result.generations_while_training, f"all {sum(result.case_counts)} cases in"))
+    if result.interventions:
+        _write_png(out / COACHING_FILE, draw_interventions(result.interventions, result.coaching_steps))
     _write_png(out / CURVE_FILE, draw_fitness_curve(result.fitness_curve, marks))
     paths = [lap.path for lap in result.laps]
     failed = [c for lap in result.laps for c, _ in lap.failed]
