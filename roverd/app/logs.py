@@ -7,6 +7,7 @@ import logging
 import re
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import IO
 
@@ -92,23 +93,64 @@ class MemoryLog(EventLog):
 
 
 class EventLogHandler(logging.Handler):
-    """Routes the adapters' `logging` records into the event log as `event=log` lines,
-    so stdout stays one machine-parsable line per event."""
+    """Routes `logging` records into the event log as `event=log` lines, so stdout stays one
+    machine-parsable line per event, at most `burst` lines at once and `per_second` after
+    that for each logger; what is held back is counted in the next line (`suppressed=N`).
 
-    def __init__(self, log: EventLog) -> None:
+    A client that floods the server with failing handshakes (or a file-descriptor
+    exhaustion making every `accept` fail) would otherwise write thousands of tracebacks
+    a second, and journald's own rate limit would then drop the daemon's real events.
+    """
+
+    def __init__(
+        self, log: EventLog, per_second: float = 5.0, burst: float = 20.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         super().__init__(logging.INFO)
         self._log = log
+        self._rate = per_second
+        self._burst = burst
+        self._clock = clock
+        self._buckets: dict[str, tuple[float, float, int]] = {}  # logger: (tokens, at, held back)
+
+    def _admit(self, name: str) -> tuple[bool, int]:
+        now = self._clock()
+        tokens, at, held = self._buckets.get(name, (self._burst, now, 0))
+        tokens = min(self._burst, tokens + (now - at) * self._rate)
+        if tokens < 1.0:
+            self._buckets[name] = (tokens, now, held + 1)
+            return False, held + 1
+        self._buckets[name] = (tokens - 1.0, now, 0)
+        return True, held
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            self._log("log", level=record.levelname.lower(), logger=record.name, message=record.getMessage())
+            admitted, held = self._admit(record.name)
+            if not admitted:
+                return
+            fields: dict[str, object] = {
+                "level": record.levelname.lower(), "logger": record.name, "message": record.getMessage(),
+            }
+            if record.exc_info and record.exc_info[1] is not None:
+                error = record.exc_info[1]
+                fields["error"] = f"{type(error).__name__}: {error}"  # one line, no traceback
+            if held:
+                fields["suppressed"] = held
+            self._log("log", **fields)
         except Exception:  # logging must never take the daemon down
             self.handleError(record)
 
 
-def route_logging(log: EventLog) -> None:
-    """Send roverd's `logging` output through `log` instead of stderr."""
-    logger = logging.getLogger("roverd")
-    logger.handlers[:] = [EventLogHandler(log)]
-    logger.setLevel(logging.INFO)
-    logger.propagate = False
+# roverd's adapters, the websocket server and asyncio itself (its loop's exception handler
+# logs to "asyncio"): every one of them goes through the event log, rate-limited.
+ROUTED_LOGGERS = ("roverd", "websockets", "asyncio")
+
+
+def route_logging(log: EventLog, clock: Callable[[], float] = time.monotonic) -> None:
+    """Send the `logging` output of ROUTED_LOGGERS through `log` instead of stderr."""
+    handler = EventLogHandler(log, clock=clock)
+    for name in ROUTED_LOGGERS:
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(logging.INFO if name == "roverd" else logging.WARNING)
+        logger.propagate = False
