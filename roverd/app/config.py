@@ -157,6 +157,8 @@ class RemoteConfig(Section):
     jpeg_quality: int = Field(70, ge=10, le=100)
     frame_rate: float = Field(10.0, gt=0.0, le=60.0)
     allowed_origins: tuple[str, ...] = ()
+    max_connections: int = Field(32, ge=1, le=1000)
+    max_connections_per_address: int = Field(8, ge=1, le=1000)
     ble_name: str = ""
     ble_address: str = ""
     ble_reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)

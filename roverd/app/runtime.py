@@ -187,6 +187,7 @@ class Runtime:
         self._last_status_text = ""
         self._tasks: dict[str, asyncio.Task[Any]] = {}
         self._transient: set[asyncio.Task[Any]] = set()
+        self._stops_reported = 0
         self.motor_log: list[tuple[str, int, int]] = []  # (action, left, right), newest last
         self.exit_code = 0
         self._stopping = False
@@ -686,10 +687,18 @@ class Runtime:
         wanted = ("control", "camera", "safety", "status", "link")
         return all(name in self._tasks and not self._tasks[name].done() for name in wanted)
 
+    def _report_repeated_stops(self) -> None:
+        """One line per burst of STOPs that found the e-stop latched (they did nothing)."""
+        count = self.machine.repeated_stops
+        if count != self._stops_reported:
+            self.log("stop_repeated", count=count - self._stops_reported, total=count)
+            self._stops_reported = count
+
     async def _status_loop(self) -> None:
         interval = self.config.runtime.status_interval_s
         self._beats["control"] = self.clock.now()
         while True:
+            self._report_repeated_stops()
             self.events.put_nowait(_Beat(self.clock.now()))
             status = self.status()
             for remote in self.devices.remotes:

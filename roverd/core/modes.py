@@ -280,6 +280,7 @@ class ModeMachine:
         self.coaching = coaching
         self.approval_window_s = approval_window_s
         self.interventions = 0
+        self.repeated_stops = 0  # STOPs that found the e-stop already latched
         self._last_correction_at: float | None = None
         self.mode = Mode.IDLE
         self.held: Command | None = None
@@ -317,6 +318,10 @@ class ModeMachine:
         if isinstance(event, Released):
             return self._released(event.reason)
         if isinstance(event, StopPressed):
+            if self.mode is Mode.ESTOP:
+                # Already latched, motors stopped, nothing can drive: a repeat costs nothing.
+                self.repeated_stops += 1
+                return []
             return self._estop(f"stop from {event.source}")
         if isinstance(event, ResetPressed):
             return self._reset(event.source)

@@ -216,3 +216,13 @@ def test_coaching_keeps_evolution_running_into_autonomous_and_starts_it_there() 
     assert modes.StartEvolution() in m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.3)
     thesis = ModeMachine(TIMING, has_controller=True, cases_ready=True)
     assert "StartEvolution" not in kinds(thesis.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0))
+
+
+def test_a_stop_that_finds_the_estop_latched_costs_nothing() -> None:
+    m = machine()
+    assert kinds(m.handle(modes.StopPressed("c1"), 0.0)) == ["EmergencyStop", "ModeChanged"]
+    for _ in range(1000):
+        assert m.handle(modes.StopPressed("c2"), 0.1) == []
+    assert m.repeated_stops == 1000 and m.estop
+    assert kinds(m.handle(modes.ResetPressed("c1"), 0.2)) == ["ModeChanged"]
+    assert "EmergencyStop" in kinds(m.handle(modes.StopPressed("c1"), 0.3))  # a new stop acts

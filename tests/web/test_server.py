@@ -9,6 +9,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import pytest
+from waiting import wait_until
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.typing import Origin
@@ -381,3 +382,39 @@ async def test_slow_client_gets_dropped_frames_not_memory_growth() -> None:
             assert slow_client.frames_sent + slow_client.frames_dropped + pending == published
     finally:
         task.cancel()
+
+
+async def test_connections_over_the_caps_are_refused_and_the_slots_come_back() -> None:
+    s, task = await start(
+        RemoteConfig(host="127.0.0.1", port=0, max_connections=6, max_connections_per_address=3)
+    )
+    held: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
+    try:
+        for _ in range(5):  # half-open: connected, never sending a request
+            held.append(await asyncio.open_connection("127.0.0.1", s.port))
+        await asyncio.sleep(0.1)
+        assert s.remote.caps.open == {"127.0.0.1": 3} and s.remote.caps.refused == 2
+        for reader, _writer in held[3:]:
+            assert await asyncio.wait_for(reader.read(), 2.0) == b""  # closed at once
+        assert s.remote.caps.open == {"127.0.0.1": 3}
+        for _reader, writer in held:
+            writer.close()
+        await wait_until(lambda: s.remote.caps.open == {}, 2.0, "slots released")
+        status, _, _ = await asyncio.to_thread(http_get, s.port, "/")
+        assert status == 401  # served again
+    finally:
+        for _reader, writer in held:
+            writer.close()
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+
+def test_caps_count_per_address_and_in_all() -> None:
+    from roverd.adapters.web_remote import ConnectionCaps
+
+    caps = ConnectionCaps(total=3, per_address=2, now=lambda: 0.0)
+    assert caps.admit("a") and caps.admit("a") and not caps.admit("a")
+    assert caps.admit("b") and not caps.admit("c")  # three in all
+    caps.release("a")
+    assert caps.admit("c") and caps.refused == 2
