@@ -31,7 +31,7 @@ from roverd.workers import spawn_pool
 
 if TYPE_CHECKING:
     from roverd.app.config import EvolutionConfig
-    from roverd.core.cases import CaseTable, TrainingCases
+    from roverd.core.cases import CaseTable, IntegralCache, PackedCases, TrainingCases
     from roverd.core.controller import Controller
     from roverd.core.evolve import Evolution, GAParams
     from roverd.core.vision import RoadLibrary
@@ -45,13 +45,27 @@ MAX_WORKER_FAILURES = 3  # worker deaths in a row before a session gives up
 
 @dataclass(frozen=True)
 class CaseSnapshot:
-    """The training data of one moment as the worker needs it: the case table, the road models."""
+    """The training data of one moment as the worker needs it: the packed cases, the road models.
+
+    The worker builds the case table itself (and keeps each case's integral between
+    snapshots), so the daemon never holds a table: its memory stays the packed cases.
+    """
 
     version: int
-    table: CaseTable
+    cases: PackedCases
     spec: dict[str, Any]
     histograms: npt.NDArray[np.float32]
     capacity: int
+    mirror: bool = False  # the worker appends the mirrored cases
+
+    def table(self, cache: IntegralCache | None = None) -> tuple[CaseTable, RoadLibrary]:
+        """The case table (mirrored when asked) and the road library it was built with."""
+        from roverd.core.vision import HistogramSpec, RoadLibrary
+
+        spec = HistogramSpec.from_dict(self.spec)
+        library = RoadLibrary.from_histograms(spec, self.histograms, self.capacity)
+        table = self.cases.table(library, cache if cache is not None else {}, mirror=self.mirror)
+        return table, library
 
 
 @dataclass(frozen=True)
@@ -85,15 +99,12 @@ class ChunkResult:
 def snapshot_of(
     version: int, cases: TrainingCases, library: RoadLibrary, mirror: bool = False
 ) -> CaseSnapshot:
-    """A snapshot of cases and road library; builds the case table (call it off the loop).
-
-    `TrainingCases.table` caches each case's cell integrals per road library, so only new
-    cases cost anything; the stored cases themselves never go to the worker. `mirror` adds
-    every case mirrored, left and right swapped.
-    """
+    """A snapshot of cases and road library, cheap enough for the loop (nothing is computed;
+    the packed bytes are shared). `mirror`: the worker adds every case mirrored."""
     return CaseSnapshot(
         version=version,
-        table=cases.table(library, mirror=mirror),
+        cases=cases.packed(),
+        mirror=mirror,
         spec=library.spec.to_dict(),
         histograms=library.histograms,
         capacity=library.capacity,
@@ -108,6 +119,7 @@ class _Session:
     evolution: Evolution
     library: RoadLibrary
     data_version: int
+    cache: IntegralCache = field(default_factory=dict)  # each case's integral, kept between snapshots
 
 
 _SESSIONS: dict[str, _Session] = {}
@@ -117,21 +129,18 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
     """Worker-process entry point: one chunk of generations."""
     from roverd.core.evolve import Evolution
     from roverd.core.regions import RegionLayout
-    from roverd.core.vision import HistogramSpec, RoadLibrary
 
     started = time.perf_counter()
     session = _SESSIONS.get(job.session)
     if job.data is not None:
-        library = RoadLibrary.from_histograms(
-            HistogramSpec.from_dict(job.data.spec), job.data.histograms, job.data.capacity
-        )
-        table = job.data.table
+        cache = session.cache if session is not None else {}
+        table, library = job.data.table(cache)
         if session is None:
             _SESSIONS.clear()  # one session at a time; an old one is finished
             evolution = Evolution(
                 RegionLayout.parse(job.layout), job.params, table, np.random.default_rng(job.seed)
             )
-            session = _Session(evolution, library, job.data.version)
+            session = _Session(evolution, library, job.data.version, cache)
             _SESSIONS[job.session] = session
         else:
             session.evolution.set_table(table)

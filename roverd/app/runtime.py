@@ -498,11 +498,9 @@ class Runtime:
 
     async def _snapshot(self, version: int) -> CaseSnapshot:
         async with self._cases_lock:
-            # Copies are taken under the lock in an instant; the table is built from them off
-            # the loop and off the lock, so recording a case never waits behind evolution.
-            cases = self.session.cases.copy()
-            library = self.session.library.copy()
-        return await asyncio.to_thread(snapshot_of, version, cases, library, self.config.learning.mirror)
+            # An instant under the lock (the packed bytes are shared, not copied); the worker
+            # builds the table, so recording a case never waits behind evolution.
+            return snapshot_of(version, self.session.cases, self.session.library, self.config.learning.mirror)
 
     def _reference_fitness(self) -> float:
         controller = self.session.controller

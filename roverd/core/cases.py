@@ -17,7 +17,6 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -41,6 +40,9 @@ FloatArray = npt.NDArray[np.float32]
 IntArray = npt.NDArray[np.int64]
 
 
+# Cases per slice when the value of every box is computed: keeps the (cases, boxes, models)
+# scratch near 3 MB for the 768 fixed placements and 30 road models.
+BOX_CHUNK = 32
 # Mirroring a frame left-right swaps the two turn commands: (forward, left, right) -> (F, R, L).
 MIRRORED_COMMAND = np.array([int(Command.FORWARD), int(Command.RIGHT), int(Command.LEFT)], dtype=np.int64)
 
@@ -65,12 +67,12 @@ def mirror_integrals(integrals: FloatArray) -> FloatArray:
     The 32-column grid is symmetric about the frame's centre, so mirroring a frame only
     reverses the order of its cell columns; each cell's own histogram is unchanged.
     """
-    whole = integrals.astype(np.float64)
-    cells = whole[:, 1:, 1:] - whole[:, :-1, 1:] - whole[:, 1:, :-1] + whole[:, :-1, :-1]
-    flipped = cells[:, :, ::-1]
-    out = np.zeros_like(whole)
-    out[:, 1:, 1:] = flipped.cumsum(axis=1).cumsum(axis=2)
-    return out.astype(np.float32)
+    out = np.zeros_like(integrals, dtype=np.float32)
+    for c in range(integrals.shape[0]):  # case by case: the float64 scratch stays small
+        whole = integrals[c].astype(np.float64)
+        cells = whole[1:, 1:] - whole[:-1, 1:] - whole[1:, :-1] + whole[:-1, :-1]
+        out[c, 1:, 1:] = cells[:, ::-1].cumsum(axis=0).cumsum(axis=1)
+    return out
 
 
 @dataclass(frozen=True)
@@ -106,10 +108,13 @@ class CaseTable:
 
     def box_values(self, x0: IntArray, y0: IntArray, x1: IntArray, y1: IntArray) -> FloatArray:
         """Region values (C, *shape) of cell boxes [x0, x1) x [y0, y1): mean probability, max over models."""
-        i = self.integrals
-        sums = i[:, y1, x1] - i[:, y0, x1] - i[:, y1, x0] + i[:, y0, x0]
         area = ((x1 - x0) * (y1 - y0) * CELL * CELL).astype(np.float32)
-        return np.asarray(sums.max(axis=-1) / area, dtype=np.float32)
+        out = np.empty((len(self), *np.shape(x0)), dtype=np.float32)
+        for start in range(0, len(self), BOX_CHUNK):  # in chunks: (C, boxes, k) would be large
+            i = self.integrals[start : start + BOX_CHUNK]
+            sums = i[:, y1, x1] - i[:, y0, x1] - i[:, y1, x0] + i[:, y0, x0]
+            out[start : start + BOX_CHUNK] = sums.max(axis=-1) / area
+        return out
 
 
 class RegionValues:
@@ -169,6 +174,8 @@ class RegionValues:
 
 def encode_frame(frame_bgr: ImageArray) -> bytes:
     """Lossless PNG bytes of a frame (fast compression level)."""
+    import cv2
+
     ok, buffer = cv2.imencode(".png", frame_bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise InputError("frame_bgr: OpenCV could not encode the frame as PNG")
@@ -177,6 +184,8 @@ def encode_frame(frame_bgr: ImageArray) -> bytes:
 
 def decode_frame(data: bytes) -> ImageArray:
     """The BGR frame of PNG (or JPEG) bytes; StateError when they are not an image."""
+    import cv2
+
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if image is None:
         raise StateError("a stored training frame is not a readable image")
@@ -416,8 +425,40 @@ class TrainingCases:
         track, the camera and the road patch are symmetric, so a left case seen in a mirror is
         a right case).
         """
+        return self.packed().table(library, self._cache, mirror=mirror)
+
+    def packed(self) -> PackedCases:
+        """The cases as evolution needs them, without the library's bookkeeping (picklable,
+        cheap: the packed bytes are shared, not copied)."""
         ordered = self._ordered()
-        if not ordered:
+        return PackedCases(
+            tuple(c.cells for c in ordered),
+            np.array([int(c.command) for c in ordered], dtype=np.int64),
+            tuple(c.serial for c in ordered),
+            self.spec,
+        )
+
+
+IntegralCache = dict[tuple[int, str], FloatArray]
+
+
+@dataclass(frozen=True)
+class PackedCases:
+    """Packed cell histograms, labels and serials of cases, oldest first: what an evolution
+    worker is sent (it builds the table itself, so the daemon never holds one)."""
+
+    cells: tuple[bytes, ...]
+    labels: IntArray
+    serials: tuple[int, ...]
+    spec: HistogramSpec
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+    def table(self, library: RoadLibrary, cache: IntegralCache, *, mirror: bool = False) -> CaseTable:
+        """The CaseTable under `library`; `cache` keeps each case's integral per road library
+        (keyed by serial and fingerprint) and is pruned to these cases in place."""
+        if not self.cells:
             raise InputError("no training cases yet: drive in Training mode first")
         if library.spec != self.spec:
             raise InputError(
@@ -425,17 +466,16 @@ class TrainingCases:
                 f"{self.spec}; build both from the same [vision] settings"
             )
         fingerprint = library.fingerprint()
-        live = {(case.serial, fingerprint) for case in ordered}
+        keys = [(serial, fingerprint) for serial in self.serials]
+        live = set(keys)
         # Pruned in place, as copies share the cache: a case newer than this copy has no entry
         # yet, so nothing the original still needs is lost.
-        for key in [key for key in self._cache if key not in live]:
-            self._cache.pop(key, None)
+        for key in [key for key in cache if key not in live]:
+            cache.pop(key, None)
         integrals = []
-        for case in ordered:
-            key = (case.serial, fingerprint)
-            if key not in self._cache:
-                cells = unpack_cells(case.cells, self.spec)
-                self._cache[key] = library.integrals_from_cells([cells])[0]
-            integrals.append(self._cache[key])
-        table = CaseTable(np.stack(integrals), self.labels, fingerprint)
+        for key, packed in zip(keys, self.cells, strict=True):
+            if key not in cache:
+                cache[key] = library.integrals_from_cells([unpack_cells(packed, self.spec)])[0]
+            integrals.append(cache[key])
+        table = CaseTable(np.stack(integrals), self.labels.copy(), fingerprint)
         return table.with_mirrored() if mirror else table

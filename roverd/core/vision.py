@@ -15,7 +15,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -26,15 +25,17 @@ ColourSpace = Literal["hsv", "bgr", "lab", "ycrcb", "hls", "rgb", "luv", "gray"]
 FloatArray = npt.NDArray[np.float32]
 ImageArray = npt.NDArray[np.uint8]
 
-_CONVERSIONS: dict[str, int | None] = {
+# OpenCV conversion codes by name. OpenCV is imported where a frame is converted, not at
+# import: an evolution worker, which only sums stored cell histograms, never loads it (~20 MB).
+_CONVERSIONS: dict[str, str | None] = {
     "bgr": None,
-    "hsv": cv2.COLOR_BGR2HSV,
-    "hls": cv2.COLOR_BGR2HLS,
-    "lab": cv2.COLOR_BGR2Lab,
-    "luv": cv2.COLOR_BGR2Luv,
-    "ycrcb": cv2.COLOR_BGR2YCrCb,
-    "rgb": cv2.COLOR_BGR2RGB,
-    "gray": cv2.COLOR_BGR2GRAY,
+    "hsv": "COLOR_BGR2HSV",
+    "hls": "COLOR_BGR2HLS",
+    "lab": "COLOR_BGR2Lab",
+    "luv": "COLOR_BGR2Luv",
+    "ycrcb": "COLOR_BGR2YCrCb",
+    "rgb": "COLOR_BGR2RGB",
+    "gray": "COLOR_BGR2GRAY",
 }
 
 
@@ -97,12 +98,16 @@ class HistogramSpec:
 
     def convert(self, image_bgr: ImageArray) -> ImageArray:
         """The image in this spec's colour space, always H x W x C."""
+        import cv2
+
         code = _CONVERSIONS[self.space]
-        out = image_bgr if code is None else cv2.cvtColor(image_bgr, code)
+        out = image_bgr if code is None else cv2.cvtColor(image_bgr, getattr(cv2, code))
         return np.asarray(out[:, :, None] if out.ndim == 2 else out, dtype=np.uint8)
 
     def histogram(self, image_bgr: ImageArray) -> FloatArray:
         """Pixel counts per bin of a BGR image, shape `bins`."""
+        import cv2
+
         converted = self.convert(image_bgr)
         hist = cv2.calcHist([converted], list(self.channels), None, list(self.bins), self.flat_ranges)
         return hist.reshape(self.bins).astype(np.float32)
@@ -322,6 +327,8 @@ def region_probabilities_as_written(
     OpenCV's Python binding misreads a 3-D histogram, so the backprojection is the
     per-pixel bin lookup `round(255 * hist[bin(pixel)])` instead.
     """
+    import cv2
+
     frame = _check_frame(frame_bgr)
     clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
     library._require_samples()

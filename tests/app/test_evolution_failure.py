@@ -31,7 +31,7 @@ async def test_a_failing_chunk_is_logged_and_the_supervisor_keeps_serving() -> N
     cases, library = synthetic_training(seed=3, n_cases=9, n_samples=3)
 
     async def snapshot(version: int) -> CaseSnapshot:
-        return CaseSnapshot(version, cases.table(library), library.spec.to_dict(), library.histograms, 30)
+        return CaseSnapshot(version, cases.packed(), library.spec.to_dict(), library.histograms, 30)
 
     log = MemoryLog()
     supervisor = EvolutionSupervisor(

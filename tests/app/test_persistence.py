@@ -239,24 +239,25 @@ async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path, tra
     assert runtime.dirty() == set()
 
 
-async def test_recording_never_waits_behind_the_evolution_snapshot(tmp_path, monkeypatch) -> None:
-    import roverd.app.runtime as runtime_module
+async def test_the_daemon_never_builds_the_case_table_for_evolution(tmp_path, monkeypatch) -> None:
+    """The snapshot is the packed cases, taken in an instant; the worker builds the table, so
+    recording never waits behind evolution and the daemon's memory stays the packed cases."""
+    from roverd.core.cases import PackedCases, TrainingCases
 
     cases, library = synthetic_training(seed=7, n_cases=30, n_samples=3)
     runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
     runtime.session.cases, runtime.session.library = cases, library
-    held_while_building: list[bool] = []
-    real = runtime_module.snapshot_of
 
-    def watched(*args, **kwargs):  # type: ignore[no-untyped-def]
-        held_while_building.append(runtime._cases_lock.locked())
-        return real(*args, **kwargs)
+    def no_table(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("the daemon built a case table")
 
-    monkeypatch.setattr(runtime_module, "snapshot_of", watched)
+    monkeypatch.setattr(TrainingCases, "table", no_table)
     data = await runtime._snapshot(1)
-    assert held_while_building == [False]  # the table is built from a copy, off the lock
-    assert len(data.table) == 60  # 30 cases and their mirrors (the roverd profile)
-    assert len(cases._cache) == 30  # what the copy computed serves the library itself
+    assert isinstance(data.cases, PackedCases) and len(data.cases) == 30 and data.mirror
+    assert not runtime._cases_lock.locked()
+    monkeypatch.undo()
+    table, _ = data.table()  # what the worker does: 30 cases and their mirrors
+    assert len(table) == 60 and table.fingerprint == library.fingerprint()
 
 
 @pytest.mark.parametrize(
