@@ -121,6 +121,7 @@ class SetResult:
     presses: int = 0
     teaching_minutes: float = 0.0
     interventions: tuple[int, ...] = ()
+    noise_presses: tuple[int, ...] = ()
     learning_seconds: float = 0.0
 
     @property
@@ -152,6 +153,7 @@ def run_set(task: RunTask) -> SetResult:
         presses=result.presses,
         teaching_minutes=result.teaching_minutes,
         interventions=result.interventions,
+        noise_presses=result.noise_presses,
         learning_seconds=result.learning_seconds,
     )
 

@@ -145,8 +145,11 @@ def draw_track_map(
     return img
 
 
-def draw_interventions(counts: Sequence[int], steps: int, size: tuple[int, int] = (720, 360)) -> Image:
-    """Operator presses per coaching pass as bars: a falling curve is the rover learning."""
+def draw_interventions(
+    counts: Sequence[int], steps: int, floor: Sequence[int] = (), size: tuple[int, int] = (720, 360)
+) -> Image:
+    """Operator presses per coaching pass as bars: a falling curve is the rover learning. `floor`
+    marks on each bar the presses a rover doing exactly the noise-free rule would get."""
     w, h = size
     left, right, top, bottom = 60, 20, 40, 45
     img = np.full((h, w, 3), 255, np.uint8)
@@ -167,10 +170,14 @@ def draw_interventions(counts: Sequence[int], steps: int, size: tuple[int, int] 
         y = int(top + ph * (1 - count / hi))
         cv2.rectangle(img, (x0, y), (x1, top + ph), (180, 90, 0), -1)
         _text(img, str(count), (x0 + 4, max(top + 12, y - 6)), 0.45, INK)
+        if i < len(floor):
+            fy = int(top + ph * (1 - floor[i] / hi))
+            cv2.line(img, (x0 - 6, fy), (x1 + 6, fy), FAIL, 2)
         _text(img, f"pass {i + 1}", ((x0 + x1) // 2 - 22, top + ph + 18), 0.4, INK)
     title = "operator presses per coaching pass (the training track, the rover driving)"
     _text(img, title, (left, 18), 0.5, INK)
-    _text(img, f"{steps} steps watched in all", (left, 34), 0.4, (120, 120, 120))
+    note = f"{steps} steps watched in all; red: presses a perfect rover would get (the operator's noise)"
+    _text(img, note, (left, 34), 0.4, (120, 120, 120))
     return img
 
 
@@ -195,7 +202,9 @@ def render_markdown(result: SessionResult) -> str:
 
 After the first controller, the operator followed the rover over {len(r.interventions)} passes
 of the training track and pressed where its own judgement differed from the rover's
-command: {", ".join(map(str, r.interventions))} presses. Each press is a correction and the
+command: {", ".join(map(str, r.interventions))} presses (a rover doing exactly what the
+noise-free rule says would get {", ".join(map(str, r.noise_presses))}: the operator's own
+noise). Each press is a correction and the
 steps the rover drove while watched are approvals; evolution went on from its population
 after each pass. The test laps below are unaided.
 
@@ -268,7 +277,10 @@ def write_report(
     if result.generations_while_training:
         marks.append((result.generations_while_training, f"all {sum(result.case_counts)} cases in"))
     if result.interventions:
-        _write_png(out / COACHING_FILE, draw_interventions(result.interventions, result.coaching_steps))
+        _write_png(
+            out / COACHING_FILE,
+            draw_interventions(result.interventions, result.coaching_steps, result.noise_presses),
+        )
     _write_png(out / CURVE_FILE, draw_fitness_curve(result.fitness_curve, marks))
     paths = [lap.path for lap in result.laps]
     failed = [c for lap in result.laps for c, _ in lap.failed]

@@ -130,6 +130,7 @@ class SessionResult:
     profile: str = "thesis"
     coaching_steps: int = 0  # steps the operator watched the rover drive the training track
     interventions: tuple[int, ...] = ()  # operator presses per coaching pass
+    noise_presses: tuple[int, ...] = ()  # of those, the presses a perfect rover would get too
     corrections_kept: int = 0
     decision_interval_s: float = 0.5
     seconds: float = 0.0  # wall time: the one number a seed does not fix
@@ -174,6 +175,7 @@ class SessionResult:
             "presses": self.presses,
             "coaching_steps": self.coaching_steps,
             "interventions": list(self.interventions),
+            "noise_presses": list(self.noise_presses),
             "corrections_kept": self.corrections_kept,
             "teaching_minutes": round(self.teaching_minutes, 2),
             "learning_seconds": round(self.learning_seconds, 3),
@@ -419,6 +421,7 @@ def run_session(
 
     # 3. Coaching: the operator follows the rover on the training track and corrects it
     interventions: list[int] = []
+    noise_presses: list[int] = []
     coaching_steps = 0
     laps = learning.coaching_laps if learning.coaching else 0
     coach_rover = rover_from_config(training.track.point_at(0.0), sim, coach_rng)
@@ -431,14 +434,15 @@ def run_session(
         )
         _store_coached(cases, coached, learning.approval_window_s, config.drive.decision_interval_s)
         interventions.append(coached.interventions)
+        noise_presses.append(coached.noise_presses)
         coaching_steps += coached.steps
         learning_started = time.perf_counter()
         evolution.set_table(table())
         target = evolution.generation + learning.coaching_generations
         evolution = evolve_until(target, f"coaching pass {lap_number + 1}")
         say(f"coaching pass {lap_number + 1} of {laps}: {coached.interventions} interventions in "
-            f"{coached.steps} steps, {coached.placements} put back; corrections kept "
-            f"{cases.corrections}")
+            f"{coached.steps} steps (a perfect rover would get {coached.noise_presses}), "
+            f"{coached.placements} put back; corrections kept {cases.corrections}")
     learning_seconds = time.perf_counter() - learning_started
 
     _genome, best_fitness = evolution.best
@@ -489,6 +493,7 @@ def run_session(
         profile=learning.profile,
         coaching_steps=coaching_steps,
         interventions=tuple(interventions),
+        noise_presses=tuple(noise_presses),
         corrections_kept=cases.corrections,
         decision_interval_s=config.drive.decision_interval_s,
         seconds=time.perf_counter() - t0,

@@ -71,6 +71,9 @@ class CoachingPass:
     # Not pressing is a judgement too: the operator saw the rover's command and let it stand.
     watched: list[tuple[ImageU8, Command, bool]] = field(default_factory=list, repr=False)
     finished: bool = False
+    # Steps where a rover doing exactly what the noise-free rule says would have been pressed
+    # too: the operator's own disagreement with the scene, the floor of the presses.
+    noise_presses: int = 0
 
     @property
     def interventions(self) -> int:
@@ -174,6 +177,7 @@ class Teacher:
             own = choose(frame)
             judged = self.decide(track, pose, direction, rng)
             lap.watched.append((frame, judged, judged != own))
+            lap.noise_presses += int(judged != self.intended(track, pose, direction))
             rover.step(judged)
             lap.steps += 1
             pose = rover.pose

@@ -141,6 +141,8 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     result = run_session(spec, config)
     assert result.profile == "roverd"
     assert len(result.interventions) == 2 and all(n > 0 for n in result.interventions)
+    assert len(result.noise_presses) == 2
+    assert all(0 <= floor <= result.coaching_steps for floor in result.noise_presses)
     assert result.presses == result.teacher_steps + sum(result.interventions)
     assert result.coaching_steps > sum(result.interventions)  # most steps the rover drove itself
     assert result.generations == 4 + 2 * 3  # each pass's cases were evolved on

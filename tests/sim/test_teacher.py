@@ -211,7 +211,8 @@ def test_coaching_pass_presses_only_where_the_operator_disagrees(training_world:
     )
     assert perfect.finished and resets  # reset once at the start at least
     # only the operator's own noise: its lasting misjudgement disagrees with the true scene
-    # on about 40 % of the steps of a pass (docs/experiment.md), never as often as with a
-    # rover that only turns left
+    # on 15-40 % of the steps of a pass, never as often as with a rover that only turns left
+    assert perfect.interventions == perfect.noise_presses  # what noise_presses counts
     assert perfect.interventions < 0.5 * perfect.steps
     assert perfect.interventions / perfect.steps < always_left.interventions / always_left.steps
+    assert always_left.noise_presses < always_left.interventions
