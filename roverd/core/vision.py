@@ -2,7 +2,7 @@
 
 The mean of a histogram backprojection over a box equals the box's own colour histogram
 dotted with the model histogram, divided by the pixel count. roverd therefore never
-backprojects a frame: it bins pixels once and takes dot products (exact, see DESIGN.md).
+backprojects a frame: it bins pixels once and takes dot products (exact; docs/core.md).
 Model histograms are quantised to 1/255 exactly as `cv2.calcBackProject` does with a
 `hist * 255` model, so the fast path and the as-written reference agree to float rounding.
 """

@@ -17,7 +17,7 @@ from roverd.sim.rover import SimRover, rover_from_config
 from roverd.sim.track import Pose, Track, builtin_track
 from roverd.sim.world import World
 
-# The firmware stops the motors when no valid line came for this long (DESIGN.md).
+# The firmware stops the motors when no valid line came for this long (docs/firmware.md).
 WATCHDOG_S = 0.5
 # Longest integration step of the chassis between two events.
 SUBSTEP_S = 0.01

@@ -47,7 +47,9 @@ async def test_reads_a_real_video_file_newest_frame_only(video) -> None:
         assert later.seq > first.seq + 5
         assert camera.latest() is not None and camera.latest().seq >= later.seq
         assert camera.fps > 0 and not camera.stale
-        assert camera.reopens >= 0
+        # the 30-frame file ends; the adapter reopens it and frames keep coming
+        looped = await asyncio.wait_for(camera.next_frame(35), 10.0)
+        assert looped.seq > 35 and camera.reopens >= 1
     finally:
         await camera.close()
     assert camera.detail == "closed"

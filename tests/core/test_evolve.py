@@ -144,17 +144,33 @@ def test_evolved_coordinates_stay_on_the_grid(layout: str) -> None:
 
 
 def test_first_selection_is_random_then_elitism_keeps_the_best() -> None:
+    """Fitness starts at 0.0 for all, so the first tournaments pick their parents by draw order
+    alone: every child of the first generation is made of its first two drawn contestants."""
+    import copy
+
+    params = GAParams(mutation_rate=0.0)
+    ga = GeneticAlgorithm(RegionLayout.parse("fixed2"), params, np.random.default_rng(11))
+    assert np.all(ga.fitness == 0.0)
+    replay = copy.deepcopy(ga.rng)
+    children = ga.ask()[params.elitism :]
+    contestants = replay.integers(0, params.population, size=(len(children), params.tournament))
+    for child, drawn in zip(children, contestants, strict=True):
+        a, b = ga.population[drawn[0]], ga.population[drawn[1]]
+        assert np.all((child == a) | (child == b))
     table = synthetic_table(np.random.default_rng(4))
-    evolution = run("fixed2", 11, 1, table)
-    assert np.all(GeneticAlgorithm(evolution.layout, evolution.params, np.random.default_rng(0)).fitness == 0)
     history = run("fixed2", 11, 60, table).history
     assert all(b <= a + 1e-12 for a, b in itertools.pairwise(history))
 
 
 def test_static_layout_evolves_weights_only() -> None:
     table = synthetic_table(np.random.default_rng(5))
-    evolution = run("static32", 1, 5, table)
-    assert evolution.ga.n_genes == 111
+    start = Evolution(RegionLayout.parse("static32"), GAParams(), table, np.random.default_rng(1))
+    before = start.ga.population.copy()
+    start.run(5)
+    assert start.ga.n_genes == start.ga.n_weights == 111  # no coordinate genes at all
+    assert start.ga.population.shape == before.shape and not np.array_equal(start.ga.population, before)
+    inputs = start._values.inputs(np.zeros((2, 0)))
+    np.testing.assert_array_equal(inputs[0], inputs[1])  # every individual sees the 32 tiles
 
 
 def test_backprop_variant_trains_weights_and_is_deterministic() -> None:

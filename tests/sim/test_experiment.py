@@ -109,6 +109,13 @@ def test_dask_local_cluster_runs_the_experiment_command(
                 cluster.scheduler_address,
             ]
         )
+        # the two runs were tasks of this cluster's scheduler, not of a local pool
+        ran = {
+            str(t[0])
+            for t in cluster.scheduler.transition_log
+            if str(t[0]).startswith("run_set-") and t[2] == "memory"
+        }
+        assert len(ran) == 2
     assert code == 0
     captured = capsys.readouterr()
     (obj,) = json.loads(captured.out)

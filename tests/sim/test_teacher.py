@@ -157,7 +157,6 @@ def test_operator_steers_by_road_the_camera_can_see() -> None:
 def test_noise_free_operator_passes_every_corner_of_the_testing_loop() -> None:
     """The protocol and the step sizes let a driver that knows the pose pass all 24 corners."""
     from roverd.sim.protocol import Course, run_lap
-    from roverd.sim.rover import SimRover
 
     config = SimConfig()
     track = builtin_track("testing")
@@ -181,7 +180,6 @@ def test_noise_free_operator_passes_every_corner_of_the_testing_loop() -> None:
     for lap in course.directions:
         driver = PoseDriver(track.direction_for(clockwise=lap == "cw"))
         passed += len(run_lap(course, lap, driver, max_decisions=3000).passed)
-    assert isinstance(rover, SimRover)
     assert passed == course.corners_total
 
 
