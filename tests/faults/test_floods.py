@@ -1,0 +1,151 @@
+"""`roverd run --sim` under floods from paired clients, over its real websocket.
+
+Four watchers at their rate limit and a STOP flood must not stall the loop (no watchdog
+miss), must not flood the log, and the driver's dead-man must still stop the rover on time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from roverd.app.logs import parse_line
+
+pytestmark = pytest.mark.timeout(120)
+HOLD_TIMEOUT_S = 0.3  # the shipped [remote] hold_timeout_s
+
+
+class Daemon:
+    """`roverd run --sim` with every stdout line kept with the time it was read."""
+
+    def __init__(self, state: Path) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop("NOTIFY_SOCKET", None)
+        self.process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "roverd.app.cli",
+                "run",
+                "--sim",
+                "--state-dir",
+                str(state),
+                "--port",
+                "0",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=env,
+            cwd=state,
+        )
+        self.lines: list[tuple[float, dict[str, str]]] = []
+        self.url = ""
+        self._listening = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+        assert self._listening.wait(60), "the daemon never listened"
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            fields = parse_line(line) if line.startswith("event=") else {}
+            self.lines.append((time.monotonic(), fields))
+            if fields.get("event") == "listening":
+                self.url = fields["url"]
+                self._listening.set()
+
+    def events(self, name: str, after: float = 0.0) -> list[tuple[float, dict[str, str]]]:
+        return [(t, f) for t, f in list(self.lines) if f.get("event") == name and t >= after]
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+
+
+async def _client(url: str):  # type: ignore[no-untyped-def]
+    from websockets.asyncio.client import connect
+
+    port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
+    token = url.split("token=", 1)[1]
+    return await connect(f"ws://127.0.0.1:{port}/ws?token={token}", max_queue=None)
+
+
+async def _drain(ws) -> None:  # type: ignore[no-untyped-def]
+    """Read everything the server sends (statuses, frames, refusals) until the socket closes."""
+    from websockets.exceptions import ConnectionClosed
+
+    with contextlib.suppress(ConnectionClosed):
+        while True:
+            await ws.recv()
+
+
+async def _watch_and_flood(ws, per_s: float, seconds: float) -> None:  # type: ignore[no-untyped-def]
+    """A watcher sending drive presses it may not make, just within its rate limit."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        await ws.send(json.dumps({"v": 1, "type": "drive", "command": "F"}))
+        await asyncio.sleep(1.0 / per_s)
+
+
+async def _scenario(daemon: Daemon) -> dict[str, float]:
+    driver = await _client(daemon.url)
+    watchers = [await _client(daemon.url) for _ in range(4)]
+    flooder = await _client(daemon.url)
+    drains = [asyncio.create_task(_drain(ws)) for ws in (driver, *watchers, flooder)]
+    try:
+        await driver.send(json.dumps({"v": 1, "type": "claim"}))
+        await asyncio.sleep(0.5)
+        floods = [asyncio.create_task(_watch_and_flood(ws, 35.0, 3.0)) for ws in watchers]
+        for _ in range(20):  # hold forward for 2 s while the watchers flood
+            await driver.send(json.dumps({"v": 1, "type": "drive", "command": "F"}))
+            await asyncio.sleep(0.1)
+        last_repeat = time.monotonic()
+        await asyncio.sleep(1.0)
+        await asyncio.gather(*floods)
+        # then one client sends 20,000 STOPs as fast as it can
+        stop_flood_start = time.monotonic()
+        for _ in range(20_000):
+            await flooder.send(json.dumps({"v": 1, "type": "stop"}))
+        await asyncio.sleep(2.0)
+        return {"last_repeat": last_repeat, "stop_flood_start": stop_flood_start}
+    finally:
+        for ws in (driver, *watchers, flooder):
+            await ws.close()
+        for task in drains:
+            task.cancel()
+
+
+def test_floods_from_paired_clients_neither_stall_the_loop_nor_delay_the_dead_man(tmp_path: Path) -> None:
+    daemon = Daemon(tmp_path)
+    try:
+        marks = asyncio.run(_scenario(daemon))
+    finally:
+        daemon.stop()
+    # the dead-man released the driver's hold and the motors stopped on time
+    stops = [
+        t
+        for t, f in daemon.events("motor", after=marks["last_repeat"])
+        if f.get("action") == "stop" and "released" in f.get("reason", "")
+    ]
+    assert stops, "the dead-man never stopped the motors"
+    assert stops[0] - marks["last_repeat"] < HOLD_TIMEOUT_S + 0.05
+    assert not daemon.events("watchdog_miss"), "the event loop stalled under the flood"
+    # 20,000 STOPs: the first latched the e-stop; the rest did nothing and cost a few lines
+    after_flood = [f for t, f in list(daemon.lines) if t >= marks["stop_flood_start"]]
+    assert len(after_flood) < 200
+    repeated = daemon.events("stop_repeated")
+    assert repeated and sum(int(f["count"]) for _, f in repeated) == 19_999
