@@ -149,3 +149,42 @@ def test_floods_from_paired_clients_neither_stall_the_loop_nor_delay_the_dead_ma
     assert len(after_flood) < 200
     repeated = daemon.events("stop_repeated")
     assert repeated and sum(int(f["count"]) for _, f in repeated) == 19_999
+
+
+async def _record_cases(daemon: Daemon, presses: int) -> None:
+    ws = await _client(daemon.url)
+    drain = asyncio.create_task(_drain(ws))
+    try:
+        await ws.send(json.dumps({"v": 1, "type": "claim"}))
+        await ws.send(json.dumps({"v": 1, "type": "mode", "mode": "training"}))
+        await asyncio.sleep(0.5)
+        for i in range(presses):
+            recorded = len(daemon.events("case"))
+            await ws.send(json.dumps({"v": 1, "type": "drive", "command": "FLR"[i % 3]}))
+            await asyncio.sleep(0.05)
+            await ws.send(json.dumps({"v": 1, "type": "release"}))
+            deadline = time.monotonic() + 3.0
+            while len(daemon.events("case")) <= recorded and time.monotonic() < deadline:
+                await asyncio.sleep(0.02)
+            await asyncio.sleep(0.5)  # the next step may start one decision interval later
+    finally:
+        await ws.close()
+        drain.cancel()
+
+
+def test_sigterm_right_after_recording_keeps_every_case(tmp_path: Path) -> None:
+    from roverd.app.logs import MemoryLog
+    from roverd.app.persistence import StateStore
+
+    daemon = Daemon(tmp_path)
+    try:
+        asyncio.run(_record_cases(daemon, 12))
+        recorded = len(daemon.events("case"))
+        daemon.process.terminate()  # SIGTERM at once: the last case is younger than save_delay_s
+        assert daemon.process.wait(timeout=20) == 0
+    finally:
+        daemon.stop()
+    assert recorded >= 12
+    store = StateStore(tmp_path, MemoryLog())
+    cases = store.load_cases(15, 10, "spread", 40)
+    assert len(cases) == recorded
