@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pydantic import ValidationError
+
 
 class RoverError(Exception):
     """Base of every roverd error; the message says what was wrong and how to fix it."""
@@ -37,3 +42,10 @@ class CameraError(RoverError):
 
 class ToolMissingError(RoverError):
     """An external tool (avr-gcc, avrdude, simavr) is not installed."""
+
+
+def first_problem(error: ValidationError) -> str:
+    """`field.path: what is wrong` of a pydantic error's first problem (for a StateError)."""
+    first = error.errors()[0]
+    where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    return f"{where}: {first['msg']}"

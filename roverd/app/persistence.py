@@ -22,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, StrictInt, ValidationError
 
 from roverd.app.logs import EventLog
-from roverd.errors import RoverError, StateError
+from roverd.errors import RoverError, StateError, first_problem
 
 if TYPE_CHECKING:
     from roverd.core.cases import Replacement, TrainingCases
@@ -107,6 +107,16 @@ def _read_npz(
             "(written by another roverd version)"
         )
     return meta, arrays
+
+
+def _stored_spec(meta: dict[str, Any], what: str) -> HistogramSpec:
+    """The histogram spec a state file was written with; StateError naming `what`."""
+    from roverd.core.vision import HistogramSpec
+
+    try:
+        return HistogramSpec.from_dict(meta["spec"])
+    except (KeyError, TypeError, ValueError, RoverError) as error:
+        raise StateError(f"{what} unreadable ({error})") from None
 
 
 def encode_library(library: RoadLibrary) -> bytes:
@@ -258,13 +268,10 @@ class StateStore:
 
     def load_library(self, spec: HistogramSpec, capacity: int) -> RoadLibrary:
         """The stored road library; StateError when unreadable or for another spec."""
-        from roverd.core.vision import HistogramSpec, RoadLibrary
+        from roverd.core.vision import RoadLibrary
 
         meta, arrays = _read_npz(self.path(LIBRARY_FILE), "roverd.road_library")
-        try:
-            stored = HistogramSpec.from_dict(meta["spec"])
-        except (KeyError, TypeError, ValueError, RoverError) as error:
-            raise StateError(f"histogram spec unreadable ({error})") from None
+        stored = _stored_spec(meta, "histogram spec")
         if stored != spec:
             raise StateError(f"histogram spec {stored} differs from the configured [vision] {spec}")
         if "histograms" not in arrays:
@@ -299,10 +306,7 @@ class StateStore:
             raise StateError(f"array {error} missing") from None
         sources = None
         if version == CASES_VERSION:
-            try:
-                stored = HistogramSpec.from_dict(meta["spec"])
-            except (KeyError, TypeError, ValueError, RoverError) as error:
-                raise StateError(f"meta.spec: histogram spec unreadable ({error})") from None
+            stored = _stored_spec(meta, "meta.spec: histogram spec")
             if stored != spec:
                 raise StateError(f"meta.spec: cases binned with {stored}, not the configured [vision] {spec}")
             sources = meta.get("sources")
@@ -351,9 +355,7 @@ class StateStore:
         try:
             model = _HistoryModel.model_validate_json(text)
         except ValidationError as error:
-            first = error.errors()[0]
-            where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-            raise StateError(f"{where}: {first['msg']}") from None
+            raise StateError(first_problem(error)) from None
         return {"fitness": list(model.fitness), "swaps": [s.model_dump() for s in model.swaps]}
 
     def restore(

@@ -20,7 +20,7 @@ from roverd.core.commands import Command
 from roverd.core.net import forward_one, n_weights
 from roverd.core.regions import GRID_H, GRID_W, Boxes, RegionLayout
 from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
-from roverd.errors import InputError, RoverError, StateError
+from roverd.errors import InputError, RoverError, StateError, first_problem
 
 FORMAT = "roverd-controller"
 VERSION = 1
@@ -113,9 +113,7 @@ class Controller:
         try:
             model = _ControllerModel.model_validate_json(text)
         except ValidationError as error:
-            first = error.errors()[0]
-            where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-            raise StateError(f"{source}: {where}: {first['msg']}") from None
+            raise StateError(f"{source}: {first_problem(error)}") from None
         try:
             layout = RegionLayout.parse(model.layout)
         except RoverError as error:

@@ -142,20 +142,16 @@ def run_set(task: RunTask) -> SetResult:
         config=c.name,
         set_number=task.set_number,
         seed=task.seed,
-        corners_passed=result.corners_passed,
-        corners_total=result.corners_total,
-        coverage=result.coverage,
-        middle_third=result.middle_third,
-        best_fitness=result.best_fitness,
         failed={lap.direction: [corner for corner, _ in lap.failed] for lap in result.laps},
-        seconds=result.seconds,
-        profile=result.profile,
-        presses=result.presses,
-        teaching_minutes=result.teaching_minutes,
-        interventions=result.interventions,
-        noise_presses=result.noise_presses,
-        learning_seconds=result.learning_seconds,
+        **{name: getattr(result, name) for name in _FROM_SESSION},
     )
+
+
+# The SetResult fields that are the session result's own, under the same names.
+_FROM_SESSION = (
+    "corners_passed", "corners_total", "coverage", "middle_third", "best_fitness", "seconds",
+    "profile", "presses", "teaching_minutes", "interventions", "noise_presses", "learning_seconds",
+)
 
 
 @dataclass(frozen=True)
