@@ -17,14 +17,16 @@ from roverd.ports import Frame, FrameSlot, LinkHealth
 
 
 def small_config(**sections: dict[str, object]) -> RoverConfig:
-    """Fast settings for tests: short steps, quick staleness, a tiny evolution."""
+    """Fast settings for tests: short steps, a tiny evolution. The safety limits (camera
+    staleness, loop lag) are bounds a loaded machine cannot hit by accident; the tests of
+    those faults set tight ones themselves."""
     data: dict[str, dict[str, object]] = {
         "drive": {"step_s": 0.05, "turn_step_s": 0.03, "decision_interval_s": 0.08},
-        "camera": {"stale_after_s": 0.3, "fps": 20.0},
+        "camera": {"stale_after_s": 2.0, "fps": 20.0},
         "runtime": {
             "grace_s": 3.0,
             "watchdog_interval_s": 0.05,
-            "loop_lag_limit_s": 0.25,
+            "loop_lag_limit_s": 1.0,
             "status_interval_s": 0.05,
             "save_delay_s": 0.05,
         },

@@ -25,7 +25,8 @@ from roverd.errors import LinkError
 
 pytestmark = pytest.mark.timeout(30)
 CONFIG = small_config()
-STALE = CONFIG.camera.stale_after_s
+STALL_CONFIG = small_config(camera={"stale_after_s": 0.3})  # the staleness under test
+STALE = STALL_CONFIG.camera.stale_after_s
 TICK = CONFIG.runtime.watchdog_interval_s
 FORWARD = tuple(CONFIG.drive.forward)
 
@@ -36,7 +37,7 @@ def drives(link: FakeLink) -> int:
 
 async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
-    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    runtime = make_runtime(tmp_path, STALL_CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
         await wait_until(lambda: camera.latest() is not None, 2, "first frame")
         remote.send(rm.Drive(Command.FORWARD, "c1"))
@@ -115,13 +116,13 @@ async def test_release_in_manual_mode_stops_at_once(tmp_path) -> None:
 
 async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
-    config = small_config(camera={"stale_after_s": 5.0})
+    config = small_config(camera={"stale_after_s": 5.0}, runtime={"loop_lag_limit_s": 0.25})
     runtime = make_runtime(tmp_path, config, camera, link, [remote])
     async with Running(runtime), feeding(camera):
         remote.send(rm.Drive(Command.FORWARD, "c1"))
         await wait_until(lambda: drives(link) >= 1, 3, "drive")
         stalled = asyncio.get_running_loop().time()
-        time.sleep(0.5)  # a blocking call on the loop: exactly what the watchdog is for
+        time.sleep(0.6)  # a blocking call on the loop: exactly what the watchdog is for
         await wait_until(lambda: bool(runtime.log.events("watchdog_miss")), 1.0, "watchdog")
         assert "stop" in link.after(stalled)
         await wait_until(lambda: "watchdog" not in runtime.machine.faults, 1.0, "recovered")

@@ -16,20 +16,16 @@ pytestmark = pytest.mark.timeout(90)
 
 
 async def command_step(runtime, remote: FakeRemote, command: Command, done) -> None:  # type: ignore[no-untyped-def]
-    """Press and release, as an operator would; press again (at most twice) if the daemon
-    refused the step because a safety check fired (a loaded machine can make the camera
-    stale or the loop lag past the test config's tight limits)."""
-    for attempt in range(3):
-        remote.send(rm.Drive(command, "phone"))
-        try:
-            await wait_until(done, 3.0, f"{command.name} step recorded")
-            break
-        except AssertionError:
-            if attempt == 2:
-                raise
-        finally:
-            remote.send(rm.Release("released"))
-            await asyncio.sleep(0.01)
+    """Press and release, as an operator would: one press, one recorded step. (Rendering and
+    deciding run off the loop and the test config's safety limits are wide, so a loaded
+    machine trips no fault here; a refused step fails the test.)"""
+    remote.send(rm.Drive(command, "phone"))
+    try:
+        await wait_until(done, 3.0, f"{command.name} step recorded")
+    finally:
+        remote.send(rm.Release("released"))
+        await asyncio.sleep(0.01)
+    assert not runtime.log.events("rejected"), runtime.log.events("rejected")
 
 
 async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path) -> None:
