@@ -60,11 +60,13 @@ def board() -> Iterator[PtyBoard]:
         peer.close()
 
 
-def config(path: str) -> LinkConfig:
+def config(path: str, reply_timeout_s: float = 2.0) -> LinkConfig:
+    # The reply timeout is a bound a loaded machine cannot hit by accident, except in the one
+    # test that waits for it to run out.
     return LinkConfig(
         kind="serial",
         port=path,
-        reply_timeout_s=0.15,
+        reply_timeout_s=reply_timeout_s,
         handshake_timeout_s=1.0,
         reconnect_initial_s=0.02,
         reconnect_max_s=0.05,
@@ -94,7 +96,7 @@ async def test_handshake_survives_bootloader_noise_and_drives(board: PtyBoard) -
 
 
 async def test_a_silent_board_is_declared_lost_and_reconnected(board: PtyBoard) -> None:
-    link = SerialMotorLink(config(board.path))
+    link = SerialMotorLink(config(board.path, reply_timeout_s=0.15))
     runner = asyncio.create_task(link.run())
     try:
         await until(lambda: "?" in board.lines(), what="the first `?`")

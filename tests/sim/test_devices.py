@@ -136,10 +136,14 @@ async def test_camera_keeps_the_newest_frame(small_world: World) -> None:
         assert first.image.shape == (480, 640, 3)
         second = await asyncio.wait_for(camera.next_frame(first.seq), 5)
         assert second.seq > first.seq and second.t > first.t
-        await asyncio.sleep(0.2)  # 0.8 s of simulated time: several frames rendered
-        newest = camera.latest()
-        assert newest is not None and newest.seq >= second.seq + 3
-        assert (await camera.next_frame(newest.seq - 5)).seq == newest.seq
+        newest = second
+        while newest.seq < second.seq + 3:  # frames keep coming, each newer than the last
+            newer = await asyncio.wait_for(camera.next_frame(newest.seq), 5)
+            assert newer.seq > newest.seq and newer.t > newest.t
+            newest = newer
+        latest = camera.latest()
+        assert latest is not None and latest.seq >= newest.seq
+        assert (await camera.next_frame(latest.seq - 5)).seq >= latest.seq  # newest only, no backlog
     finally:
         await camera.close()
     with pytest.raises(CameraError):
