@@ -28,6 +28,7 @@ NOISE = (0.0, 2.0, 4.0)
 RECORDING = (("oldest", "newest 15"), ("first", "first 15"), ("spread", "spread"))
 CONFIGS = ("static32", "fixed10@300")
 THESIS = {"static32": 0.8667, "fixed10@300": 0.8167}
+INK = (40, 40, 40)
 
 
 def measure(sets: int) -> dict[tuple[float, str], list[dict[str, Any]]]:
@@ -72,33 +73,36 @@ def table(cells: dict[tuple[float, str], list[dict[str, Any]]]) -> str:
                 row = next(r for r in cells[(noise, replacement)] if r["config"] == config)
                 low, high = row["success_interval"]
                 values.append(f"{100 * row['success']:.1f} % ({100 * low:.0f}-{100 * high:.0f})")
-            lines.append(f"| `{config}` | {label} | " + " | ".join(values) + f" | {100 * THESIS[config]:.1f} % |")
+            thesis = f"{100 * THESIS[config]:.1f} %"
+            lines.append(f"| `{config}` | {label} | " + " | ".join(values) + f" | {thesis} |")
     return "\n".join(lines)
 
 
 def plot(cells: dict[tuple[float, str], list[dict[str, Any]]], path: Path) -> None:
     """Success against misjudgement, one line per recording, a panel per configuration."""
-    w, h = 1000, 420
+    w, h = 1000, 470
     img = np.full((h, w, 3), 255, np.uint8)
     colours = {"oldest": (40, 40, 200), "first": (0, 150, 230), "spread": (170, 100, 0)}
     panel_w = w // len(CONFIGS)
     for p, config in enumerate(CONFIGS):
-        x0, y0, pw, ph = p * panel_w + 60, 50, panel_w - 90, h - 110
+        x0, y0, pw, ph = p * panel_w + 60, 50, panel_w - 90, h - 150
 
-        def px(noise: float, success: float, x0: int = x0, pw: int = pw, ph: int = ph) -> tuple[int, int]:
+        def px(
+            noise: float, success: float, x0: int = x0, y0: int = y0, pw: int = pw, ph: int = ph
+        ) -> tuple[int, int]:
             return int(x0 + pw * noise / NOISE[-1]), int(y0 + ph * (1 - success))
 
         for k in range(6):
             y = px(0, k / 5)[1]
             cv2.line(img, (x0, y), (x0 + pw, y), (215, 215, 215), 1)
-            cv2.putText(img, f"{20 * k}%", (x0 - 45, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1)
+            cv2.putText(img, f"{20 * k}%", (x0 - 45, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, INK, 1)
         for noise in NOISE:
             x = px(noise, 0)[0]
-            cv2.putText(img, f"{noise:g}", (x - 4, y0 + ph + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1)
+            cv2.putText(img, f"{noise:g}", (x - 4, y0 + ph + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, INK, 1)
         ty = px(0, THESIS[config])[1]
         cv2.line(img, (x0, ty), (x0 + pw, ty), (120, 120, 120), 1, cv2.LINE_AA)
         cv2.putText(img, "thesis", (x0 + pw - 50, ty - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (120, 120, 120), 1)
-        for replacement, label in RECORDING:
+        for replacement, _label in RECORDING:
             points = []
             for noise in NOISE:
                 row = next(r for r in cells[(noise, replacement)] if r["config"] == config)
@@ -107,7 +111,7 @@ def plot(cells: dict[tuple[float, str], list[dict[str, Any]]], path: Path) -> No
             for point in points:
                 cv2.circle(img, point, 4, colours[replacement], -1, cv2.LINE_AA)
         cv2.rectangle(img, (x0, y0), (x0 + pw, y0 + ph), (40, 40, 40), 1)
-        cv2.putText(img, f"{config}, thesis profile", (x0, y0 - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (40, 40, 40), 1)
+        cv2.putText(img, f"{config}, thesis profile", (x0, y0 - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, INK, 1)
         cv2.putText(img, "operator misjudgement (deg)", (x0 + pw // 2 - 100, y0 + ph + 40),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1)
     for i, (replacement, label) in enumerate(RECORDING):
@@ -124,7 +128,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", type=int, default=10)
     parser.add_argument("--from", dest="source", type=Path, default=None)
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "sensitivity.png")
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    parser.add_argument("--out", type=Path, default=docs / "sensitivity.png")
     args = parser.parse_args()
     cells = load(args.source) if args.source else measure(args.sets)
     print(table(cells))
