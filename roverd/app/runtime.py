@@ -57,6 +57,8 @@ if TYPE_CHECKING:
 LINK_CALL_TIMEOUT_S = 0.5  # a drive/stop call that takes longer counts as a link fault
 MOTOR_LOG_KEEP = 10_000  # newest motor actions kept in memory (a day of steps would be ~350k)
 TRANSIENT_TASKS = ("record", "sample", "decision")  # short tasks the control loop starts
+LAG_SAMPLES = 3000  # safety-loop lag samples kept (5 minutes at the default 0.1 s)
+LAG_WINDOW_S = 5.0  # the status's loop lag figures cover this much of the recent past
 INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
 INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
 
@@ -188,6 +190,7 @@ class Runtime:
         self._tasks: dict[str, asyncio.Task[Any]] = {}
         self._transient: set[asyncio.Task[Any]] = set()
         self._stops_reported = 0
+        self._lags: deque[tuple[float, float]] = deque(maxlen=LAG_SAMPLES)  # (loop time, lag)
         self.motor_log: list[tuple[str, int, int]] = []  # (action, left, right), newest last
         self.exit_code = 0
         self._stopping = False
@@ -589,6 +592,7 @@ class Runtime:
             await asyncio.sleep(interval)
             lag = loop.time() - due
             self._beats["safety"] = loop.time()
+            self._lags.append((loop.time(), max(0.0, lag)))
             if lag > limit and not lagging:
                 lagging = True
                 self.log("watchdog_miss", level="warning", lag_s=lag)
@@ -645,8 +649,19 @@ class Runtime:
             "regions": s.controller.boxes.tolist() if s.controller is not None else [],
             "sample_box": list(sample_box(h, w, self.config.vision.patch)),
             "faults": dict(m.faults),
+            "loop_lag_ms": self.loop_lag_ms(),
             "notice": s.notice,
         }
+
+    def loop_lag_ms(self, window_s: float = LAG_WINDOW_S) -> dict[str, float]:
+        """How late the safety loop woke over the last `window_s`: p99 and max, in ms."""
+        now = asyncio.get_running_loop().time()
+        recent = sorted(lag for t, lag in self._lags if now - t <= window_s)
+        if not recent:
+            return {"p99": 0.0, "max": 0.0, "samples": 0.0}
+        p99 = recent[min(len(recent) - 1, int(0.99 * len(recent)))]
+        samples = float(len(recent))
+        return {"p99": round(1000 * p99, 2), "max": round(1000 * recent[-1], 2), "samples": samples}
 
     def interventions_per_minute(self) -> float:
         """Coaching presses in the last minute (over the time since the first, if shorter)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from roverd.app.logs import EventLog
 from roverd.app.persistence import (
@@ -184,3 +184,103 @@ def _bench_device_config(directory: Path) -> Path:
         encoding="utf-8",
     )
     return config
+
+
+def bench_loop_lag_sim(seconds: float = 5.0) -> dict[str, float]:
+    """`roverd run --sim` with full libraries: loop lag while evolving, then while evolving
+    and five paired clients send at their rate limit (ms, the daemon's own figures).
+
+    Phase one: a client switches to Training, so evolution runs in its worker while the
+    simulated camera renders. Phase two: four watchers send drive presses they may not make
+    and a fifth pings, each at 35 messages a second. The lag is what the daemon's safety
+    loop measures and reports in its status (`loop_lag_ms`, p99 and max over 5 s).
+    """
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    from roverd.app.logs import parse_line
+
+    async def session(url: str) -> dict[str, float]:
+        from websockets.asyncio.client import ClientConnection, connect
+
+        port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
+        token = url.split("token=", 1)[1]
+        uri = f"ws://127.0.0.1:{port}/ws?token={token}"
+        latest: dict[str, Any] = {}
+
+        async def listen(ws: ClientConnection) -> None:
+            async for raw in ws:
+                if isinstance(raw, str):
+                    message = json.loads(raw)
+                    if message.get("type") == "status":
+                        latest.update(message["status"])
+
+        async def send_at_rate(ws: ClientConnection, message: dict[str, object], end: float) -> None:
+            loop = asyncio.get_running_loop()
+            while loop.time() < end:
+                await ws.send(json.dumps({"v": 1, **message}))
+                await asyncio.sleep(1 / 35)
+
+        async with connect(uri) as driver:
+            listener = asyncio.create_task(listen(driver))
+            await driver.send(json.dumps({"v": 1, "type": "claim"}))
+            await driver.send(json.dumps({"v": 1, "type": "mode", "mode": "training"}))
+            await asyncio.sleep(seconds)
+            evolving = dict(latest.get("loop_lag_ms", {}))
+            generation_before = float(latest.get("evolution", {}).get("generation", 0))
+            clients = [await connect(uri) for _ in range(5)]
+            end = asyncio.get_running_loop().time() + seconds
+            drains = [asyncio.create_task(listen(ws)) for ws in clients]
+            floods = [send_at_rate(ws, {"type": "drive", "command": "F"}, end) for ws in clients[:4]]
+            floods.append(send_at_rate(clients[4], {"type": "ping", "id": 1}, end))
+            await asyncio.gather(*floods)
+            await asyncio.sleep(0.5)
+            flooded = dict(latest.get("loop_lag_ms", {}))
+            generation_after = float(latest.get("evolution", {}).get("generation", 0))
+            for ws in clients:
+                await ws.close()
+            for task in [*drains, listener]:
+                task.cancel()
+        return {
+            "evolving_p99_ms": float(evolving.get("p99", 0.0)),
+            "evolving_max_ms": float(evolving.get("max", 0.0)),
+            "flooded_p99_ms": float(flooded.get("p99", 0.0)),
+            "flooded_max_ms": float(flooded.get("max", 0.0)),
+            "generations_while_flooded": generation_after - generation_before,
+        }
+
+    with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
+        state = Path(tmp)
+        write_full_state(state)
+        settings = state / "evolve-on.toml"  # a budget that outlasts the benchmark
+        settings.write_text("[evolution]\ngenerations = 100000\n", encoding="utf-8")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop("NOTIFY_SOCKET", None)
+        command = [sys.executable, "-m", "roverd.app.cli", "run", "--sim", "--state-dir", str(state)]
+        command += ["--config", str(settings)]
+        process = subprocess.Popen(
+            [*command, "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
+        )
+        assert process.stdout is not None
+        try:
+            url = ""
+            for line in process.stdout:
+                if line.startswith("event=listening"):
+                    url = parse_line(line)["url"]
+                    break
+            if not url:
+                raise RoverError("bench_loop_lag_sim: the daemon did not start listening")
+            result = asyncio.run(session(url))
+            process.send_signal(signal.SIGTERM)
+            out, _ = process.communicate(timeout=30)
+            misses = [x for x in out.splitlines() if x.startswith("event=watchdog_miss")]
+            result["watchdog_misses"] = float(len(misses))
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    return result

@@ -25,7 +25,7 @@ def test_every_budget_has_a_section_and_every_section_prints() -> None:
 
     names = [name for name, _ in sections()]
     # the brief's budgets: memory (real adapters), deciding (vision), loop lag, learning time
-    assert {"memory", "vision", "loop_lag", "learning"} <= set(names)
+    assert {"memory", "vision", "loop_lag", "loop_lag_sim", "learning"} <= set(names)
     assert len(names) == len(set(names))
     assert set(names) <= set(PRINTERS)
 

@@ -188,3 +188,16 @@ async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path) -
         assert "e-stop failed" in runtime.machine.faults["link"]
         assert runtime.machine.estop  # the latch holds all the same
         assert runtime.emergency("by hand") is False
+
+
+async def test_the_status_reports_the_loops_own_lag(tmp_path) -> None:
+    camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
+    runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
+    async with Running(runtime), feeding(camera):
+        await wait_until(
+            lambda: remote.status.get("loop_lag_ms", {}).get("samples", 0) >= 3, 3, "lag samples"
+        )
+        time.sleep(0.2)  # stall the loop on purpose
+        await wait_until(lambda: remote.status["loop_lag_ms"]["max"] >= 150, 3, "the stall in the status")  # type: ignore[index]
+        lag = remote.status["loop_lag_ms"]
+        assert lag["p99"] <= lag["max"]  # type: ignore[index]

@@ -13,7 +13,7 @@ import cv2
 
 from roverd.app.evolution_supervisor import bench_loop_lag
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
-from roverd.bench.daemon import bench_memory
+from roverd.bench.daemon import bench_loop_lag_sim, bench_memory
 from roverd.sim.render import bench_render
 
 Section = tuple[str, Callable[[], dict[str, Any]]]
@@ -27,6 +27,7 @@ def sections() -> list[Section]:
         ("learning", bench_learning),
         ("render", bench_render),
         ("loop_lag", bench_loop_lag),
+        ("loop_lag_sim", bench_loop_lag_sim),
         ("memory", partial(bench_memory, sim=False)),
         ("memory_sim", bench_memory),
     ]
@@ -100,6 +101,16 @@ def _print_learning(r: dict[str, Any]) -> None:
     )
 
 
+def _print_loop_lag_sim(r: dict[str, Any]) -> None:
+    print("roverd run --sim, full libraries, the daemon's own loop lag (p99 / max over 5 s):")
+    print(
+        f"  evolving: {r['evolving_p99_ms']:.1f} / {r['evolving_max_ms']:.1f} ms; evolving while 5 paired "
+        f"clients send at their rate limit: {r['flooded_p99_ms']:.1f} / {r['flooded_max_ms']:.1f} ms "
+        f"({r['generations_while_flooded']:.0f} generations meanwhile); watchdog misses "
+        f"{r['watchdog_misses']:.0f}"
+    )
+
+
 def _print_render(r: dict[str, Any]) -> None:
     print("Simulator camera, 640x480 (testing track, half the frames turning):")
     print(
@@ -111,6 +122,7 @@ def _print_render(r: dict[str, Any]) -> None:
 PRINTERS: dict[str, Callable[[dict[str, Any]], None]] = {
     "render": _print_render,
     "loop_lag": _print_loop_lag,
+    "loop_lag_sim": _print_loop_lag_sim,
     "memory": lambda r: _print_memory(r, "roverd run, real adapters (video file camera, serial link)"),
     "memory_sim": lambda r: _print_memory(r, "roverd run --sim (the simulated world in memory too)"),
     "vision": _print_vision,
