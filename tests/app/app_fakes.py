@@ -5,15 +5,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from waiting import wait_until
+from waiting import wait_until as wait_until  # re-exported for the app tests
 
 from roverd.app.config import RoverConfig, parse_config
 from roverd.core.remote import RemoteEvent
 from roverd.errors import LinkError
-from roverd.ports import Frame, FrameSlot, LinkHealth
+from roverd.ports import Camera, Frame, FrameSlot, LinkHealth, MotorLink, RemoteChannel
+
+if TYPE_CHECKING:
+    from roverd.app.runtime import Runtime
 
 
 def small_config(**sections: dict[str, object]) -> RoverConfig:
@@ -234,7 +239,14 @@ class FakeBoard:
         return [line for line in self.written.replace(b"!", b"!\n").decode().split("\n") if line]
 
 
-def make_runtime(tmp_path, config=None, camera=None, link=None, remotes=None, **kw):  # type: ignore[no-untyped-def]
+def make_runtime(
+    tmp_path: Path,
+    config: RoverConfig | None = None,
+    camera: Camera | None = None,
+    link: MotorLink | None = None,
+    remotes: Sequence[RemoteChannel] | None = None,
+    **kw: Any,
+) -> Runtime:
     """A Runtime on fakes with its state in `tmp_path`."""
     from roverd.app.logs import MemoryLog
     from roverd.app.persistence import StateStore

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 import pytest
 from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config, wait_until
@@ -15,7 +16,9 @@ pytestmark = pytest.mark.timeout(30)
 CONFIG = small_config()
 
 
-async def test_stop_while_the_case_store_is_busy_stops_at_once_and_nothing_drives_after(tmp_path) -> None:
+async def test_stop_while_the_case_store_is_busy_stops_at_once_and_nothing_drives_after(
+    tmp_path: Path,
+) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime):
@@ -42,7 +45,7 @@ async def test_stop_while_the_case_store_is_busy_stops_at_once_and_nothing_drive
     assert runtime.machine.mode is Mode.ESTOP
 
 
-async def test_the_motor_log_stays_bounded_over_a_long_run(tmp_path) -> None:
+async def test_the_motor_log_stays_bounded_over_a_long_run(tmp_path: Path) -> None:
     from roverd.app import runtime as runtime_module
 
     runtime = make_runtime(tmp_path, CONFIG, FakeCamera(), FakeLink(), [FakeRemote()])

@@ -19,7 +19,7 @@ UNIT = ROOT / "systemd" / "roverd.service"
 
 
 @pytest.mark.timeout(60)
-def test_sigterm_stops_motors_last_and_exits_zero(tmp_path) -> None:
+def test_sigterm_stops_motors_last_and_exits_zero(tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("NOTIFY_SOCKET", None)
     process = subprocess.Popen(
@@ -59,7 +59,7 @@ def test_sigterm_stops_motors_last_and_exits_zero(tmp_path) -> None:
     assert events[-1]["event"] == "stopped" and events[-1]["code"] == "0"
 
 
-def test_service_unit_passes_systemd_analyze_verify(tmp_path) -> None:
+def test_service_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
     tool = shutil.which("systemd-analyze")
     if tool is None:
         if os.environ.get("CI") == "true":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -49,7 +50,7 @@ def _controller() -> Controller:
     return Controller(RegionLayout.parse("fixed1"), np.array([0, 0]), weights, library, 0.5)
 
 
-async def test_deciding_and_road_sampling_run_in_threads(tmp_path) -> None:
+async def test_deciding_and_road_sampling_run_in_threads(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, small_config(), camera, link, [remote])
     controller = _controller()

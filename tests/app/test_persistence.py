@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,7 +43,7 @@ def trained():  # type: ignore[no-untyped-def]
     return cases, library, evolution.controller(library, {"test": True})
 
 
-def test_interrupted_write_loses_nothing_already_saved(tmp_path, trained) -> None:
+def test_interrupted_write_loses_nothing_already_saved(tmp_path: Path, trained) -> None:
     _, library, _ = trained
     log = MemoryLog()
     store = StateStore(tmp_path, log)
@@ -78,7 +79,7 @@ def test_interrupted_write_loses_nothing_already_saved(tmp_path, trained) -> Non
         (HISTORY_FILE, b"{truncated", "Invalid JSON"),
     ],
 )
-def test_corrupt_file_is_quarantined_reported_and_skipped(tmp_path, name, content, reason) -> None:
+def test_corrupt_file_is_quarantined_reported_and_skipped(tmp_path: Path, name, content, reason) -> None:
     log = MemoryLog()
     (tmp_path / name).write_bytes(content)
     store = StateStore(tmp_path, log)
@@ -96,7 +97,7 @@ def test_corrupt_file_is_quarantined_reported_and_skipped(tmp_path, name, conten
     assert second != moved and moved.exists() and second.exists()
 
 
-def test_library_of_another_histogram_spec_is_incompatible(tmp_path) -> None:
+def test_library_of_another_histogram_spec_is_incompatible(tmp_path: Path) -> None:
     log = MemoryLog()
     store = StateStore(tmp_path, log)
     store.prepare()
@@ -110,7 +111,7 @@ def test_library_of_another_histogram_spec_is_incompatible(tmp_path) -> None:
     assert "differs from the configured [vision]" in log.events("state_quarantined")[0]["reason"]
 
 
-def test_cases_history_round_trip(tmp_path, trained) -> None:
+def test_cases_history_round_trip(tmp_path: Path, trained) -> None:
     cases, _, controller = trained
     store = StateStore(tmp_path, MemoryLog())
     store.prepare()
@@ -126,7 +127,7 @@ def test_cases_history_round_trip(tmp_path, trained) -> None:
     assert json.loads((tmp_path / HISTORY_FILE).read_text())["format"] == "roverd.history"
 
 
-def test_case_serials_are_stored_for_the_spread_replacement(tmp_path, trained) -> None:
+def test_case_serials_are_stored_for_the_spread_replacement(tmp_path: Path, trained) -> None:
     cases, _, _ = trained
     store = StateStore(tmp_path, MemoryLog())
     store.prepare()
@@ -138,7 +139,7 @@ def test_case_serials_are_stored_for_the_spread_replacement(tmp_path, trained) -
     assert restored.cases.serials == serials
 
 
-def test_coached_cases_keep_their_sources_across_a_restart(tmp_path) -> None:
+def test_coached_cases_keep_their_sources_across_a_restart(tmp_path: Path) -> None:
     cases, _ = synthetic_training(seed=6, n_cases=6, n_samples=1, coached=3)
     store = StateStore(tmp_path, MemoryLog())
     store.prepare()
@@ -150,7 +151,7 @@ def test_coached_cases_keep_their_sources_across_a_restart(tmp_path) -> None:
     assert restored.cases.coached_counts == (1, 1, 1)
 
 
-def test_cases_binned_for_another_spec_are_quarantined_with_the_field(tmp_path) -> None:
+def test_cases_binned_for_another_spec_are_quarantined_with_the_field(tmp_path: Path) -> None:
     from roverd.core.cases import TrainingCases
 
     other = HistogramSpec(bins=(10, 8))
@@ -165,7 +166,7 @@ def test_cases_binned_for_another_spec_are_quarantined_with_the_field(tmp_path) 
     assert "meta.spec" in log.events("state_quarantined")[0]["reason"]
 
 
-def test_version_1_cases_with_png_frames_are_read_and_binned(tmp_path) -> None:
+def test_version_1_cases_with_png_frames_are_read_and_binned(tmp_path: Path) -> None:
     """A state directory written before the cell-histogram store still restores."""
     import io
 
@@ -190,7 +191,7 @@ def test_version_1_cases_with_png_frames_are_read_and_binned(tmp_path) -> None:
     np.testing.assert_array_equal(next(restored.cases.cells()), SPEC.cell_histograms(frame))
 
 
-async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None:
+async def test_restart_restores_counts_and_controller(tmp_path: Path, trained) -> None:
     cases, library, controller = trained
     config = small_config()
     first = make_runtime(tmp_path, config, FakeCamera(), FakeLink(), [FakeRemote()])
@@ -212,7 +213,7 @@ async def test_restart_restores_counts_and_controller(tmp_path, trained) -> None
     assert second.status()["regions"] == controller.boxes.tolist()
 
 
-async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path, trained) -> None:
+async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path: Path, trained) -> None:
     """The save race: a case recorded during the cases.npz write must not be marked clean."""
     import threading
 
@@ -239,7 +240,9 @@ async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path, tra
     assert runtime.dirty() == set()
 
 
-async def test_the_daemon_never_builds_the_case_table_for_evolution(tmp_path, monkeypatch) -> None:
+async def test_the_daemon_never_builds_the_case_table_for_evolution(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The snapshot is the packed cases, taken in an instant; the worker builds the table, so
     recording never waits behind evolution and the daemon's memory stays the packed cases."""
     from roverd.core.cases import PackedCases, TrainingCases
@@ -270,7 +273,7 @@ async def test_the_daemon_never_builds_the_case_table_for_evolution(tmp_path, mo
         ({"fitness": [], "swaps": [], "extra": 1}, "extra"),
     ],
 )
-def test_a_bad_history_field_is_quarantined_with_its_name(tmp_path, body, field) -> None:
+def test_a_bad_history_field_is_quarantined_with_its_name(tmp_path: Path, body, field) -> None:
     log = MemoryLog()
     store = StateStore(tmp_path, log)
     store.prepare()
@@ -282,7 +285,7 @@ def test_a_bad_history_field_is_quarantined_with_its_name(tmp_path, body, field)
     assert log.events("state_quarantined")[0]["reason"].startswith(field)
 
 
-def test_controller_coordinates_off_the_grid_are_refused_not_clamped(tmp_path, trained) -> None:
+def test_controller_coordinates_off_the_grid_are_refused_not_clamped(tmp_path: Path, trained) -> None:
     _, _, controller = trained
     data = json.loads(controller.to_json())
     data["coords"][0] = 10**9

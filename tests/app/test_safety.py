@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ def drives(link: FakeLink) -> int:
     return sum(1 for c in link.calls if c[0] == "drive")
 
 
-async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path) -> None:
+async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, STALL_CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
@@ -61,7 +62,7 @@ async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path
     assert runtime.log.events("camera_stale")[0]["detail"] == f"no frame for {STALE:g} s"
 
 
-async def test_link_loss_stops_motors_and_rejects_drive(tmp_path) -> None:
+async def test_link_loss_stops_motors_and_rejects_drive(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
@@ -80,7 +81,7 @@ async def test_link_loss_stops_motors_and_rejects_drive(tmp_path) -> None:
         await wait_until(lambda: "link" not in runtime.machine.faults, 2, "link back")
 
 
-async def test_estop_latches_and_only_reset_clears_it(tmp_path) -> None:
+async def test_estop_latches_and_only_reset_clears_it(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
@@ -101,7 +102,7 @@ async def test_estop_latches_and_only_reset_clears_it(tmp_path) -> None:
         assert runtime.machine.mode.value == "idle"
 
 
-async def test_release_in_manual_mode_stops_at_once(tmp_path) -> None:
+async def test_release_in_manual_mode_stops_at_once(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
@@ -114,7 +115,7 @@ async def test_release_in_manual_mode_stops_at_once(tmp_path) -> None:
         assert "drive" not in link.after(released)
 
 
-async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path) -> None:
+async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     config = small_config(camera={"stale_after_s": 5.0}, runtime={"loop_lag_limit_s": 0.25})
     runtime = make_runtime(tmp_path, config, camera, link, [remote])
@@ -128,7 +129,7 @@ async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path)
         await wait_until(lambda: "watchdog" not in runtime.machine.faults, 1.0, "recovered")
 
 
-async def test_clean_stop_writes_stop_last_and_exits_zero(tmp_path) -> None:
+async def test_clean_stop_writes_stop_last_and_exits_zero(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     running = Running(runtime)
@@ -151,7 +152,7 @@ class _BrokenController:
         raise RuntimeError("OpenCV(5.0) error: unexpected frame layout")
 
 
-async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp_path) -> None:
+async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     runtime.session.controller = _BrokenController()  # type: ignore[assignment]
@@ -174,7 +175,7 @@ class _UnpluggedEstopLink(FakeLink):
         raise LinkError("fake serial: e-stop not sent, the link is down")
 
 
-async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path) -> None:
+async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), _UnpluggedEstopLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
@@ -190,7 +191,7 @@ async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path) -
         assert runtime.emergency("by hand") is False
 
 
-async def test_the_status_reports_the_loops_own_lag(tmp_path) -> None:
+async def test_the_status_reports_the_loops_own_lag(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):

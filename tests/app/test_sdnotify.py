@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
+from pathlib import Path
 
 import pytest
 from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, feeding, make_runtime, small_config
@@ -27,7 +28,7 @@ def test_from_environment_and_abstract_socket() -> None:
     assert Notifier.watchdog_interval({"WATCHDOG_USEC": "5000000", "WATCHDOG_PID": "1"}) is None
 
 
-async def test_runtime_sends_ready_status_and_watchdog(tmp_path) -> None:
+async def test_runtime_sends_ready_status_and_watchdog(tmp_path: Path) -> None:
     path = str(tmp_path / "notify.sock")
     server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     server.bind(path)
@@ -52,7 +53,7 @@ async def test_runtime_sends_ready_status_and_watchdog(tmp_path) -> None:
     assert "WATCHDOG=1" in received
 
 
-async def test_no_watchdog_ping_while_control_loop_is_dead(tmp_path) -> None:
+async def test_no_watchdog_ping_while_control_loop_is_dead(tmp_path: Path) -> None:
     runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
     async with Running(runtime) as rt:
         await asyncio.sleep(0.1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 import pytest
 from app_fakes import FakeBoard, FakeRemote, Running, make_runtime, small_config, wait_until
@@ -28,7 +29,7 @@ async def command_step(runtime, remote: FakeRemote, command: Command, done) -> N
     assert not runtime.log.events("rejected"), runtime.log.events("rejected")
 
 
-async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path) -> None:
+async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Path) -> None:
     config = small_config()
     camera, _, body = sim_devices(config.sim, ScaledClock(1.0), config.camera.fps)
     board = FakeBoard(on_drive=body.command, on_stop=body.stop)
@@ -119,7 +120,7 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path) -> 
     assert (tmp_path / "controller.json").exists() and (tmp_path / "cases.npz").exists()
 
 
-async def test_training_without_road_samples_reports_instead_of_crashing(tmp_path) -> None:
+async def test_training_without_road_samples_reports_instead_of_crashing(tmp_path: Path) -> None:
     from app_fakes import FakeCamera, FakeLink
 
     from roverd.app.evolution_supervisor import synthetic_training

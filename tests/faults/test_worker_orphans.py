@@ -45,7 +45,11 @@ def test_sigkill_of_the_daemon_ends_its_evolution_worker(tmp_path: Path) -> None
     command = [sys.executable, "-m", "roverd.app.cli", "run", "--sim"]
     process = subprocess.Popen(
         [*command, "--state-dir", str(tmp_path), "--port", "0"],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+        cwd=tmp_path,
     )
     workers: list[int] = []
     try:
