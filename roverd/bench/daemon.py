@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from roverd.app.logs import EventLog
+from roverd.app.logs import EventLog, parse_line
 from roverd.app.persistence import (
     CASES_FILE,
     CONTROLLER_FILE,
@@ -52,6 +58,31 @@ def write_full_state(state: Path) -> TrainingCases:
     return cases
 
 
+def start_daemon(state: Path, *args: str) -> tuple[subprocess.Popen[str], str]:
+    """`roverd run --state-dir STATE --port 0 ARGS...` as a subprocess, once it listens:
+    the process (stdout piped, logfmt) and its pairing URL."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("NOTIFY_SOCKET", None)
+    command = [sys.executable, "-m", "roverd.app.cli", "run", "--state-dir", str(state), "--port", "0"]
+    process = subprocess.Popen(
+        [*command, *args], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
+    )
+    assert process.stdout is not None
+    for line in process.stdout:
+        if line.startswith("event=listening"):
+            return process, parse_line(line)["url"]
+    process.kill()
+    process.wait()
+    raise RoverError(f"roverd run {' '.join(args)}: the daemon exited before it listened")
+
+
+def socket_uri(url: str) -> str:
+    """The websocket address of a pairing URL (token included)."""
+    port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
+    token = url.split("token=", 1)[1]
+    return f"ws://127.0.0.1:{port}/ws?token={token}"
+
+
 def rss_mb(pid: int) -> float:
     """Resident set size of a process in MB (Linux /proc), 0 when it is gone."""
     try:
@@ -66,8 +97,6 @@ def rss_mb(pid: int) -> float:
 
 def children(pid: int) -> list[int]:
     """Child processes of every thread of `pid` (a pool spawned from a thread is its child)."""
-    import os
-
     found: list[int] = []
     try:
         threads = os.listdir(f"/proc/{pid}/task")
@@ -93,48 +122,21 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
     drives a serial link that is absent (it keeps reconnecting): the memory of the product
     on the rover.
     """
-    import json
-    import os
-    import signal
-    import subprocess
-    import sys
-    import tempfile
-
-    from roverd.app.logs import parse_line
 
     with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
         state = Path(tmp)
         cases = write_full_state(state)
         case_bytes = cases.stored_bytes
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        env.pop("NOTIFY_SOCKET", None)
-        command = [sys.executable, "-m", "roverd.app.cli", "run"]
-        command += ["--state-dir", str(state), "--port", "0"]
-        if sim:
-            command.append("--sim")
-        else:
-            command += ["--config", str(_bench_device_config(state))]
-        process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
-        )
-        assert process.stdout is not None
-        url = ""
+        args = ["--sim"] if sim else ["--config", str(_bench_device_config(state))]
+        process, url = start_daemon(state, *args)
         try:
-            for line in process.stdout:
-                if line.startswith("event=listening"):
-                    url = parse_line(line)["url"]
-                    break
-            if not url:
-                raise RoverError("bench_memory: the daemon did not start listening")
             idle = rss_mb(process.pid)
 
             async def drive_training() -> tuple[float, float]:
                 from websockets.asyncio.client import connect
 
-                port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
-                token = url.split("token=", 1)[1]
                 peak_main = peak_worker = 0.0
-                uri = f"ws://127.0.0.1:{port}/ws?token={token}"
+                uri = socket_uri(url)
                 async with connect(uri) as ws:
                     await ws.send(json.dumps({"v": 1, "type": "claim"}))
                     await ws.send(json.dumps({"v": 1, "type": "mode", "mode": "training"}))
@@ -195,21 +197,11 @@ def bench_loop_lag_sim(seconds: float = 5.0) -> dict[str, float]:
     and a fifth pings, each at 35 messages a second. The lag is what the daemon's safety
     loop measures and reports in its status (`loop_lag_ms`, p99 and max over 5 s).
     """
-    import json
-    import os
-    import signal
-    import subprocess
-    import sys
-    import tempfile
-
-    from roverd.app.logs import parse_line
 
     async def session(url: str) -> dict[str, float]:
         from websockets.asyncio.client import ClientConnection, connect
 
-        port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
-        token = url.split("token=", 1)[1]
-        uri = f"ws://127.0.0.1:{port}/ws?token={token}"
+        uri = socket_uri(url)
         latest: dict[str, Any] = {}
 
         async def listen(ws: ClientConnection) -> None:
@@ -258,22 +250,8 @@ def bench_loop_lag_sim(seconds: float = 5.0) -> dict[str, float]:
         write_full_state(state)
         settings = state / "evolve-on.toml"  # a budget that outlasts the benchmark
         settings.write_text("[evolution]\ngenerations = 100000\n", encoding="utf-8")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        env.pop("NOTIFY_SOCKET", None)
-        command = [sys.executable, "-m", "roverd.app.cli", "run", "--sim", "--state-dir", str(state)]
-        command += ["--config", str(settings)]
-        process = subprocess.Popen(
-            [*command, "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
-        )
-        assert process.stdout is not None
+        process, url = start_daemon(state, "--sim", "--config", str(settings))
         try:
-            url = ""
-            for line in process.stdout:
-                if line.startswith("event=listening"):
-                    url = parse_line(line)["url"]
-                    break
-            if not url:
-                raise RoverError("bench_loop_lag_sim: the daemon did not start listening")
             result = asyncio.run(session(url))
             process.send_signal(signal.SIGTERM)
             out, _ = process.communicate(timeout=30)

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from roverd.app.logs import parse_line
+from roverd.bench.daemon import socket_uri
 
 pytestmark = pytest.mark.timeout(120)
 HOLD_TIMEOUT_S = 0.3  # the shipped [remote] hold_timeout_s
@@ -79,9 +80,7 @@ class Daemon:
 async def _client(url: str):  # type: ignore[no-untyped-def]
     from websockets.asyncio.client import connect
 
-    port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
-    token = url.split("token=", 1)[1]
-    return await connect(f"ws://127.0.0.1:{port}/ws?token={token}", max_queue=None)
+    return await connect(socket_uri(url), max_queue=None)
 
 
 async def _drain(ws) -> None:  # type: ignore[no-untyped-def]

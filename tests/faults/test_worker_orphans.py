@@ -6,15 +6,12 @@ import asyncio
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from roverd.app.logs import parse_line
-from roverd.bench.daemon import children, write_full_state
+from roverd.bench.daemon import children, socket_uri, start_daemon, write_full_state
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,9 +27,7 @@ def _alive(pid: int) -> bool:
 async def _start_training(url: str) -> None:
     from websockets.asyncio.client import connect
 
-    port = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
-    token = url.split("token=", 1)[1]
-    async with connect(f"ws://127.0.0.1:{port}/ws?token={token}") as ws:
+    async with connect(socket_uri(url)) as ws:
         await ws.send(json.dumps({"v": 1, "type": "claim"}))
         await ws.send(json.dumps({"v": 1, "type": "mode", "mode": "training"}))
         await asyncio.sleep(0.5)
@@ -40,26 +35,9 @@ async def _start_training(url: str) -> None:
 
 def test_sigkill_of_the_daemon_ends_its_evolution_worker(tmp_path: Path) -> None:
     write_full_state(tmp_path)  # full libraries: Training starts evolution at once
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    env.pop("NOTIFY_SOCKET", None)
-    command = [sys.executable, "-m", "roverd.app.cli", "run", "--sim"]
-    process = subprocess.Popen(
-        [*command, "--state-dir", str(tmp_path), "--port", "0"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-    )
+    process, url = start_daemon(tmp_path, "--sim")
     workers: list[int] = []
     try:
-        assert process.stdout is not None
-        url = ""
-        for line in process.stdout:
-            if line.startswith("event=listening"):
-                url = parse_line(line)["url"]
-                break
-        assert url, "the daemon never listened"
         asyncio.run(_start_training(url))
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not workers:
