@@ -31,9 +31,10 @@ from roverd.workers import spawn_pool
 
 if TYPE_CHECKING:
     from roverd.app.config import EvolutionConfig
-    from roverd.core.cases import CaseTable, IntegralCache, PackedCases, TrainingCases
+    from roverd.core.cases import CaseValues, PackedCases, TrainingCases, ValuesCache
     from roverd.core.controller import Controller
     from roverd.core.evolve import Evolution, GAParams
+    from roverd.core.regions import RegionLayout
     from roverd.core.vision import RoadLibrary
 
 STATUS_HISTORY = 400  # points of the fitness curve sent in each status
@@ -58,14 +59,17 @@ class CaseSnapshot:
     capacity: int
     mirror: bool = False  # the worker appends the mirrored cases
 
-    def table(self, cache: IntegralCache | None = None) -> tuple[CaseTable, RoadLibrary]:
-        """The case table (mirrored when asked) and the road library it was built with."""
+    def values(
+        self, layout: RegionLayout, cache: ValuesCache | None = None
+    ) -> tuple[CaseValues, RoadLibrary]:
+        """The cases' box values under `layout` (mirrors added when asked) and the road
+        library they were computed with; `cache` keeps each case's values between snapshots."""
         from roverd.core.vision import HistogramSpec, RoadLibrary
 
         spec = HistogramSpec.from_dict(self.spec)
         library = RoadLibrary.from_histograms(spec, self.histograms, self.capacity)
-        table = self.cases.table(library, cache if cache is not None else {}, mirror=self.mirror)
-        return table, library
+        values = self.cases.values(library, layout, cache if cache is not None else {}, mirror=self.mirror)
+        return values, library
 
 
 @dataclass(frozen=True)
@@ -119,7 +123,7 @@ class _Session:
     evolution: Evolution
     library: RoadLibrary
     data_version: int
-    cache: IntegralCache = field(default_factory=dict)  # each case's integral, kept between snapshots
+    cache: ValuesCache = field(default_factory=dict)  # each case's box values, kept between snapshots
 
 
 _SESSIONS: dict[str, _Session] = {}
@@ -134,12 +138,11 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
     session = _SESSIONS.get(job.session)
     if job.data is not None:
         cache = session.cache if session is not None else {}
-        table, library = job.data.table(cache)
+        layout = RegionLayout.parse(job.layout)
+        table, library = job.data.values(layout, cache)
         if session is None:
             _SESSIONS.clear()  # one session at a time; an old one is finished
-            evolution = Evolution(
-                RegionLayout.parse(job.layout), job.params, table, np.random.default_rng(job.seed)
-            )
+            evolution = Evolution(layout, job.params, table, np.random.default_rng(job.seed))
             session = _Session(evolution, library, job.data.version, cache)
             _SESSIONS[job.session] = session
         else:

@@ -120,6 +120,17 @@ class CaseTable:
 class RegionValues:
     """The region value of every box a layout can place, per case; a generation is one gather."""
 
+    @classmethod
+    def stacked(cls, layout: RegionLayout, rows: Sequence[FloatArray]) -> RegionValues:
+        """Values built from per-case rows (each `RegionValues(...).values[0]` of one case)."""
+        values = cls.__new__(cls)
+        values.layout = layout
+        values.values = np.stack(rows).astype(np.float32, copy=False)
+        if layout.kind == "variable":
+            _, _, values._ypair = cls._pairs(GRID_H)
+            _, _, values._xpair = cls._pairs(GRID_W)
+        return values
+
     def __init__(self, table: CaseTable, layout: RegionLayout) -> None:
         self.layout = layout
         fw, fh = FIXED_W // CELL, FIXED_H // CELL
@@ -440,6 +451,25 @@ class TrainingCases:
 
 
 IntegralCache = dict[tuple[int, str], FloatArray]
+# Per case and road library: the case's box values under one layout, and its mirror's.
+ValuesCache = dict[tuple[int, str], tuple[FloatArray, FloatArray]]
+
+
+@dataclass(frozen=True)
+class CaseValues:
+    """What evolution needs when it never needs the integrals again: the box values of every
+    case under one layout (`RegionValues`), the labels, and the road library's fingerprint.
+
+    For fixed regions that is 768 floats a case against 99 kB of cell integrals, which is
+    what lets an evolution worker hold the roverd profile's whole library in a few MB.
+    """
+
+    values: RegionValues
+    labels: IntArray
+    fingerprint: str = ""
+
+    def __len__(self) -> int:
+        return int(self.labels.shape[0])
 
 
 @dataclass(frozen=True)
@@ -479,3 +509,35 @@ class PackedCases:
             integrals.append(cache[key])
         table = CaseTable(np.stack(integrals), self.labels.copy(), fingerprint)
         return table.with_mirrored() if mirror else table
+
+    def values(
+        self, library: RoadLibrary, layout: RegionLayout, cache: ValuesCache, *, mirror: bool = False
+    ) -> CaseValues:
+        """The cases' box values under `layout` (and their mirrors'), computed one case at a time
+        and kept in `cache` per serial and road library; no table of integrals is ever built."""
+        if not self.cells:
+            raise InputError("no training cases yet: drive in Training mode first")
+        if library.spec != self.spec:
+            raise InputError(
+                f"library: road histograms use {library.spec} but the cases were binned with "
+                f"{self.spec}; build both from the same [vision] settings"
+            )
+        fingerprint = library.fingerprint()
+        keys = [(serial, fingerprint) for serial in self.serials]
+        live = set(keys)
+        for key in [key for key in cache if key not in live]:
+            cache.pop(key, None)
+        for (serial, _), packed, label in zip(keys, self.cells, self.labels, strict=True):
+            key = (serial, fingerprint)
+            if key not in cache:
+                integral = library.integrals_from_cells([unpack_cells(packed, self.spec)])
+                one = np.array([label], dtype=np.int64)
+                own = RegionValues(CaseTable(integral, one), layout).values[0]
+                flipped = RegionValues(CaseTable(mirror_integrals(integral), one), layout).values[0]
+                cache[key] = (own, flipped)
+        rows = [cache[key][0] for key in keys]
+        labels = self.labels.copy()
+        if mirror:
+            rows += [cache[key][1] for key in keys]
+            labels = np.concatenate([labels, MIRRORED_COMMAND[labels]])
+        return CaseValues(RegionValues.stacked(layout, rows), labels, fingerprint)

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from roverd.core.cases import CaseTable, RegionValues
+from roverd.core.cases import CaseTable, CaseValues, RegionValues
 from roverd.core.net import backprop, forward, n_weights
 from roverd.core.regions import GRID_H, GRID_W, RegionLayout
 from roverd.errors import InputError
@@ -189,15 +189,22 @@ class Evolution:
 
     layout: RegionLayout
     params: GAParams
-    table: CaseTable
+    table: CaseTable | CaseValues  # CaseValues: the box values already taken (workers)
     rng: np.random.Generator
     generation: int = 0
     history: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.ga = GeneticAlgorithm(self.layout, self.params, self.rng)
-        self._values = RegionValues(self.table, self.layout)
+        self._values = self._values_of(self.table)
         self._evaluated = False
+
+    def _values_of(self, table: CaseTable | CaseValues) -> RegionValues:
+        if isinstance(table, CaseValues):
+            if table.values.layout != self.layout:
+                raise InputError(f"case values are for {table.values.layout.name}, not {self.layout.name}")
+            return table.values
+        return RegionValues(table, self.layout)
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
@@ -206,12 +213,12 @@ class Evolution:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._values = RegionValues(self.table, self.layout)
+        self._values = self._values_of(self.table)
 
-    def set_table(self, table: CaseTable) -> None:
+    def set_table(self, table: CaseTable | CaseValues) -> None:
         """New cases arrived: evaluate on them from now on (the current generation is rescored)."""
         self.table = table
-        self._values = RegionValues(table, self.layout)
+        self._values = self._values_of(table)
         if self._evaluated:
             population, scores = self.evaluate(self.ga.population)
             self.ga.tell(population, scores)

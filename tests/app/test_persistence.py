@@ -259,8 +259,9 @@ async def test_the_daemon_never_builds_the_case_table_for_evolution(
     assert isinstance(data.cases, PackedCases) and len(data.cases) == 30 and data.mirror
     assert not runtime._cases_lock.locked()
     monkeypatch.undo()
-    table, _ = data.table()  # what the worker does: 30 cases and their mirrors
-    assert len(table) == 60 and table.fingerprint == library.fingerprint()
+    values, _ = data.values(RegionLayout.parse("fixed3"))  # what the worker does
+    assert len(values) == 60 and values.fingerprint == library.fingerprint()  # with mirrors
+    assert values.values.values.shape == (60, 768)  # box values only, no integrals
 
 
 @pytest.mark.parametrize(

@@ -236,3 +236,29 @@ def test_hand_built_table_is_untied() -> None:
     table = CaseTable(np.zeros((1, 25, 33, 1), np.float32), np.zeros(1, np.int64))
     assert table.fingerprint == ""
     assert len(table.with_mirrored()) == 2
+
+
+@pytest.mark.parametrize("name", ["fixed4", "static32", "variable2"])
+def test_case_values_equal_the_tables_box_values_mirrors_included(name: str) -> None:
+    from roverd.core.cases import ValuesCache
+
+    rng = np.random.default_rng(8)
+    library = RoadLibrary()
+    for _ in range(3):
+        library.add_sample(frame_with(180, rng))
+    cases = TrainingCases(per_command=2, min_per_command=1)
+    for i in range(6):
+        cases.add(frame_with(120 + 20 * i, rng), i % 3)
+    layout = RegionLayout.parse(name)
+    cache: ValuesCache = {}
+    got = cases.packed().values(library, layout, cache, mirror=True)
+    expected = RegionValues(cases.table(library, mirror=True), layout).values
+    np.testing.assert_allclose(got.values.values, expected, atol=1e-6)
+    assert got.labels.tolist() == cases.table(library, mirror=True).labels.tolist()
+    assert len(cache) == 6 and got.fingerprint == library.fingerprint()
+    coords = layout.random_coords(np.random.default_rng(1), 3)
+    np.testing.assert_allclose(
+        got.values.inputs(coords),
+        RegionValues(cases.table(library, mirror=True), layout).inputs(coords),
+        atol=1e-6,
+    )
