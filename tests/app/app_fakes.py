@@ -18,6 +18,7 @@ from roverd.errors import LinkError
 from roverd.ports import Camera, Frame, FrameSlot, LinkHealth, MotorLink, RemoteChannel
 
 if TYPE_CHECKING:
+    from roverd.app.logs import MemoryLog
     from roverd.app.runtime import Runtime
 
 
@@ -237,6 +238,14 @@ class FakeBoard:
 
     def lines(self) -> list[str]:
         return [line for line in self.written.replace(b"!", b"!\n").decode().split("\n") if line]
+
+
+def memory_log(runtime: Runtime) -> MemoryLog:
+    """The MemoryLog `make_runtime` gave the runtime (so tests can read its events)."""
+    from roverd.app.logs import MemoryLog
+
+    assert isinstance(runtime.log, MemoryLog)
+    return runtime.log
 
 
 def make_runtime(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -37,7 +38,7 @@ def video(tmp_path):  # type: ignore[no-untyped-def]
     return path
 
 
-async def test_reads_a_real_video_file_newest_frame_only(video) -> None:
+async def test_reads_a_real_video_file_newest_frame_only(video: Path) -> None:
     camera = CvCamera(str(video), stale_after_s=1.0, reopen_initial_s=0.01, log=MemoryLog())
     await camera.start()
     try:
@@ -45,7 +46,8 @@ async def test_reads_a_real_video_file_newest_frame_only(video) -> None:
         assert first.image.shape == (480, 640, 3) and first.image.dtype == np.uint8
         later = await asyncio.wait_for(camera.next_frame(first.seq + 5), 5.0)
         assert later.seq > first.seq + 5
-        assert camera.latest() is not None and camera.latest().seq >= later.seq
+        newest = camera.latest()
+        assert newest is not None and newest.seq >= later.seq
         assert camera.fps > 0 and not camera.stale
         # the 30-frame file ends; the adapter reopens it and frames keep coming
         looped = await asyncio.wait_for(camera.next_frame(35), 10.0)

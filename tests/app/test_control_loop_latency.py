@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config, wait_until
 
+from roverd.app.logs import EventLog
 from roverd.core import remote as rm
 from roverd.core.commands import Command
 from roverd.core.modes import Mode
@@ -49,7 +50,7 @@ async def test_the_motor_log_stays_bounded_over_a_long_run(tmp_path: Path) -> No
     from roverd.app import runtime as runtime_module
 
     runtime = make_runtime(tmp_path, CONFIG, FakeCamera(), FakeLink(), [FakeRemote()])
-    runtime.log = runtime_module.EventLog(echo=False)  # a day of steps, without keeping log lines
+    runtime.log = EventLog(echo=False)  # a day of steps, without keeping log lines
     keep = runtime_module.MOTOR_LOG_KEEP
     for i in range(3 * keep + 7):
         await runtime._motor_stop(f"step {i}")

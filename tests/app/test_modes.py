@@ -90,7 +90,7 @@ def test_estop_latches_until_reset_and_cancels_evolution() -> None:
     assert kinds(m.handle(modes.ModeRequested(Mode.TRAINING), 1.2)) == ["Rejected"]
     assert m.mode is Mode.ESTOP
     assert kinds(m.handle(modes.ResetPressed("phone"), 1.3)) == ["ModeChanged"]
-    assert m.mode is Mode.IDLE
+    assert m.mode.value == "idle"
 
 
 def test_evolution_starts_when_every_command_has_enough_cases() -> None:

@@ -76,8 +76,8 @@ async def test_deciding_and_road_sampling_run_in_threads(tmp_path: Path) -> None
 async def test_the_simulated_camera_renders_in_a_thread() -> None:
     config = small_config()
     camera, _link, _body = sim_devices(config.sim, ScaledClock(1.0), config.camera.fps)
-    render = ThreadRecorder(camera.renderer.render, threading.current_thread())  # type: ignore[attr-defined]
-    camera.renderer.render = render  # type: ignore[attr-defined]
+    render = ThreadRecorder(camera.renderer.render, threading.current_thread())
+    camera.renderer.render = render  # type: ignore[method-assign]
     await camera.start()
     try:
         first = camera.latest()

@@ -22,11 +22,14 @@ from roverd.app.persistence import (
     encode_history,
     encode_library,
 )
+from roverd.core.cases import TrainingCases
+from roverd.core.controller import Controller
 from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout
 from roverd.core.vision import HistogramSpec, RoadLibrary
 
 pytestmark = pytest.mark.timeout(60)
+Trained = tuple[TrainingCases, RoadLibrary, Controller]
 SPEC = HistogramSpec()
 
 
@@ -35,7 +38,7 @@ class Killed(Exception):
 
 
 @pytest.fixture(scope="module")
-def trained():  # type: ignore[no-untyped-def]
+def trained() -> Trained:
     cases, library = synthetic_training(seed=5, n_cases=15, n_samples=6)
     layout = RegionLayout.parse("fixed3")
     evolution = Evolution(layout, GAParams(population=12), cases.table(library), np.random.default_rng(1))
@@ -43,7 +46,7 @@ def trained():  # type: ignore[no-untyped-def]
     return cases, library, evolution.controller(library, {"test": True})
 
 
-def test_interrupted_write_loses_nothing_already_saved(tmp_path: Path, trained) -> None:
+def test_interrupted_write_loses_nothing_already_saved(tmp_path: Path, trained: Trained) -> None:
     _, library, _ = trained
     log = MemoryLog()
     store = StateStore(tmp_path, log)
@@ -79,7 +82,9 @@ def test_interrupted_write_loses_nothing_already_saved(tmp_path: Path, trained) 
         (HISTORY_FILE, b"{truncated", "Invalid JSON"),
     ],
 )
-def test_corrupt_file_is_quarantined_reported_and_skipped(tmp_path: Path, name, content, reason) -> None:
+def test_corrupt_file_is_quarantined_reported_and_skipped(
+    tmp_path: Path, name: str, content: bytes, reason: str
+) -> None:
     log = MemoryLog()
     (tmp_path / name).write_bytes(content)
     store = StateStore(tmp_path, log)
@@ -111,7 +116,7 @@ def test_library_of_another_histogram_spec_is_incompatible(tmp_path: Path) -> No
     assert "differs from the configured [vision]" in log.events("state_quarantined")[0]["reason"]
 
 
-def test_cases_history_round_trip(tmp_path: Path, trained) -> None:
+def test_cases_history_round_trip(tmp_path: Path, trained: Trained) -> None:
     cases, _, controller = trained
     store = StateStore(tmp_path, MemoryLog())
     store.prepare()
@@ -127,7 +132,7 @@ def test_cases_history_round_trip(tmp_path: Path, trained) -> None:
     assert json.loads((tmp_path / HISTORY_FILE).read_text())["format"] == "roverd.history"
 
 
-def test_case_serials_are_stored_for_the_spread_replacement(tmp_path: Path, trained) -> None:
+def test_case_serials_are_stored_for_the_spread_replacement(tmp_path: Path, trained: Trained) -> None:
     cases, _, _ = trained
     store = StateStore(tmp_path, MemoryLog())
     store.prepare()
@@ -191,7 +196,7 @@ def test_version_1_cases_with_png_frames_are_read_and_binned(tmp_path: Path) -> 
     np.testing.assert_array_equal(next(restored.cases.cells()), SPEC.cell_histograms(frame))
 
 
-async def test_restart_restores_counts_and_controller(tmp_path: Path, trained) -> None:
+async def test_restart_restores_counts_and_controller(tmp_path: Path, trained: Trained) -> None:
     cases, library, controller = trained
     config = small_config()
     first = make_runtime(tmp_path, config, FakeCamera(), FakeLink(), [FakeRemote()])
@@ -213,7 +218,7 @@ async def test_restart_restores_counts_and_controller(tmp_path: Path, trained) -
     assert second.status()["regions"] == controller.boxes.tolist()
 
 
-async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path: Path, trained) -> None:
+async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path: Path, trained: Trained) -> None:
     """The save race: a case recorded during the cases.npz write must not be marked clean."""
     import threading
 
@@ -274,7 +279,9 @@ async def test_the_daemon_never_builds_the_case_table_for_evolution(
         ({"fitness": [], "swaps": [], "extra": 1}, "extra"),
     ],
 )
-def test_a_bad_history_field_is_quarantined_with_its_name(tmp_path: Path, body, field) -> None:
+def test_a_bad_history_field_is_quarantined_with_its_name(
+    tmp_path: Path, body: dict[str, object], field: str
+) -> None:
     log = MemoryLog()
     store = StateStore(tmp_path, log)
     store.prepare()
@@ -286,7 +293,9 @@ def test_a_bad_history_field_is_quarantined_with_its_name(tmp_path: Path, body, 
     assert log.events("state_quarantined")[0]["reason"].startswith(field)
 
 
-def test_controller_coordinates_off_the_grid_are_refused_not_clamped(tmp_path: Path, trained) -> None:
+def test_controller_coordinates_off_the_grid_are_refused_not_clamped(
+    tmp_path: Path, trained: Trained
+) -> None:
     _, _, controller = trained
     data = json.loads(controller.to_json())
     data["coords"][0] = 10**9

@@ -15,6 +15,7 @@ from app_fakes import (
     Running,
     feeding,
     make_runtime,
+    memory_log,
     small_config,
     wait_until,
 )
@@ -59,7 +60,7 @@ async def test_camera_stall_stops_motors_and_blocks_until_frames_return(tmp_path
         camera.paused = False
         await wait_until(lambda: "camera" not in runtime.machine.faults, 2, "fault cleared")
         await wait_until(lambda: "drive" in link.after(fault_seen), 2, "held drive resumes")
-    assert runtime.log.events("camera_stale")[0]["detail"] == f"no frame for {STALE:g} s"
+    assert memory_log(runtime).events("camera_stale")[0]["detail"] == f"no frame for {STALE:g} s"
 
 
 async def test_link_loss_stops_motors_and_rejects_drive(tmp_path: Path) -> None:
@@ -73,8 +74,8 @@ async def test_link_loss_stops_motors_and_rejects_drive(tmp_path: Path) -> None:
         await wait_until(lambda: "link" in runtime.machine.faults, TICK + 1.0, "link fault")
         assert "stop" in link.after(lost)
         remote.send(rm.Drive(Command.RIGHT, "c1"))
-        await wait_until(lambda: bool(runtime.log.events("rejected")), 2, "drive rejected")
-        assert "link" in runtime.log.events("rejected")[-1]["reason"]
+        await wait_until(lambda: bool(memory_log(runtime).events("rejected")), 2, "drive rejected")
+        assert "link" in memory_log(runtime).events("rejected")[-1]["reason"]
         assert "drive" not in link.after(lost)
         assert remote.status["link"] == {"connected": False, "detail": "unplugged"}
         link.connected = True
@@ -124,7 +125,7 @@ async def test_stalled_event_loop_is_a_watchdog_miss_that_stops_motors(tmp_path:
         await wait_until(lambda: drives(link) >= 1, 3, "drive")
         stalled = asyncio.get_running_loop().time()
         time.sleep(0.6)  # a blocking call on the loop: exactly what the watchdog is for
-        await wait_until(lambda: bool(runtime.log.events("watchdog_miss")), 1.0, "watchdog")
+        await wait_until(lambda: bool(memory_log(runtime).events("watchdog_miss")), 1.0, "watchdog")
         assert "stop" in link.after(stalled)
         await wait_until(lambda: "watchdog" not in runtime.machine.faults, 1.0, "recovered")
 
@@ -139,7 +140,7 @@ async def test_clean_stop_writes_stop_last_and_exits_zero(tmp_path: Path) -> Non
         code = await running.stop()
     assert code == 0
     assert link.last() == "stop" and not link.running
-    assert runtime.log.events("stopped")[0]["code"] == "0"
+    assert memory_log(runtime).events("stopped")[0]["code"] == "0"
 
 
 class _BrokenController:
@@ -160,8 +161,10 @@ async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp
         await wait_until(lambda: camera.latest() is not None, 2, "first frame")
         runtime.events.put_nowait(modes.ControllerChanged(True))
         remote.send(rm.SetMode("autonomous", "c1"))
-        await wait_until(lambda: len(runtime.log.events("decision_failed")) >= 2, 5, "decisions failing")
-        assert "RuntimeError: OpenCV(5.0) error" in runtime.log.events("decision_failed")[0]["reason"]
+        await wait_until(
+            lambda: len(memory_log(runtime).events("decision_failed")) >= 2, 5, "decisions failing"
+        )
+        assert "RuntimeError: OpenCV(5.0) error" in memory_log(runtime).events("decision_failed")[0]["reason"]
         assert drives(link) == 0
         remote.send(rm.SetMode("idle", "c1"))
         await wait_until(lambda: runtime.machine.mode.value == "idle", 2, "still answering")
@@ -180,10 +183,10 @@ async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path: P
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
         remote.send(rm.Stop("c1"))
-        await wait_until(lambda: bool(runtime.log.events("estop_failed")), 2.0, "estop_failed")
-        failed = runtime.log.events("estop_failed")[0]
+        await wait_until(lambda: bool(memory_log(runtime).events("estop_failed")), 2.0, "estop_failed")
+        failed = memory_log(runtime).events("estop_failed")[0]
         assert "e-stop not sent" in failed["error"] and failed["reason"] == "stop from c1"
-        assert not [e for e in runtime.log.events("motor") if e.get("action") == "estop"]
+        assert not [e for e in memory_log(runtime).events("motor") if e.get("action") == "estop"]
         assert ("estop_failed", 0, 0) in runtime.motor_log and ("estop", 0, 0) not in runtime.motor_log
         await wait_until(lambda: "link" in runtime.machine.faults, 2.0, "link fault")
         assert "e-stop failed" in runtime.machine.faults["link"]
@@ -195,10 +198,12 @@ async def test_the_status_reports_the_loops_own_lag(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
     async with Running(runtime), feeding(camera):
-        await wait_until(
-            lambda: remote.status.get("loop_lag_ms", {}).get("samples", 0) >= 3, 3, "lag samples"
-        )
+
+        def lag() -> dict[str, float]:
+            value = remote.status.get("loop_lag_ms", {})
+            return value if isinstance(value, dict) else {}
+
+        await wait_until(lambda: lag().get("samples", 0) >= 3, 3, "lag samples")
         time.sleep(0.2)  # stall the loop on purpose
-        await wait_until(lambda: remote.status["loop_lag_ms"]["max"] >= 150, 3, "the stall in the status")  # type: ignore[index]
-        lag = remote.status["loop_lag_ms"]
-        assert lag["p99"] <= lag["max"]  # type: ignore[index]
+        await wait_until(lambda: lag().get("max", 0) >= 150, 3, "the stall in the status")
+        assert lag()["p99"] <= lag()["max"]

@@ -6,7 +6,7 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from app_fakes import FakeBoard, FakeRemote, Running, make_runtime, small_config, wait_until
+from app_fakes import FakeBoard, FakeRemote, Running, make_runtime, memory_log, small_config, wait_until
 
 from roverd.adapters.link_session import ReconnectingMotorLink
 from roverd.core import remote as rm
@@ -26,7 +26,7 @@ async def command_step(runtime, remote: FakeRemote, command: Command, done) -> N
     finally:
         remote.send(rm.Release("released"))
         await asyncio.sleep(0.01)
-    assert not runtime.log.events("rejected"), runtime.log.events("rejected")
+    assert not memory_log(runtime).events("rejected"), memory_log(runtime).events("rejected")
 
 
 async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Path) -> None:
@@ -37,10 +37,10 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
     async def opener() -> FakeBoard:
         return board
 
-    link = ReconnectingMotorLink(opener, config.link, name="fake serial")  # type: ignore[arg-type]
+    link = ReconnectingMotorLink(opener, config.link, name="fake serial")
     remote = FakeRemote()
     runtime = make_runtime(tmp_path, config, camera, link, [remote])
-    log = runtime.log
+    log = memory_log(runtime)
     async with Running(runtime) as rt:
         await asyncio.wait_for(link.wait_ready(), 5.0)
         await wait_until(lambda: camera.latest() is not None, 5.0, "first sim frame")
@@ -116,7 +116,7 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
         first, second = log.events("evolution_started")
         assert second["resumed"] == "true" and second["session"] == first["session"]
     assert board.lines()[-1] == "S"  # the stop is the last line written
-    assert runtime.log.events("stopped")[0]["code"] == "0"
+    assert memory_log(runtime).events("stopped")[0]["code"] == "0"
     assert (tmp_path / "controller.json").exists() and (tmp_path / "cases.npz").exists()
 
 
@@ -132,7 +132,10 @@ async def test_training_without_road_samples_reports_instead_of_crashing(tmp_pat
     runtime.machine.cases_ready = cases.ready
     async with Running(runtime) as rt:
         remote.send(rm.SetMode("training", "phone"))
-        await wait_until(lambda: bool(rt.log.events("evolution_failed")), 5.0, "evolution refused")
-        assert "sample the road in Train Vision mode first" in rt.log.events("evolution_failed")[0]["reason"]
+        await wait_until(lambda: bool(memory_log(rt).events("evolution_failed")), 5.0, "evolution refused")
+        assert (
+            "sample the road in Train Vision mode first"
+            in memory_log(rt).events("evolution_failed")[0]["reason"]
+        )
         await wait_until(lambda: bool(remote.status["evolution"]["error"]), 2.0, "error in status")  # type: ignore[index]
         assert rt.machine.mode.value == "training"  # the daemon carries on

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import pickle
+from typing import Any
 
 import numpy as np
 import pytest
@@ -84,13 +85,8 @@ def synthetic_table(rng: np.random.Generator, cases: int = 45) -> CaseTable:
     return CaseTable(integral, labels.astype(np.int64))
 
 
-def run(layout: str, seed: int, generations: int, table: CaseTable, **kw: object) -> Evolution:
-    evolution = Evolution(
-        RegionLayout.parse(layout),
-        GAParams(**kw),
-        table,
-        np.random.default_rng(seed),  # type: ignore[arg-type]
-    )
+def run(layout: str, seed: int, generations: int, table: CaseTable, **kw: Any) -> Evolution:
+    evolution = Evolution(RegionLayout.parse(layout), GAParams(**kw), table, np.random.default_rng(seed))
     evolution.run(generations)
     return evolution
 

@@ -78,7 +78,8 @@ def test_drive_replies_match_lines_in_order() -> None:
     assert protocol.outstanding == 1
     assert protocol.feed(b"o", 1.001) == []
     [replied] = protocol.feed(b"k\r\n", 1.004)
-    assert replied == Replied("D100,-100", "ok", pytest.approx(0.004))
+    assert isinstance(replied, Replied) and (replied.line, replied.reply) == ("D100,-100", "ok")
+    assert replied.rtt == pytest.approx(0.004)
     assert protocol.stop(1.01)
     assert protocol.data_to_send() == b"S\n"
     assert protocol.feed(b"err range\n", 1.02) == [Rejected("S", "range")]

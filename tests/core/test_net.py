@@ -53,7 +53,7 @@ def test_backprop_reduces_squared_error() -> None:
     target = np.eye(3)[labels]
 
     def error(w: np.ndarray) -> np.ndarray:
-        return ((forward(w, x) - target) ** 2).sum(axis=(1, 2))
+        return np.asarray(((forward(w, x) - target) ** 2).sum(axis=(1, 2)))
 
     trained = backprop(w0, x, labels, iterations=200, rate=2.0)
     assert np.all(error(trained) < error(w0))

@@ -95,7 +95,7 @@ async def test_ble_link_drives_the_real_firmware_and_keeps_it_alive(
         async def factory(config: LinkConfig, on_disconnect: Callable[[], None]) -> BleClient:
             bridge = Hm10Bridge(str(board.pty))
             bridges.append(bridge)
-            return bridge
+            return bridge  # type: ignore[return-value]  # BleClient's shape, not its class
 
         link = BleMotorLink(LinkConfig(kind="ble", ble_address="AA:BB"), factory=factory)
         runner = asyncio.create_task(link.run())

@@ -35,7 +35,12 @@ def test_flash_uses_the_uno_bootloader_settings(firmware: FirmwareBuild, tmp_pat
     port = tmp_path / "ttyACM0"
     port.touch()
     calls: list[list[str]] = []
-    flash_firmware(str(port), firmware.hex, runner=lambda cmd: calls.append(cmd) or 0)
+
+    def runner(command: list[str]) -> int:
+        calls.append(command)
+        return 0
+
+    flash_firmware(str(port), firmware.hex, runner=runner)
     assert calls == [flash_command(str(port), firmware.hex)]
     assert calls[0][:9] == ["avrdude", "-p", "atmega328p", "-c", "arduino", "-P", str(port), "-b", "115200"]
     assert calls[0][-1] == f"flash:w:{firmware.hex}:i"

@@ -72,7 +72,8 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
         image = cv2.imread(str(out / name))
         assert image is not None and image.size > 0, name
         assert f"({name})" in report
-    assert cv2.imread(str(out / "frame_regions.png")).shape == (480, 640, 3)
+    drawn = cv2.imread(str(out / "frame_regions.png"))
+    assert drawn is not None and drawn.shape == (480, 640, 3)
     full = json.loads((out / "result.json").read_text(encoding="utf-8"))
     assert len(full["fitness_curve"]) == 4
     assert set(full["paths"]) == {"cw", "ccw"}

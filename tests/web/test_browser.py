@@ -165,7 +165,7 @@ def view_change(page: Any, seconds: float) -> float:
     before = page.evaluate(SIGNATURE_JS)
     page.wait_for_timeout(int(seconds * 1000))
     after = page.evaluate(SIGNATURE_JS)
-    return sum(abs(a - b) for a, b in zip(before, after, strict=True)) / len(before)
+    return float(sum(abs(a - b) for a, b in zip(before, after, strict=True)) / len(before))
 
 
 def counter(page: Any, selector: str) -> int:
