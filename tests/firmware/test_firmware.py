@@ -115,7 +115,7 @@ def test_heartbeat_every_300_ms_keeps_the_motors_running(board: FirmwareSimulato
     port.write(b"D200,200\n")
     first = wait_motor(board, 200, 200, start)
     for _ in range(5):
-        time.sleep(0.3)
+        settle(board, 0.3)  # 300 ms of the board's time, however loaded the host is
         port.write(b"D200,200\n")
     stopped = wait_motor(board, 0, 0, start)
     beats = [e.t_ns for e in board.snapshot()[start:] if e.kind == "rx" and e.fields == ("0a",)]

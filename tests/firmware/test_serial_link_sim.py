@@ -44,12 +44,13 @@ async def test_drives_keeps_heartbeat_reconnects_and_stops_on_exit(
         await link.drive(100, -100)
         await until(lambda: motor_state(board) == (100, -100), what="the motors to drive")
         started = board.motors()[-1][0]
-        await asyncio.sleep(1.2)  # more than twice the firmware watchdog: heartbeats keep it on
+        # more than twice the firmware watchdog, in the board's own time: heartbeats keep it on
+        await until(lambda: board.now_ns() - started > 1.2e9, what="1.2 s of board time")
         assert motor_state(board) == (100, -100)
-        assert board.now_ns() - started > 1.0e9
         assert "stop" not in [text for _, text in board.lines()]
         oks = [text for _, text in board.lines()].count("ok")
-        assert oks >= 8  # about one heartbeat per 100 ms
+        # one heartbeat per 100 ms gives about 12; the 500 ms watchdog needs one per period
+        assert oks >= 3
 
         board.kill()  # the board vanishes (USB unplugged)
         await until(lambda: not link.health.connected, what="the link to notice the loss")

@@ -160,6 +160,21 @@ SIGNATURE_JS = """() => {
 }"""
 
 
+def view_changes_by(page: Any, threshold: float, timeout_s: float = 15.0) -> float:
+    """Wait until the live view differs from now by more than `threshold` (mean grey levels);
+    returns the change seen. Bounded by `timeout_s`, not by how fast frames arrive."""
+    before = page.evaluate(SIGNATURE_JS)
+    deadline = time.monotonic() + timeout_s
+    change = 0.0
+    while time.monotonic() < deadline:
+        page.wait_for_timeout(200)
+        after = page.evaluate(SIGNATURE_JS)
+        change = float(sum(abs(a - b) for a, b in zip(before, after, strict=True)) / len(before))
+        if change > threshold:
+            return change
+    return change
+
+
 def view_change(page: Any, seconds: float) -> float:
     """Mean absolute grey-level change of the live view over `seconds` (0..255)."""
     before = page.evaluate(SIGNATURE_JS)
@@ -198,7 +213,7 @@ def test_drive_from_the_phone_page(daemon: Daemon, browser: Any) -> None:
 
     hold(page, "#btn-f")
     page.wait_for_selector('#btn-f[data-held="true"]', timeout=2000)
-    moving = view_change(page, 2.0)
+    moving = view_changes_by(page, max(2.0, 3 * still))  # the rover drives: the view moves
     page.mouse.up()
     page.wait_for_function(
         f"parseInt(document.querySelector('#road').textContent) > {road_before}", timeout=10_000

@@ -63,7 +63,8 @@ async def start(config: RemoteConfig, clock: FakeClock | None = None) -> tuple[S
 
 @pytest.fixture
 async def served() -> AsyncIterator[Served]:
-    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, hold_timeout_s=0.2))
+    # a hold timeout no loaded machine reaches between two sends of one test by accident
+    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, hold_timeout_s=1.0))
     yield s
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
