@@ -203,7 +203,7 @@ def test_drive_from_the_phone_page(daemon: Daemon, browser: Any) -> None:
     page.wait_for_selector('#conn[data-state="open"]', timeout=20_000)
     page.wait_for_selector('#role[data-role="driver"]', timeout=10_000)  # nobody drove: it claims
     assert "token" not in page.url  # the secret leaves the address bar
-    page.wait_for_function("document.querySelector('#view') && window.performance", timeout=5000)
+    page.wait_for_selector("#view", timeout=5000)
 
     page.click('button.mode[data-mode="train_vision"]')
     page.wait_for_selector('body[data-mode="train_vision"]', timeout=10_000)
@@ -215,9 +215,11 @@ def test_drive_from_the_phone_page(daemon: Daemon, browser: Any) -> None:
     page.wait_for_selector('#btn-f[data-held="true"]', timeout=2000)
     moving = view_changes_by(page, max(2.0, 3 * still))  # the rover drives: the view moves
     page.mouse.up()
-    page.wait_for_function(
-        f"parseInt(document.querySelector('#road').textContent) > {road_before}", timeout=10_000
-    )
+    # polled from here: the page's CSP (rightly) forbids the eval a string predicate needs
+    deadline = time.monotonic() + 10
+    while counter(page, "#road") <= road_before and time.monotonic() < deadline:
+        page.wait_for_timeout(100)
+    assert counter(page, "#road") > road_before, "no road sample was taken while driving"
     print(f"view change: still {still:.2f}, moving {moving:.2f}")
     assert moving > max(2.0, 3 * still), (moving, still)
 
