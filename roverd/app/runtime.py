@@ -371,7 +371,7 @@ class Runtime:
                 continue
             event = translate(item)
             if isinstance(event, _Beat):
-                self._beats["control"] = now
+                self._beats["control"] = asyncio.get_running_loop().time()
                 continue
             if event is None:
                 self.log("event_ignored", level="warning", item=type(item).__name__)
@@ -614,7 +614,7 @@ class Runtime:
     # ------------------------------------------------------------------ status
 
     def status(self) -> dict[str, object]:
-        """The status dict published to the remotes (keys in roverd.core.remote.STATUS_KEYS)."""
+        """The status dict published to the remotes (docs/remote.md describes its keys)."""
         from roverd.core.vision import sample_box
 
         s, m = self.session, self.machine
@@ -692,8 +692,8 @@ class Runtime:
         now = loop.time()
         period = self.config.runtime.status_interval_s
         limit = 3 * max(period, self.config.runtime.watchdog_interval_s) + 0.5
-        control = self._beats.get("control")
-        if control is None or self.clock.now() - control > limit:
+        control = self._beats.get("control")  # every beat is the loop's time, like `now`
+        if control is None or now - control > limit:
             return False
         if now - self._beats.get("safety", now) > limit:
             return False
@@ -709,7 +709,7 @@ class Runtime:
 
     async def _status_loop(self) -> None:
         interval = self.config.runtime.status_interval_s
-        self._beats["control"] = self.clock.now()
+        self._beats["control"] = asyncio.get_running_loop().time()
         while True:
             self._report_repeated_stops()
             self.events.put_nowait(_Beat(self.clock.now()))

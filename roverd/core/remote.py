@@ -48,24 +48,6 @@ MODE_NAMES: tuple[ModeName, ...] = ("idle", "train_vision", "training", "autonom
 
 Role = Literal["driver", "watcher"]
 
-STATUS_KEYS: tuple[str, ...] = (
-    "mode",
-    "estop",
-    "road",
-    "road_capacity",
-    "cases",
-    "cases_capacity",
-    "evolution",
-    "decision",
-    "outputs",
-    "link",
-    "camera",
-    "regions",
-    "sample_box",
-)
-"""The keys of the status dict the runtime publishes (see docs/remote.md for their types)."""
-
-
 # --------------------------------------------------------------------------- messages
 
 
