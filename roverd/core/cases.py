@@ -15,7 +15,7 @@ import zlib
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +33,7 @@ from roverd.core.regions import (
     TILE_W,
     RegionLayout,
 )
-from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
+from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary, check_frame
 from roverd.errors import InputError, StateError
 
 FloatArray = npt.NDArray[np.float32]
@@ -49,16 +49,15 @@ MIRRORED_COMMAND = np.array([int(Command.FORWARD), int(Command.RIGHT), int(Comma
 
 def check_frame_size(frame_bgr: object, name: str = "frame_bgr") -> ImageArray:
     """The frame, if it is a 640 x 480 BGR uint8 image; InputError naming the size otherwise."""
-    if not isinstance(frame_bgr, np.ndarray) or frame_bgr.dtype != np.uint8 or frame_bgr.ndim != 3:
-        raise InputError(f"{name}: expected an H x W x 3 uint8 BGR image")
-    h, w, channels = frame_bgr.shape
-    if (w, h, channels) != (FRAME_W, FRAME_H, 3):
+    frame = check_frame(frame_bgr, name)
+    h, w = frame.shape[:2]
+    if (w, h) != (FRAME_W, FRAME_H):
         raise InputError(
             f"{name}: expected a {FRAME_W} x {FRAME_H} BGR frame (the region grid is {GRID_W} x "
-            f"{GRID_H} cells of {CELL} px), got {w} x {h} x {channels}; set [camera] width = "
+            f"{GRID_H} cells of {CELL} px), got {w} x {h}; set [camera] width = "
             f"{FRAME_W} and height = {FRAME_H}, or resize frames before they reach the core"
         )
-    return frame_bgr
+    return frame
 
 
 def mirror_integrals(integrals: FloatArray) -> FloatArray:
@@ -485,9 +484,9 @@ class PackedCases:
     def __len__(self) -> int:
         return len(self.cells)
 
-    def table(self, library: RoadLibrary, cache: IntegralCache, *, mirror: bool = False) -> CaseTable:
-        """The CaseTable under `library`; `cache` keeps each case's integral per road library
-        (keyed by serial and fingerprint) and is pruned to these cases in place."""
+    def _keys(self, library: RoadLibrary, cache: dict[tuple[int, str], Any]) -> list[tuple[int, str]]:
+        """Each case's cache key under `library`, after the checks both forms need; `cache` is
+        pruned in place to these keys (entries of dropped cases or another road library go)."""
         if not self.cells:
             raise InputError("no training cases yet: drive in Training mode first")
         if library.spec != self.spec:
@@ -498,16 +497,20 @@ class PackedCases:
         fingerprint = library.fingerprint()
         keys = [(serial, fingerprint) for serial in self.serials]
         live = set(keys)
-        # Pruned in place, as copies share the cache: a case newer than this copy has no entry
-        # yet, so nothing the original still needs is lost.
         for key in [key for key in cache if key not in live]:
             cache.pop(key, None)
+        return keys
+
+    def table(self, library: RoadLibrary, cache: IntegralCache, *, mirror: bool = False) -> CaseTable:
+        """The CaseTable under `library`; `cache` keeps each case's integral per road library
+        (keyed by serial and fingerprint) and is pruned to these cases in place."""
+        keys = self._keys(library, cache)
         integrals = []
         for key, packed in zip(keys, self.cells, strict=True):
             if key not in cache:
                 cache[key] = library.integrals_from_cells([unpack_cells(packed, self.spec)])[0]
             integrals.append(cache[key])
-        table = CaseTable(np.stack(integrals), self.labels.copy(), fingerprint)
+        table = CaseTable(np.stack(integrals), self.labels.copy(), keys[0][1])
         return table.with_mirrored() if mirror else table
 
     def values(
@@ -515,20 +518,8 @@ class PackedCases:
     ) -> CaseValues:
         """The cases' box values under `layout` (and their mirrors'), computed one case at a time
         and kept in `cache` per serial and road library; no table of integrals is ever built."""
-        if not self.cells:
-            raise InputError("no training cases yet: drive in Training mode first")
-        if library.spec != self.spec:
-            raise InputError(
-                f"library: road histograms use {library.spec} but the cases were binned with "
-                f"{self.spec}; build both from the same [vision] settings"
-            )
-        fingerprint = library.fingerprint()
-        keys = [(serial, fingerprint) for serial in self.serials]
-        live = set(keys)
-        for key in [key for key in cache if key not in live]:
-            cache.pop(key, None)
-        for (serial, _), packed, label in zip(keys, self.cells, self.labels, strict=True):
-            key = (serial, fingerprint)
+        keys = self._keys(library, cache)
+        for key, packed, label in zip(keys, self.cells, self.labels, strict=True):
             if key not in cache:
                 integral = library.integrals_from_cells([unpack_cells(packed, self.spec)])
                 one = np.array([label], dtype=np.int64)
@@ -540,4 +531,4 @@ class PackedCases:
         if mirror:
             rows += [cache[key][1] for key in keys]
             labels = np.concatenate([labels, MIRRORED_COMMAND[labels]])
-        return CaseValues(RegionValues.stacked(layout, rows), labels, fingerprint)
+        return CaseValues(RegionValues.stacked(layout, rows), labels, keys[0][1])

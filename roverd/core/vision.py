@@ -157,7 +157,8 @@ class HistogramSpec:
         return np.minimum(index, self.total_bins)
 
 
-def _check_frame(frame: object, name: str = "frame_bgr") -> ImageArray:
+def check_frame(frame: object, name: str = "frame_bgr") -> ImageArray:
+    """The frame, if it is an H x W x 3 uint8 BGR numpy image; InputError naming what is not."""
     if not isinstance(frame, np.ndarray):
         raise InputError(f"{name}: expected a numpy array, got {type(frame).__name__}")
     if frame.dtype != np.uint8:
@@ -247,13 +248,13 @@ class RoadLibrary:
 
     def sample_histogram(self, frame_bgr: ImageArray, patch: int = 50) -> FloatArray:
         """The road sample `add_sample` would add, without adding it (pure: any thread)."""
-        frame = _check_frame(frame_bgr)
+        frame = check_frame(frame_bgr)
         x0, y0, x1, y1 = sample_box(frame.shape[0], frame.shape[1], patch)
         return self.patch_histogram(frame[y0:y1, x0:x1])
 
     def patch_histogram(self, patch_bgr: ImageArray) -> FloatArray:
         """The max-normalised histogram of any BGR patch (pure: any thread)."""
-        patch = _check_frame(patch_bgr, "patch_bgr")
+        patch = check_frame(patch_bgr, "patch_bgr")
         hist = self.spec.histogram(patch)
         peak = float(hist.max())
         if peak <= 0:
@@ -279,7 +280,7 @@ class RoadLibrary:
 
     def region_probabilities(self, frame_bgr: ImageArray, boxes: npt.ArrayLike) -> FloatArray:
         """For each box, the max over road histograms of the mean road probability inside it."""
-        frame = _check_frame(frame_bgr)
+        frame = check_frame(frame_bgr)
         clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
         models = self.models()
         counts = np.empty((len(clipped), self.spec.total_bins), dtype=np.float32)
@@ -296,7 +297,7 @@ class RoadLibrary:
         Shape (F, rows + 1, cols + 1, k) float32. The summed probability of any grid-aligned
         box is then four lookups; divided by the pixel count it is Algorithm 1's region value.
         """
-        cells = [self.spec.cell_histograms(_check_frame(raw, f"frames_bgr[{j}]"), f"frames_bgr[{j}]")
+        cells = [self.spec.cell_histograms(check_frame(raw, f"frames_bgr[{j}]"), f"frames_bgr[{j}]")
                  for j, raw in enumerate(frames_bgr)]
         return self.integrals_from_cells(cells)
 
@@ -329,7 +330,7 @@ def region_probabilities_as_written(
     """
     import cv2
 
-    frame = _check_frame(frame_bgr)
+    frame = check_frame(frame_bgr)
     clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
     library._require_samples()
     spec = library.spec
