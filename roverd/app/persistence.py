@@ -180,6 +180,12 @@ class _HistoryModel(BaseModel):
     swaps: list[_SwapModel] = []
 
 
+def encode_training_cases(cases: TrainingCases) -> bytes:
+    """The npz bytes of a whole case library: every case with its serial, source and spec."""
+    encoded = [(cells, int(command)) for cells, command in cases.encoded()]
+    return encode_cases(encoded, cases.serials, cases.sources, cases.spec)
+
+
 def encode_history(history: dict[str, Any]) -> bytes:
     """The JSON bytes of the controller history."""
     body = {"format": "roverd.history", "version": FORMAT_VERSION, **history}

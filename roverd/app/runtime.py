@@ -34,9 +34,9 @@ from roverd.app.persistence import (
     HISTORY_FILE,
     LIBRARY_FILE,
     StateStore,
-    encode_cases,
     encode_history,
     encode_library,
+    encode_training_cases,
 )
 from roverd.app.sdnotify import Notifier
 from roverd.core import modes
@@ -758,11 +758,8 @@ class Runtime:
         if CASES_FILE in names:
             async with self._cases_lock:
                 version = self._changed.get(CASES_FILE, 0)
-                encoded = [(cells, int(c)) for cells, c in s.cases.encoded()]
-                serials = s.cases.serials
-                sources = s.cases.sources
-                spec = s.cases.spec
-            jobs.append((CASES_FILE, version, lambda: encode_cases(encoded, serials, sources, spec)))
+                cases = s.cases.copy()  # an instant: the cases themselves are shared
+            jobs.append((CASES_FILE, version, lambda: encode_training_cases(cases)))
         if CONTROLLER_FILE in names and s.controller is not None:
             version = self._changed.get(CONTROLLER_FILE, 0)
             text = s.controller.to_json()

@@ -19,9 +19,9 @@ from roverd.app.persistence import (
     HISTORY_FILE,
     LIBRARY_FILE,
     StateStore,
-    encode_cases,
     encode_history,
     encode_library,
+    encode_training_cases,
 )
 from roverd.errors import RoverError
 
@@ -50,9 +50,7 @@ def write_full_state(state: Path) -> TrainingCases:
     store = StateStore(state, EventLog(echo=False))
     store.prepare()
     store.write(LIBRARY_FILE, encode_library(library))
-    store.write(CASES_FILE, encode_cases(
-        [(cells, int(c)) for cells, c in cases.encoded()], cases.serials, cases.sources, cases.spec
-    ))
+    store.write(CASES_FILE, encode_training_cases(cases))
     store.write(CONTROLLER_FILE, evolution.controller(library).to_json().encode("utf-8"))
     store.write(HISTORY_FILE, encode_history({"fitness": evolution.history, "swaps": []}))
     return cases

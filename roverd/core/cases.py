@@ -314,8 +314,8 @@ class TrainingCases:
         return True
 
     def copy(self) -> TrainingCases:
-        """A copy to build a table from while this library takes new cases (cases are immutable;
-        the table cache is shared, so what the copy computes serves this library too)."""
+        """A copy taken in an instant, to encode or build a table from while this library takes
+        new cases (cases are immutable; the table cache is shared)."""
         other = TrainingCases(
             self.per_command, self.min_per_command, self.replacement, self.coached_per_command, self.spec
         )

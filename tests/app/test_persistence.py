@@ -21,6 +21,7 @@ from roverd.app.persistence import (
     encode_cases,
     encode_history,
     encode_library,
+    encode_training_cases,
 )
 from roverd.core.cases import TrainingCases
 from roverd.core.controller import Controller
@@ -148,8 +149,7 @@ def test_coached_cases_keep_their_sources_across_a_restart(tmp_path: Path) -> No
     cases, _ = synthetic_training(seed=6, n_cases=6, n_samples=1, coached=3)
     store = StateStore(tmp_path, MemoryLog())
     store.prepare()
-    encoded = [(cells, int(c)) for cells, c in cases.encoded()]
-    store.write(CASES_FILE, encode_cases(encoded, cases.serials, cases.sources, cases.spec))
+    store.write(CASES_FILE, encode_training_cases(cases))
     restored = store.restore(SPEC, 30, 2, 1, "oldest", coached_per_command=1)
     assert restored.cases is not None
     assert restored.cases.sources == cases.sources
