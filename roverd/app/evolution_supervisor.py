@@ -487,7 +487,7 @@ def bench_loop_lag(seconds: float = 4.0, population: int = 75, regions: str = "f
 
     async def main() -> dict[str, float]:
         async def snapshot(version: int) -> CaseSnapshot:
-            return await asyncio.to_thread(snapshot_of, version, cases, library)
+            return snapshot_of(version, cases, library)  # an instant: nothing is computed
 
         supervisor = EvolutionSupervisor(
             config, snapshot, lambda c, r: swaps.append(r.best_fitness), log=EventLog(echo=False)

@@ -669,8 +669,8 @@ class Runtime:
         recent = [t for t in self._interventions if now - t <= INTERVENTION_WINDOW_S]
         if not recent:
             return 0.0
-        span = max(now - recent[0], 1.0) if len(self._interventions) == len(recent) else INTERVENTION_WINDOW_S
-        return round(60.0 * len(recent) / min(span, INTERVENTION_WINDOW_S), 2)
+        span = min(max(now - self._interventions[0], 1.0), INTERVENTION_WINDOW_S)
+        return round(60.0 * len(recent) / span, 2)
 
     def _status_text(self) -> str:
         road = len(self.session.library)
