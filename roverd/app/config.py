@@ -345,25 +345,30 @@ Profile = Literal["thesis", "roverd"]
 PROFILE_NAMES: tuple[Profile, ...] = ("thesis", "roverd")
 
 # The keys a learning profile decides when a file leaves them out, section by section.
-# `thesis` is the thesis's rules exactly; `roverd` equals the models' own defaults (a test
-# holds them equal) and was chosen by measurement (docs/experiment.md, "The roverd profile").
+# `thesis` is the thesis's rules exactly; `roverd` is the models' own defaults for the same
+# keys, chosen by measurement (docs/experiment.md, "The roverd profile").
+_THESIS_PROFILE: dict[str, dict[str, Any]] = {
+    "learning": {
+        "mirror": False, "coaching": False, "approval_window_s": 0.0, "coaching_laps": 0,
+        "coaching_generations": 0, "hysteresis": 0.0, "reversal_forward": False,
+    },
+    "cases": {"per_command": 15, "replacement": "oldest", "coached_per_command": 0},
+    "evolution": {"mutation_step": 0.1, "coordinate_step": 2, "optimiser": "ga"},
+}
+
+
+def _model_defaults(keys: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The same keys with the config models' own defaults (the roverd profile's values)."""
+    sections = {name: field.annotation for name, field in RoverConfig.model_fields.items()}
+    return {
+        section: {key: sections[section].model_fields[key].default for key in values}  # type: ignore[union-attr]
+        for section, values in keys.items()
+    }
+
+
 PROFILES: dict[Profile, dict[str, dict[str, Any]]] = {
-    "thesis": {
-        "learning": {
-            "mirror": False, "coaching": False, "approval_window_s": 0.0, "coaching_laps": 0,
-            "coaching_generations": 0, "hysteresis": 0.0, "reversal_forward": False,
-        },
-        "cases": {"per_command": 15, "replacement": "oldest", "coached_per_command": 0},
-        "evolution": {"mutation_step": 0.1, "coordinate_step": 2, "optimiser": "ga"},
-    },
-    "roverd": {
-        "learning": {
-            "mirror": True, "coaching": True, "approval_window_s": 30.0, "coaching_laps": 3,
-            "coaching_generations": 100, "hysteresis": 0.0, "reversal_forward": True,
-        },
-        "cases": {"per_command": 15, "replacement": "spread", "coached_per_command": 40},
-        "evolution": {"mutation_step": 0.5, "coordinate_step": 1, "optimiser": "ga"},
-    },
+    "thesis": _THESIS_PROFILE,
+    "roverd": _model_defaults(_THESIS_PROFILE),
 }
 
 
