@@ -85,6 +85,28 @@ class LinkHealth:
     detail: str = ""
 
 
+class EventSink(Protocol):
+    """Where a part reports what happened: `sink("camera_open", source="0")` (the daemon's
+    EventLog is one; a part given none logs through the `logging` module)."""
+
+    def __call__(self, event: str, **fields: object) -> None: ...
+
+
+def logging_sink(name: str) -> EventSink:
+    """An EventSink that writes `event key=value ...` to the `logging` logger `name`."""
+    import logging
+
+    logger = logging.getLogger(name)
+
+    def sink(event: str, **fields: object) -> None:
+        level = str(fields.get("level", "info")).upper()
+        detail = " ".join(f"{key}={value}" for key, value in fields.items() if key != "level")
+        logger.log(logging.getLevelName(level) if level in ("WARNING", "ERROR") else logging.INFO,
+                   "%s %s", event, detail)
+
+    return sink
+
+
 @runtime_checkable
 class Clock(Protocol):
     """Monotonic time and sleeping; the simulator can run it faster than the wall."""

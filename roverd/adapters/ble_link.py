@@ -13,8 +13,8 @@ import contextlib
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol, cast
 
-from roverd.adapters.link_session import ByteStream, ReconnectingMotorLink
-from roverd.app.config import LinkConfig
+from roverd.adapters.motor_link import ByteStream, ReconnectingMotorLink
+from roverd.adapters.settings import LinkConfig
 from roverd.errors import LinkError
 from roverd.ports import Clock
 

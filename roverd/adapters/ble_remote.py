@@ -17,7 +17,7 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 
-from roverd.app.config import RemoteConfig
+from roverd.adapters.settings import RemoteConfig
 from roverd.core.commands import Command
 from roverd.core.remote import (
     MODE_NAMES,

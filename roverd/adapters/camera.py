@@ -17,9 +17,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from roverd.app.logs import EventLog
 from roverd.errors import CameraError
-from roverd.ports import Frame, FrameSlot
+from roverd.ports import EventSink, Frame, FrameSlot, logging_sink
 
 
 class Capture(Protocol):
@@ -78,7 +77,7 @@ class CvCamera:
         stale_after_s: float = 0.5,
         reopen_initial_s: float = 0.5,
         reopen_max_s: float = 8.0,
-        log: EventLog | None = None,
+        log: EventSink | None = None,
         opener: Callable[[], Capture] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -87,7 +86,7 @@ class CvCamera:
         self.stale_after_s = stale_after_s
         self.reopen_initial_s = reopen_initial_s
         self.reopen_max_s = reopen_max_s
-        self.log = log or EventLog()
+        self.log = log or logging_sink(__name__)
         self._opener = opener or (lambda: open_capture(source, width, height, fps))
         self._clock = clock
         self._slot = FrameSlot(f"camera {source}")

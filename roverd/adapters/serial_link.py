@@ -8,8 +8,8 @@ import contextlib
 import serial
 import serial_asyncio
 
-from roverd.adapters.link_session import ByteStream, ReconnectingMotorLink
-from roverd.app.config import LinkConfig
+from roverd.adapters.motor_link import ByteStream, ReconnectingMotorLink
+from roverd.adapters.settings import LinkConfig
 from roverd.errors import LinkError
 from roverd.ports import Clock
 

@@ -25,7 +25,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from roverd.app.config import RemoteConfig
+from roverd.adapters.settings import RemoteConfig
 from roverd.core.remote import (
     ClaimMessage,
     DriveMessage,

@@ -42,6 +42,7 @@ from roverd.app.sdnotify import Notifier
 from roverd.core import modes
 from roverd.core import remote as remote_events
 from roverd.core.commands import Command
+from roverd.core.settings import mode_machine
 from roverd.errors import RoverError
 from roverd.ports import Camera, Frame, MonotonicClock, MotorLink, RemoteChannel
 from roverd.workers import spawn_pool
@@ -132,9 +133,6 @@ class Runtime:
         on_force: Callable[[], None] | None = None,
         side_tasks: Sequence[Callable[[], Coroutine[Any, Any, None]]] = (),
     ) -> None:
-        from roverd.core.cases import TrainingCases
-        from roverd.core.vision import HistogramSpec, RoadLibrary
-
         self.config = config
         self.devices = devices
         self.store = store
@@ -143,22 +141,9 @@ class Runtime:
         self.clock = clock or MonotonicClock()
         self.on_force = on_force
         self.side_tasks = tuple(side_tasks)
-        v = config.vision
-        self.spec = HistogramSpec(v.space, v.channels, v.bins, v.ranges)
-        c = config.cases
-        self.session = Session(
-            library=RoadLibrary(self.spec, v.capacity),
-            cases=TrainingCases(
-                c.per_command, c.min_per_command, c.replacement, c.coached_per_command, self.spec
-            ),
-        )
-        self.machine = modes.ModeMachine(
-            modes.DriveTiming(
-                config.drive.step_s, config.drive.decision_interval_s, config.drive.turn_step_s
-            ),
-            coaching=config.learning.coaching,
-            approval_window_s=config.learning.approval_window_s,
-        )
+        self.spec = config.vision.spec()
+        self.session = Session(library=config.vision.library(), cases=config.cases.store(self.spec))
+        self.machine = mode_machine(config.drive, config.learning)
         self._interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
         self.events: asyncio.Queue[Any] = asyncio.Queue()
         self.stop_event = asyncio.Event()
@@ -343,7 +328,7 @@ class Runtime:
     async def _motor_drive(self, command: Command) -> None:
         if self._stopping:
             return  # once a stop began nothing drives again
-        left, right = getattr(self.config.drive, command.name.lower())
+        left, right = self.config.drive.wheels(command)
         self._motor_record("drive", left, right)
         self.log("motor", action="drive", command=command.letter, left=left, right=right)
         try:
@@ -471,7 +456,6 @@ class Runtime:
             self._start(self._group, "decision", self._decide())
 
     async def _decide(self) -> None:
-        from roverd.core.controller import Decider
 
         command: Command | None = None
         try:
@@ -483,8 +467,7 @@ class Runtime:
                 outputs = await asyncio.to_thread(controller.outputs, frame.image)
                 decider = self.session.decider
                 if decider is None or decider.controller is not controller:
-                    learning = self.config.learning
-                    decider = Decider(controller, learning.hysteresis, learning.reversal_forward)
+                    decider = self.config.learning.decider(controller)
                     self.session.decider = decider
                 command = decider.choose(outputs)
                 self._last_decided_seq = frame.seq

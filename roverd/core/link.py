@@ -16,6 +16,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
+from pydantic import Field
+
+from roverd.core.settings import Section
 from roverd.errors import InputError
 
 SPEED_MAX = 255
@@ -26,31 +29,14 @@ REPLY_MAX = 128  # longest reply line accepted; the firmware's longest is 20 byt
 FIRMWARE_WATCHDOG_S = 0.5  # the firmware stops the motors after this long without a line
 
 
-@dataclass(frozen=True, slots=True)
-class LinkTiming:
-    """How often to send and how long to wait (LinkConfig carries the configured values)."""
+class LinkTiming(Section):
+    """How often to send and how long to wait; the [link] section (`LinkConfig`) extends it."""
 
-    heartbeat_s: float = 0.1
-    reply_timeout_s: float = 0.3
-    probe_interval_s: float = 1.0
-    handshake_timeout_s: float = 3.0
-    max_outstanding: int = 4
-
-    def __post_init__(self) -> None:
-        for name in ("heartbeat_s", "reply_timeout_s", "probe_interval_s", "handshake_timeout_s"):
-            value = getattr(self, name)
-            if not value > 0:
-                raise InputError(f"LinkTiming.{name} must be > 0, got {value!r}")
-        if not self.heartbeat_s < FIRMWARE_WATCHDOG_S:
-            raise InputError(
-                f"LinkTiming.heartbeat_s must be < {FIRMWARE_WATCHDOG_S} s (the firmware's link "
-                f"watchdog), got {self.heartbeat_s!r}"
-            )
-        if not 1 <= self.max_outstanding <= 5:
-            raise InputError(
-                f"LinkTiming.max_outstanding must be in 1..5 (the firmware buffers 64 bytes), "
-                f"got {self.max_outstanding!r}"
-            )
+    heartbeat_s: float = Field(0.1, gt=0.0, le=0.45)  # below the firmware's 0.5 s watchdog
+    reply_timeout_s: float = Field(0.3, gt=0.0, le=10.0)
+    probe_interval_s: float = Field(1.0, gt=0.0, le=60.0)
+    handshake_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+    max_outstanding: int = Field(4, ge=1, le=5)  # the firmware buffers 64 bytes
 
 
 # ---------------------------------------------------------------- events

@@ -9,11 +9,11 @@ import time
 
 import numpy as np
 
-from roverd.app.config import SimConfig
 from roverd.errors import InputError
 from roverd.ports import Clock, Frame, FrameSlot, LinkHealth
 from roverd.sim.render import Renderer
 from roverd.sim.rover import SimRover, rover_from_config
+from roverd.sim.settings import SimConfig
 from roverd.sim.track import Pose, Track, builtin_track
 from roverd.sim.world import World
 

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from roverd.app.config import SimConfig
+from roverd.sim.settings import SimConfig
 from roverd.sim.track import Pose
 from roverd.sim.world import World
 

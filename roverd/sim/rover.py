@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roverd.app.config import SimConfig
 from roverd.core.commands import Command
 from roverd.errors import InputError
+from roverd.sim.settings import SimConfig
 from roverd.sim.track import Pose, wrap_angle
 
 # Integration step of `step()`: short enough that a turn step's arc is smooth (8 sub-steps).

@@ -8,13 +8,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from roverd.app.config import SimConfig
 from roverd.core.cases import TrainingCases
 from roverd.core.commands import COMMANDS, Command
 from roverd.core.vision import HistogramSpec, RoadLibrary
 from roverd.errors import InputError
 from roverd.sim.render import ImageU8, Renderer
 from roverd.sim.rover import SimRover, rover_from_config
+from roverd.sim.settings import SimConfig
 from roverd.sim.track import Pose, Track, wrap_angle
 from roverd.sim.world import World
 

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from roverd.app.config import SimConfig
+from roverd.sim.settings import SimConfig
 from roverd.sim.track import Track
 
 ImageU8 = npt.NDArray[np.uint8]

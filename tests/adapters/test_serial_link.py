@@ -124,7 +124,7 @@ async def test_opening_a_missing_port_names_the_port_and_the_fix(tmp_path: Path)
 
 
 def test_estop_without_a_connection_raises_instead_of_pretending() -> None:
-    from roverd.adapters.link_session import ReconnectingMotorLink
+    from roverd.adapters.motor_link import ReconnectingMotorLink
     from roverd.app.config import LinkConfig
     from roverd.errors import LinkError
 

@@ -14,7 +14,7 @@ def test_adapter_logging_becomes_one_event_line_each() -> None:
     saved = (logger.handlers[:], logger.level, logger.propagate)
     try:
         route_logging(EventLog(stream))
-        logging.getLogger("roverd.adapters.link_session").warning("motor link down: %s", "no port")
+        logging.getLogger("roverd.adapters.motor_link").warning("motor link down: %s", "no port")
         logging.getLogger("roverd.adapters.web_remote").debug("not shown below INFO")
     finally:
         logger.handlers[:], logger.level, logger.propagate = saved
@@ -24,7 +24,7 @@ def test_adapter_logging_becomes_one_event_line_each() -> None:
     assert fields == {
         "event": "log",
         "level": "warning",
-        "logger": "roverd.adapters.link_session",
+        "logger": "roverd.adapters.motor_link",
         "message": "motor link down: no port",
     }
 

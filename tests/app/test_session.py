@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from app_fakes import FakeBoard, FakeRemote, Running, make_runtime, memory_log, small_config, wait_until
 
-from roverd.adapters.link_session import ReconnectingMotorLink
+from roverd.adapters.motor_link import ReconnectingMotorLink
 from roverd.core import remote as rm
 from roverd.core.commands import COMMANDS, Command
 from roverd.sim.devices import ScaledClock, sim_devices

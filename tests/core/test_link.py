@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from pydantic import ValidationError
 
 from roverd.core.link import (
     BoardStopped,
@@ -177,7 +178,7 @@ def test_overlong_replies_are_dropped_whole() -> None:
 
 
 def test_timing_rejects_a_heartbeat_slower_than_the_firmware_watchdog() -> None:
-    with pytest.raises(InputError, match=r"heartbeat_s must be < 0\.5"):
+    with pytest.raises(ValidationError, match=r"heartbeat_s\n.*less than or equal to 0\.45"):
         LinkTiming(heartbeat_s=0.5)
-    with pytest.raises(InputError, match="max_outstanding"):
+    with pytest.raises(ValidationError, match="max_outstanding"):
         LinkTiming(max_outstanding=9)

@@ -156,7 +156,7 @@ def test_operator_steers_by_road_the_camera_can_see() -> None:
 
 def test_noise_free_operator_passes_every_corner_of_the_testing_loop() -> None:
     """The protocol and the step sizes let a driver that knows the pose pass all 24 corners."""
-    from roverd.sim.protocol import Course, run_lap
+    from roverd.sim.course import Course, run_lap
 
     config = SimConfig()
     track = builtin_track("testing")

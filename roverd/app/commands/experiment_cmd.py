@@ -14,7 +14,7 @@ from roverd.app.config import DEFAULT_CONFIG, PROFILE_NAMES, load_config
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `experiment`."""
-    from roverd.sim.experiment import CONFIG_NAMES
+    from roverd.app.experiment import CONFIG_NAMES
 
     parser = sub.add_parser(
         "experiment",
@@ -76,7 +76,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Run the experiment and print the table (or JSON)."""
-    from roverd.sim.experiment import (
+    from roverd.app.experiment import (
         THESIS,
         SetResult,
         configuration,
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         progress_line,
         run_experiment,
     )
-    from roverd.sim.session import load_track
+    from roverd.app.training_set import load_track
 
     path = None if Path(args.settings) == DEFAULT_CONFIG else args.settings
     settings = load_config(path, profile=args.profile, default_profile="thesis")

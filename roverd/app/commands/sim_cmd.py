@@ -79,18 +79,18 @@ def _load(path: str, profile: str | None) -> RoverConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run one training set and write its report."""
-    from roverd.sim.report import write_report
-    from roverd.sim.session import (
+    from roverd.app.report import write_report
+    from roverd.app.training_set import (
         PoolEvolution,
-        SessionSpec,
+        TrainingSetSpec,
         first_frame,
         load_track,
-        run_session,
+        run_training_set,
     )
 
     config = _load(args.config, args.profile)
     evo = config.evolution
-    spec = SessionSpec(
+    spec = TrainingSetSpec(
         regions=args.regions or evo.regions,
         generations=args.generations or evo.generations,
         weights=args.weights or evo.weights,
@@ -117,7 +117,9 @@ def run(args: argparse.Namespace) -> int:
     from roverd.workers import spawn_pool
 
     with spawn_pool() as pool:
-        result = run_session(spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap)
+        result = run_training_set(
+            spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap
+        )
     frame, _pose = first_frame(spec, config)
     controller = Controller.from_json(result.controller_json)
     report = write_report(result, args.out, track, frame, controller.region_values(frame).tolist())

@@ -9,7 +9,7 @@ import pytest
 
 from roverd.core.commands import Command
 from roverd.errors import InputError, TrackError
-from roverd.sim.protocol import (
+from roverd.sim.course import (
     CornerFailed,
     CornerPassed,
     Course,

@@ -11,7 +11,7 @@ import pytest
 
 from roverd.app.cli import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
-from roverd.sim.session import SessionSpec, run_session
+from roverd.app.training_set import TrainingSetSpec, run_training_set
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
 LOOP = {
@@ -80,8 +80,8 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
     assert json.loads((out / "controller.json").read_text(encoding="utf-8"))["layout"] == "fixed3"
 
     # Same seed, same numbers: evolution inline this time (the command used a process pool).
-    again = run_session(
-        SessionSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file)),
+    again = run_training_set(
+        TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file)),
         profile_defaults("thesis"),
     ).to_dict(full=True)
     for key in ("seconds", "learning_seconds"):
@@ -101,11 +101,11 @@ def test_bad_track_file_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 def test_controller_sees_what_evolution_saw() -> None:
     """The driving controller's outputs on the training frames give the fitness evolution reported."""
+    from roverd.app.training_set import world_for
     from roverd.core.cases import TrainingCases
     from roverd.core.evolve import Evolution, GAParams, fitness
     from roverd.core.regions import RegionLayout
     from roverd.sim.render import Renderer
-    from roverd.sim.session import world_for
     from roverd.sim.teacher import teach
     from roverd.sim.track import builtin_track
 
@@ -138,8 +138,8 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     """Coaching passes follow the first controller: presses and steps are counted, coached
     cases reach evolution, and the test laps stay unaided."""
     config = parse_config({"learning": {"coaching_laps": 2, "coaching_generations": 3}}, profile="roverd")
-    spec = SessionSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
-    result = run_session(spec, config)
+    spec = TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
+    result = run_training_set(spec, config)
     assert result.profile == "roverd"
     assert len(result.interventions) == 2 and all(n > 0 for n in result.interventions)
     assert len(result.noise_presses) == 2
@@ -150,7 +150,7 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     assert 0 < result.corrections_kept <= sum(result.interventions)
     minutes = (result.teacher_steps + result.coaching_steps) * 0.5 / 60
     assert result.teaching_minutes == pytest.approx(minutes)
-    again = run_session(spec, config)
+    again = run_training_set(spec, config)
     assert (again.interventions, again.corners_passed, again.best_fitness) == (
         result.interventions,
         result.corners_passed,

@@ -9,8 +9,7 @@ import pytest
 
 from roverd.app.cli import main
 from roverd.app.config import SimConfig, profile_defaults
-from roverd.errors import InputError
-from roverd.sim.experiment import (
+from roverd.app.experiment import (
     THESIS,
     ConfigurationResult,
     RunTask,
@@ -19,6 +18,7 @@ from roverd.sim.experiment import (
     format_table,
     run_set,
 )
+from roverd.errors import InputError
 
 LOOP = {
     "name": "diamond",

@@ -9,7 +9,7 @@ The story follows thesis 4.2-4.3 step by step:
    added, `generations_per_case` more generations run on the cases so far; then the table
    is updated (`Evolution.set_table`). The rest of the generations run on the full library.
 3. Test: the best controller drives the testing track clockwise and counter-clockwise under
-   the protocol of `roverd.sim.protocol`.
+   the protocol of `roverd.sim.course`.
 
 The schedule is counted in cases, never in wall time, so the same seed gives the same
 numbers whether evolution runs inline or in a process pool (`PoolEvolution`).
@@ -34,9 +34,9 @@ from roverd.core.cases import CaseTable, TrainingCases
 from roverd.core.controller import Controller
 from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout, coverage, middle_third_share
-from roverd.core.vision import HistogramSpec, RoadLibrary
+from roverd.core.vision import RoadLibrary
 from roverd.errors import InputError
-from roverd.sim.protocol import Course, Driver, LapResult, run_lap
+from roverd.sim.course import Course, Driver, LapResult, run_lap
 from roverd.sim.render import Renderer
 from roverd.sim.rover import RoverParams, SimRover, rover_from_config
 from roverd.sim.teacher import CoachingPass, Teacher, collect_road_samples
@@ -60,7 +60,7 @@ DECISION_CAP_FACTOR = 4.0
 
 
 @dataclass(frozen=True)
-class SessionSpec:
+class TrainingSetSpec:
     """What to run: regions, generations, how weights are found, the seed and the test track."""
 
     regions: str = "fixed10"
@@ -105,7 +105,7 @@ class LapRecord:
 
 
 @dataclass(frozen=True)
-class SessionResult:
+class TrainingSetResult:
     """Everything one training set gave; `to_dict()` is the JSON of `roverd sim --json`."""
 
     track: str
@@ -305,26 +305,20 @@ def decision_cap(course: Course, params: RoverParams) -> int:
     return math.ceil(DECISION_CAP_FACTOR * ideal)
 
 
-def _layout_and_params(spec: SessionSpec, config: RoverConfig) -> tuple[RegionLayout, GAParams]:
+def _layout_and_params(spec: TrainingSetSpec, config: RoverConfig) -> tuple[RegionLayout, GAParams]:
     layout = RegionLayout.parse(spec.regions)
-    params = replace(GAParams.from_config(config.evolution), weights=spec.weights)
+    params = replace(config.evolution.ga_params(), weights=spec.weights)
     return layout, params
 
 
-def histogram_spec(config: RoverConfig) -> HistogramSpec:
-    """The road histogram settings of the [vision] section."""
-    v = config.vision
-    return HistogramSpec(space=v.space, channels=v.channels, bins=v.bins, ranges=v.ranges)
-
-
-def run_session(
-    spec: SessionSpec,
+def run_training_set(
+    spec: TrainingSetSpec,
     config: RoverConfig | None = None,
     *,
     runner: EvolutionRunner | None = None,
     progress: Progress | None = None,
     on_controller: Callable[[Controller], None] | None = None,
-) -> SessionResult:
+) -> TrainingSetResult:
     """Run one training set end to end; same spec and config, same numbers.
 
     With `config` None the built-in defaults of the `roverd` profile apply.
@@ -347,16 +341,13 @@ def run_session(
     drive = teacher.drive_session(training, rover, training_renderer, drive_rng)
 
     # 1. Train Vision
-    library = RoadLibrary(histogram_spec(config), capacity=config.vision.capacity)
+    library = config.vision.library()
     vision_steps = collect_road_samples(library, drive, spec.road_samples, config.vision.patch)
     say(f"train vision: {len(library)} road samples in {vision_steps} drive commands")
 
     # 2. Training, with evolution from the moment every command has 10 cases
     per_command = config.cases.per_command
-    cases = TrainingCases(
-        per_command, config.cases.min_per_command, config.cases.replacement,
-        config.cases.coached_per_command, library.spec,
-    )
+    cases = config.cases.store(library.spec)
 
     def table() -> CaseTable:
         return cases.table(library, mirror=learning.mirror)
@@ -470,7 +461,7 @@ def run_session(
             f"{lap.decisions} decisions")
         laps_driven.append(LapRecord.from_lap(lap))
     passed = sum(len(lap.passed) for lap in laps_driven)
-    return SessionResult(
+    return TrainingSetResult(
         track=test_track.name,
         regions=layout.name,
         weights=spec.weights,
@@ -537,7 +528,7 @@ def _announce(
         on_controller(evolution.controller(library, {"generation": evolution.generation}))
 
 
-def first_frame(spec: SessionSpec, config: RoverConfig | None = None) -> tuple[ImageU8, Pose]:
+def first_frame(spec: TrainingSetSpec, config: RoverConfig | None = None) -> tuple[ImageU8, Pose]:
     """A clean camera frame from the test start pose (clockwise lap), for the report."""
     config = config if config is not None else RoverConfig()
     track = load_track(spec.track)
@@ -552,7 +543,7 @@ __all__ = [
     "Driver",
     "InlineEvolution",
     "PoolEvolution",
-    "SessionResult",
-    "SessionSpec",
-    "run_session",
+    "TrainingSetResult",
+    "TrainingSetSpec",
+    "run_training_set",
 ]

@@ -12,13 +12,12 @@ import logging
 from collections.abc import Awaitable, Callable
 from typing import Protocol
 
-from roverd.app.config import LinkConfig
+from roverd.adapters.settings import LinkConfig
 from roverd.core.link import (
     BoardStopped,
     FirmwareIdentified,
     LinkEvent,
     LinkLost,
-    LinkTiming,
     MotorProtocol,
     Rejected,
     Unexpected,
@@ -50,17 +49,6 @@ class ByteStream(Protocol):
 Opener = Callable[[], Awaitable[ByteStream]]
 
 
-def timing_from_config(config: LinkConfig) -> LinkTiming:
-    """The protocol timing of a [link] config section."""
-    return LinkTiming(
-        heartbeat_s=config.heartbeat_s,
-        reply_timeout_s=config.reply_timeout_s,
-        probe_interval_s=config.probe_interval_s,
-        handshake_timeout_s=config.handshake_timeout_s,
-        max_outstanding=config.max_outstanding,
-    )
-
-
 class ReconnectingMotorLink:
     """MotorLink: keeps one connection alive while `run` runs; drops commands while it is down.
 
@@ -80,7 +68,7 @@ class ReconnectingMotorLink:
         self._config = config
         self._name = name
         self._clock = clock or MonotonicClock()
-        self._protocol = MotorProtocol(timing_from_config(config))
+        self._protocol = MotorProtocol(config)
         self._stream: ByteStream | None = None
         self._wake = asyncio.Event()
         self._write_lock = asyncio.Lock()

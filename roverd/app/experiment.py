@@ -1,7 +1,7 @@
 """The thesis experiment (Tables 4.2, 4.4-4.9): configurations x training sets on any Executor.
 
 One run = one training set = one seed: a fresh teacher drive (Train Vision, Training),
-evolution, and the two test laps (`roverd.sim.session`). Runs are independent, so they go
+evolution, and the two test laps (`roverd.app.training_set`). Runs are independent, so they go
 to a `concurrent.futures.Executor`: a local process pool by default, or a Dask distributed
 client's executor — the same code path either way.
 
@@ -20,9 +20,9 @@ from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 from roverd.app.config import RoverConfig
+from roverd.app.training_set import TrainingSetSpec, run_training_set
 from roverd.core.regions import RegionLayout
 from roverd.errors import InputError, ToolMissingError
-from roverd.sim.session import SessionSpec, run_session
 from roverd.workers import spawn_pool
 
 Weights = Literal["evolve", "backprop"]
@@ -133,11 +133,11 @@ class SetResult:
 def run_set(task: RunTask) -> SetResult:
     """Run one training set (in a worker process or thread); the result is small and picklable."""
     c = task.config
-    spec = SessionSpec(
+    spec = TrainingSetSpec(
         regions=c.regions, generations=c.generations, weights=c.weights, seed=task.seed,
         track=task.track,
     )
-    result = run_session(spec, task.rover_config)
+    result = run_training_set(spec, task.rover_config)
     return SetResult(
         config=c.name,
         set_number=task.set_number,

@@ -16,7 +16,7 @@ from roverd.errors import InputError
 from roverd.sim.track import Track
 
 if TYPE_CHECKING:
-    from roverd.sim.session import SessionResult
+    from roverd.app.training_set import TrainingSetResult
 
 Image = npt.NDArray[np.uint8]
 
@@ -186,7 +186,7 @@ def _write_png(path: Path, image: Image) -> None:
         raise InputError(f"{path}: could not write the image; check the directory is writable")
 
 
-def render_markdown(result: SessionResult) -> str:
+def render_markdown(result: TrainingSetResult) -> str:
     """report.md for a session."""
     r = result
     laps = "\n".join(
@@ -261,7 +261,7 @@ The controller is saved as `controller.json`; every number above is in `result.j
 
 
 def write_report(
-    result: SessionResult,
+    result: TrainingSetResult,
     out: Path | str,
     track: Track,
     frame_bgr: Image | None = None,

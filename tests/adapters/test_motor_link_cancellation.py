@@ -6,7 +6,7 @@ import asyncio
 
 import pytest
 
-from roverd.adapters.link_session import ByteStream, ReconnectingMotorLink
+from roverd.adapters.motor_link import ByteStream, ReconnectingMotorLink
 from roverd.app.config import LinkConfig
 from roverd.errors import LinkError
 

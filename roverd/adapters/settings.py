@@ -1,0 +1,104 @@
+"""The adapters' settings: the phone and BLE remotes, the camera and the motor link."""
+
+from __future__ import annotations
+
+import ipaddress
+import re
+import socket
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from roverd.core.link import LinkTiming
+from roverd.core.settings import Section
+
+_HOST_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
+
+
+def check_host(host: str) -> str:
+    """`host` if it is a literal IP address or a host name that resolves; ValueError otherwise."""
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    labels = host.rstrip(".").split(".")
+    if not host or len(host) > 253 or not all(_HOST_LABEL.match(label) for label in labels):
+        raise ValueError(
+            f"{host!r} is neither an IP address nor a host name; use e.g. 0.0.0.0 (every "
+            "interface), 127.0.0.1 or a name such as rover.local"
+        )
+    try:
+        socket.getaddrinfo(host, None)
+    except (OSError, UnicodeError) as error:
+        raise ValueError(f"host name {host!r} does not resolve ({error}); use an IP address") from None
+    return host
+
+
+class RemoteConfig(Section):
+    """The phone page and websocket, the BLE remote, pairing and dead-man limits (docs/remote.md)."""
+
+    host: str = "0.0.0.0"
+    port: int = Field(8080, ge=0, le=65535)
+    enabled: tuple[Literal["web", "ble"], ...] = ("web",)
+    hold_timeout_s: float = Field(0.3, gt=0.0, le=5.0)
+    max_message_bytes: int = Field(1024, ge=64, le=1_048_576)
+    max_messages_per_s: float = Field(40.0, gt=0.0, le=10_000.0)
+    jpeg_quality: int = Field(70, ge=10, le=100)
+    frame_rate: float = Field(10.0, gt=0.0, le=60.0)
+    allowed_origins: tuple[str, ...] = ()
+    max_connections: int = Field(32, ge=1, le=1000)
+    max_connections_per_address: int = Field(8, ge=1, le=1000)
+    ble_name: str = ""
+    ble_address: str = ""
+    ble_reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)
+
+    @field_validator("host")
+    @classmethod
+    def _host_usable(cls, value: str) -> str:
+        return check_host(value)
+
+
+class CameraConfig(Section):
+    """Where frames come from: "sim", a device index ("0"), a device path or a GStreamer string."""
+
+    source: str = "sim"
+    width: int = Field(640, ge=16, le=4096)
+    height: int = Field(480, ge=16, le=4096)
+    fps: float = Field(30.0, gt=0.0, le=240.0)
+    stale_after_s: float = Field(0.5, gt=0.0, le=60.0)
+    reopen_initial_s: float = Field(0.5, gt=0.0, le=60.0)
+    reopen_max_s: float = Field(8.0, gt=0.0, le=600.0)
+
+    @model_validator(mode="after")
+    def _backoff_ordered(self) -> CameraConfig:
+        if self.reopen_max_s < self.reopen_initial_s:
+            raise ValueError(
+                f"reopen_max_s ({self.reopen_max_s}) must be >= reopen_initial_s ({self.reopen_initial_s})"
+            )
+        return self
+
+
+class LinkConfig(LinkTiming):
+    """The motor link to the Arduino: transport, reconnect backoff, and the protocol timing
+    (heartbeat and loss) of the core's LinkTiming, which it extends."""
+
+    kind: Literal["sim", "serial", "ble"] = "sim"
+    port: str = "/dev/ttyACM0"
+    baud: int = Field(115200, ge=1200, le=2_000_000)
+    ble_name: str = "roverd-motor"
+    ble_address: str = ""
+    reconnect_initial_s: float = Field(0.2, gt=0.0, le=60.0)
+    reconnect_max_s: float = Field(5.0, gt=0.0, le=600.0)
+    connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
+
+    @model_validator(mode="after")
+    def _backoff_ordered(self) -> LinkConfig:
+        if self.reconnect_initial_s > self.reconnect_max_s:
+            raise ValueError(
+                f"reconnect_initial_s ({self.reconnect_initial_s}) must be <= "
+                f"reconnect_max_s ({self.reconnect_max_s})"
+            )
+        return self
+
+

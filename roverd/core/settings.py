@@ -1,0 +1,186 @@
+"""The core's settings: vision, cases, evolution, learning and drive sections, and the one way
+to build the core's parts from them.
+
+Every model is frozen and rejects unknown keys; `roverd.app.config` loads them from the TOML
+file, the simulator and the benchmarks build them directly. A lower layer never imports the
+app: the adapters (`roverd.adapters.settings`) and the simulator (`roverd.sim.settings`) own
+their sections the same way.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+from roverd.core.commands import Command
+from roverd.core.vision import HistogramSpec
+
+if TYPE_CHECKING:
+    from roverd.core.cases import TrainingCases
+    from roverd.core.controller import Controller, Decider
+    from roverd.core.evolve import GAParams
+    from roverd.core.modes import DriveTiming, ModeMachine
+    from roverd.core.vision import RoadLibrary
+
+
+class Section(BaseModel):
+    """Base of every config section: frozen, unknown keys rejected, no booleans as numbers."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_as_number(cls, value: Any, info: ValidationInfo) -> Any:
+        # TOML has real booleans; `port = true` must not become port 1.
+        if isinstance(value, bool) and info.field_name is not None:
+            annotation = cls.model_fields[info.field_name].annotation
+            if annotation is not bool:
+                raise ValueError(f"expected a {_kind_of(annotation)}, got the boolean {str(value).lower()}")
+        return value
+
+
+def _kind_of(annotation: Any) -> str:
+    return {int: "whole number", float: "number", str: "string"}.get(annotation, "value of another type")
+
+
+class VisionConfig(Section):
+    space: Literal["hsv", "bgr", "lab", "ycrcb", "hls", "rgb", "luv", "gray"] = "hsv"
+    channels: tuple[int, ...] = (0, 1)
+    bins: tuple[int, ...] = (30, 32)
+    ranges: tuple[tuple[int, int], ...] = ((0, 180), (0, 256))
+    capacity: int = Field(30, ge=1, le=1000)
+    patch: int = Field(50, ge=4, le=480)
+
+    @model_validator(mode="after")
+    def _spec_valid(self) -> VisionConfig:
+        self.spec()
+        return self
+
+    def spec(self) -> HistogramSpec:
+        """The histogram spec these settings describe (InputError when inconsistent)."""
+        return HistogramSpec(self.space, self.channels, self.bins, self.ranges)
+
+    def library(self) -> RoadLibrary:
+        """An empty road library of `capacity` samples under this spec."""
+        from roverd.core.vision import RoadLibrary
+
+        return RoadLibrary(self.spec(), self.capacity)
+
+
+class CasesConfig(Section):
+    per_command: int = Field(15, ge=1, le=1000)
+    min_per_command: int = Field(10, ge=1, le=1000)
+    replacement: Literal["oldest", "spread", "first"] = "spread"
+    coached_per_command: int = Field(40, ge=0, le=1000)
+
+    @model_validator(mode="after")
+    def _min_fits(self) -> CasesConfig:
+        if self.min_per_command > self.per_command:
+            raise ValueError(
+                f"min_per_command ({self.min_per_command}) must be <= per_command "
+                f"({self.per_command}): evolution could never start"
+            )
+        return self
+
+    def store(self, spec: HistogramSpec) -> TrainingCases:
+        """An empty case store with these bounds, binning frames under `spec`."""
+        from roverd.core.cases import TrainingCases
+
+        return TrainingCases(
+            self.per_command, self.min_per_command, self.replacement, self.coached_per_command, spec
+        )
+
+
+class EvolutionConfig(Section):
+    regions: str = "fixed10"
+    population: int = Field(75, ge=4, le=10000)
+    generations: int = Field(300, ge=1, le=100000)
+    tournament: int = Field(3, ge=2, le=100)
+    mutation_rate: float = Field(0.2, ge=0.0, le=1.0)
+    mutation_step: float = Field(0.5, gt=0.0, le=10.0)
+    coordinate_step: int = Field(1, ge=1, le=31)
+    optimiser: Literal["ga", "self_adaptive"] = "ga"
+    elitism: int = Field(2, ge=0, le=100)
+    weight_init: float = Field(1.0, gt=0.0, le=100.0)
+    weights: Literal["evolve", "backprop"] = "evolve"
+    backprop_iterations: int = Field(40, ge=1, le=10000)
+    backprop_rate: float = Field(0.5, gt=0.0, le=100.0)
+    chunk_generations: int = Field(10, ge=1, le=100000)
+    seed: int = Field(1, ge=0)
+
+    @field_validator("regions")
+    @classmethod
+    def _regions_known(cls, value: str) -> str:
+        from roverd.core.regions import RegionLayout
+
+        RegionLayout.parse(value)
+        return value
+
+    def ga_params(self) -> GAParams:
+        """The GA's settings of this section."""
+        from roverd.core.evolve import GAParams
+
+        return GAParams.from_config(self)
+
+
+class LearningConfig(Section):
+    """Which learning profile fills the keys a file leaves out, and the roverd profile's levers."""
+
+    profile: Literal["thesis", "roverd"] = "roverd"
+    mirror: bool = True
+    coaching: bool = True
+    approval_window_s: float = Field(30.0, ge=0.0, le=3600.0)
+    coaching_laps: int = Field(3, ge=0, le=1000)
+    coaching_generations: int = Field(100, ge=0, le=100000)
+    hysteresis: float = Field(0.0, ge=0.0, le=1.0)
+    reversal_forward: bool = True
+
+    def decider(self, controller: Controller) -> Decider:
+        """The controller's decision rule under these settings."""
+        return controller.decider(self.hysteresis, self.reversal_forward)
+
+
+WheelSpeeds = tuple[Annotated[int, Field(ge=-255, le=255)], Annotated[int, Field(ge=-255, le=255)]]
+
+
+class DriveConfig(Section):
+    """Step-wise driving: wheel speeds (left, right) per command, step length and rate."""
+
+    forward: WheelSpeeds = (160, 160)
+    left: WheelSpeeds = (-140, 140)
+    right: WheelSpeeds = (140, -140)
+    step_s: float = Field(0.3, gt=0.0, le=10.0)
+    turn_step_s: float = Field(0.15, gt=0.0, le=10.0)
+    decision_interval_s: float = Field(0.5, gt=0.0, le=10.0)
+
+    @model_validator(mode="after")
+    def _step_fits(self) -> DriveConfig:
+        for name, value in (("step_s", self.step_s), ("turn_step_s", self.turn_step_s)):
+            if value > self.decision_interval_s:
+                raise ValueError(
+                    f"{name} ({value}) must be <= decision_interval_s ({self.decision_interval_s})"
+                )
+        return self
+
+    def timing(self) -> DriveTiming:
+        """The mode machine's step timing."""
+        from roverd.core.modes import DriveTiming
+
+        return DriveTiming(self.step_s, self.decision_interval_s, self.turn_step_s)
+
+    def wheels(self, command: Command) -> tuple[int, int]:
+        """The (left, right) wheel speeds of a drive command."""
+        left, right = getattr(self, command.name.lower())
+        return int(left), int(right)
+
+
+def mode_machine(drive: DriveConfig, learning: LearningConfig) -> ModeMachine:
+    """The mode machine under the drive and learning settings (the daemon and the simulator)."""
+    from roverd.core.modes import ModeMachine
+
+    return ModeMachine(
+        drive.timing(), coaching=learning.coaching, approval_window_s=learning.approval_window_s
+    )
+
+
