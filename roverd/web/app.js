@@ -1,4 +1,9 @@
 // roverd phone remote: websocket client, hold-to-drive, live view with regions, counters.
+// Structure: everything the page shows lives in `state`; handlers (socket, pointer, keys,
+// timers) change `state` through update(patch) or the hold functions, then call render(state),
+// the only function that writes the DOM. The camera canvas is painted by draw(), from render
+// and when a decoded frame arrives. `io` holds what no pixel depends on: the socket, the timers,
+// the decoded frame, the backoff and the frame counters.
 "use strict";
 
 (function () {
@@ -12,33 +17,64 @@
     autonomous: "Autonomous", estop: "E-STOP",
   };
   const CMD_NAMES = ["F", "L", "R"];
+  const KEYS = { ArrowUp: "F", ArrowLeft: "L", ArrowRight: "R", KeyW: "F", KeyA: "L", KeyD: "R" };
 
   const $ = (id) => document.getElementById(id);
   const body = document.body;
-  const view = $("view");
-  const ctx = view.getContext("2d");
+  const el = {
+    conn: $("conn"), role: $("role"), link: $("link"), banner: $("banner"),
+    view: $("view"), modeTag: $("mode-tag"), fps: $("fps"), estop: $("estop"), notice: $("notice"),
+    road: $("road"), roadMeter: $("road-meter"), fitness: $("fitness"), evo: $("evo"),
+    casesF: $("cases-f"), casesL: $("cases-l"), casesR: $("cases-r"), casesCap: $("cases-cap"),
+    decisionRow: $("decision-row"), decision: $("decision"),
+    outs: [$("out-f"), $("out-l"), $("out-r")],
+    coaching: $("coaching"), corrections: $("corrections"), perMinute: $("per-minute"),
+    takeover: $("takeover"), takeoverText: $("takeover-text"),
+    stop: $("btn-stop"), reset: $("btn-reset"), claim: $("btn-claim"),
+    buttons: Array.from(document.querySelectorAll("button")),
+    modes: Array.from(document.querySelectorAll("button.mode")),
+    drives: Array.from(document.querySelectorAll("button.drive")),
+  };
+  const ctx = el.view.getContext("2d");
 
   // The token travels in the query once; the server sets a cookie, so drop it from the address bar.
-  const params = new URLSearchParams(location.search);
-  const token = params.get("token");
+  const token = new URLSearchParams(location.search).get("token");
   if (token && history.replaceState) history.replaceState(null, "", location.pathname);
 
-  let ws = null;
-  let retryMs = 500;
-  let reconnectTimer = null;
-  let status = {};
-  let role = "watcher";
-  let hasDriver = false;
-  let claimedOnce = false;
-  let expectFrame = false;
-  let bitmap = null;
-  let held = null;        // the command being held: "F" | "L" | "R" | null
-  let heldBy = null;      // the pointer id or "key:<code>" holding it
-  let repeatTimer = null;
-  let pingTimer = null;
-  let pingId = 0;
-  let frames = 0;
-  let fpsSince = performance.now();
+  const state = {
+    conn: "connecting",     // "connecting" | "open" | "closed"
+    connText: "connecting…",
+    role: "watcher",        // what the server last said this phone is: "driver" | "watcher"
+    hasDriver: false,
+    roleReason: null,       // why the server took the wheel away; shown until the next status
+    clients: null,          // how many phones are connected (null until the first status)
+    status: null,           // the server's status dict (null until the first status)
+    held: null,             // the command being held: "F" | "L" | "R" | null
+    heldBy: null,           // the pointer id ("p<id>") or "key:<code>" holding it
+    autoClaimed: false,     // this connection already took the wheel once because nobody drove
+    fpsText: "— fps",
+  };
+
+  const io = {
+    ws: null,
+    retryMs: 500,
+    reconnectTimer: null,
+    pingTimer: null,
+    pingId: 0,
+    repeatTimer: null,
+    expectFrame: false,     // a "frame" notice came: the next binary message is its JPEG
+    bitmap: null,           // the last decoded frame
+    frames: 0,
+    fpsSince: performance.now(),
+  };
+
+  function update(patch) {
+    Object.assign(state, patch);
+    render(state);
+  }
+
+  function num(v, d) { return typeof v === "number" && isFinite(v) ? v : d; }
+  function cameraStale(s) { return !!((s.status || {}).camera || {}).stale; }
 
   // ------------------------------------------------------------------ connection
 
@@ -48,20 +84,12 @@
     return scheme + "://" + location.host + "/ws" + query;
   }
 
-  function setConn(state, text) {
-    body.dataset.conn = state;
-    const el = $("conn");
-    el.dataset.state = state;
-    el.textContent = text;
-    const controls = document.querySelectorAll("button.drive, button.mode, #btn-reset, #btn-claim");
-    controls.forEach((b) => { b.disabled = state !== "open"; });
-    if (state !== "open") showBanner("Disconnected from the rover — " + text);
-    else hideBanner();
-    updateRole();
+  function setConn(conn, connText) {
+    update({ conn, connText, roleReason: null });
   }
 
   function connect() {
-    clearTimeout(reconnectTimer);
+    clearTimeout(io.reconnectTimer);
     setConn("connecting", "connecting…");
     let socket;
     try {
@@ -71,19 +99,19 @@
       return;
     }
     socket.binaryType = "blob";
-    ws = socket;
+    io.ws = socket;
     socket.onopen = () => {
-      retryMs = 500;
-      claimedOnce = false;
+      io.retryMs = 500;
+      state.autoClaimed = false;
       setConn("open", "connected");
-      clearInterval(pingTimer);
-      pingTimer = setInterval(() => send({ type: "ping", id: ++pingId }), PING_MS);
+      clearInterval(io.pingTimer);
+      io.pingTimer = setInterval(() => send({ type: "ping", id: ++io.pingId }), PING_MS);
     };
     socket.onmessage = (ev) => onMessage(ev.data);
     socket.onclose = () => {
-      if (ws !== socket) return;
-      ws = null;
-      clearInterval(pingTimer);
+      if (io.ws !== socket) return;
+      io.ws = null;
+      clearInterval(io.pingTimer);
       stopHold(false);
       scheduleReconnect();
     };
@@ -91,48 +119,51 @@
   }
 
   function scheduleReconnect() {
-    const secs = Math.round(retryMs / 100) / 10;
+    const secs = Math.round(io.retryMs / 100) / 10;
     setConn("closed", "reconnecting in " + secs + " s");
-    reconnectTimer = setTimeout(connect, retryMs);
-    retryMs = Math.min(retryMs * 2, 5000);
+    io.reconnectTimer = setTimeout(connect, io.retryMs);
+    io.retryMs = Math.min(io.retryMs * 2, 5000);
   }
 
   function send(message) {
-    if (!ws || ws.readyState !== WebSocket.OPEN) return false;
+    if (!io.ws || io.ws.readyState !== WebSocket.OPEN) return false;
     message.v = VERSION;
-    ws.send(JSON.stringify(message));
+    io.ws.send(JSON.stringify(message));
     return true;
   }
 
   function onMessage(data) {
     if (typeof data !== "string") {
-      if (expectFrame) {
-        expectFrame = false;
-        showFrame(data);
+      if (io.expectFrame) {
+        io.expectFrame = false;
+        onFrame(data);
       }
       return;
     }
     let msg;
     try { msg = JSON.parse(data); } catch (err) { return; }
     switch (msg.type) {
-      case "status":
-        status = msg.status || {};
-        role = msg.role;
-        hasDriver = msg.has_driver;
-        body.dataset.clients = String(msg.clients);
-        if (role === "watcher" && !hasDriver && !claimedOnce) {
-          claimedOnce = true; // nobody drives: take the wheel once, then leave it to the operator
+      case "status": {
+        const status = msg.status || {};
+        Object.assign(state, {
+          status, role: msg.role, hasDriver: msg.has_driver, clients: msg.clients, roleReason: null,
+        });
+        if ((status.camera || {}).stale) state.fpsText = "camera stale";
+        if (state.role === "watcher" && !state.hasDriver && !state.autoClaimed) {
+          state.autoClaimed = true; // nobody drives: take the wheel once, then leave it to the operator
           send({ type: "claim" });
         }
-        render();
+        render(state);
         break;
+      }
       case "role":
-        role = msg.role;
-        if (role !== "driver") stopHold(false);
-        updateRole(msg.reason);
+        state.role = msg.role;
+        state.roleReason = msg.reason || null;
+        if (state.role !== "driver") stopHold(false); // renders
+        else render(state);
         break;
       case "frame":
-        expectFrame = true;
+        io.expectFrame = true;
         break;
       case "error":
         if (msg.field !== "(rate)") console.warn("roverd refused a message:", msg.field, msg.message);
@@ -144,27 +175,28 @@
 
   // ------------------------------------------------------------------ live view
 
-  function showFrame(blob) {
-    frames += 1;
+  function onFrame(blob) {
+    io.frames += 1;
     const now = performance.now();
-    if (now - fpsSince > 1000) {
-      if (!(status.camera || {}).stale) {
-        $("fps").textContent = "view " + (frames * 1000 / (now - fpsSince)).toFixed(0) + " fps";
-      }
-      frames = 0;
-      fpsSince = now;
+    if (now - io.fpsSince > 1000) {
+      const fps = io.frames * 1000 / (now - io.fpsSince);
+      io.frames = 0;
+      io.fpsSince = now;
+      if (!cameraStale(state)) update({ fpsText: "view " + fps.toFixed(0) + " fps" });
     }
     if (!window.createImageBitmap) return;
     createImageBitmap(blob).then((bmp) => {
-      if (bitmap && bitmap.close) bitmap.close();
-      bitmap = bmp;
-      drawView();
+      if (io.bitmap && io.bitmap.close) io.bitmap.close();
+      io.bitmap = bmp;
+      draw();
     }).catch(() => {});
   }
 
-  function drawView() {
-    const w = view.width, h = view.height;
-    if (bitmap) ctx.drawImage(bitmap, 0, 0, w, h);
+  // The camera canvas: the last frame (or a placeholder), the regions and the sample box.
+  function draw() {
+    const status = state.status || {};
+    const w = el.view.width, h = el.view.height;
+    if (io.bitmap) ctx.drawImage(io.bitmap, 0, 0, w, h);
     else {
       ctx.fillStyle = "#0c0f13";
       ctx.fillRect(0, 0, w, h);
@@ -195,8 +227,113 @@
     }
   }
 
+  // ------------------------------------------------------------------ render
+
+  function setText(node, text) {
+    text = String(text);
+    if (node.textContent !== text) node.textContent = text;
+  }
+  function setData(node, key, value) {
+    value = String(value);
+    if (node.dataset[key] !== value) node.dataset[key] = value;
+  }
+  function show(node, visible) { node.classList.toggle("hidden", !visible); }
+
+  function render(s) {
+    const open = s.conn === "open";
+    const driving = open && s.role === "driver";
+
+    // connection: the bar, the dot (body[data-conn]) and the banner
+    setData(body, "conn", s.conn);
+    setData(el.conn, "state", s.conn);
+    setText(el.conn, s.connText);
+    if (!open) setText(el.banner, "Disconnected from the rover — " + s.connText);
+    show(el.banner, !open);
+
+    // role: the pill and the take-over strip
+    setData(el.role, "role", driving ? "driver" : "watcher");
+    setText(el.role, driving ? "driving" : "watching");
+    setData(body, "role", driving ? "driver" : "watcher");
+    show(el.takeover, open && !driving);
+    if (open && !driving) {
+      setText(el.takeoverText, s.roleReason ? s.roleReason + ". You are watching."
+        : s.hasDriver ? "Another phone is driving. You are watching." : "Nobody is driving.");
+    }
+    if (s.clients !== null) setData(body, "clients", s.clients);
+
+    // The one rule for controls: STOP always works, "Take over" needs a connection,
+    // everything else (drive, modes, reset) needs the wheel.
+    for (const b of el.buttons) b.disabled = b === el.stop ? false : b === el.claim ? !open : !driving;
+    for (const b of el.drives) setData(b, "held", b.dataset.cmd === s.held);
+    setText(el.fps, s.fpsText);
+
+    if (s.status) renderStatus(s.status);
+    draw();
+  }
+
+  // The parts of the page that show the server's status dict; called by render only.
+  function renderStatus(status) {
+    const mode = status.mode || "idle";
+    const estop = !!status.estop;
+    setData(body, "mode", mode);
+    setData(body, "estop", estop);
+    setText(el.modeTag, MODE_LABELS[mode] || mode);
+    for (const b of el.modes) b.setAttribute("aria-pressed", String(b.dataset.mode === mode));
+    show(el.estop, estop);
+    setData(el.estop, "estop", estop);
+    setText(el.stop, estop ? "STOPPED" : "STOP");
+
+    const road = num(status.road, 0), roadCap = num(status.road_capacity, 30);
+    setText(el.road, road + "/" + roadCap);
+    el.roadMeter.max = roadCap;
+    el.roadMeter.value = road;
+
+    const cases = status.cases || {};
+    setText(el.casesF, num(cases.F, 0));
+    setText(el.casesL, num(cases.L, 0));
+    setText(el.casesR, num(cases.R, 0));
+    setText(el.casesCap, "/" + num(status.cases_capacity, 15));
+
+    const evo = status.evolution || {};
+    const gen = num(evo.generation, 0);
+    const best = evo.best_fitness;
+    let evoText = evo.running ? "running" : (gen > 0 ? "paused" : "waiting for cases");
+    if (gen > 0) evoText += " · gen " + gen;
+    if (typeof best === "number") evoText += " · best " + best.toFixed(3);
+    setText(el.evo, evoText);
+    drawFitness(evo.history);
+
+    const link = status.link || {};
+    setData(el.link, "ok", !!link.connected);
+    setText(el.link, link.connected ? "link ok" : "link down");
+    el.link.title = link.detail || "motor link";
+    setData(body, "cameraStale", !!(status.camera || {}).stale);
+
+    const notes = [];
+    if (status.faults && typeof status.faults === "object") {
+      for (const [name, detail] of Object.entries(status.faults)) notes.push(name + ": " + detail);
+    }
+    if (status.notice) notes.push(String(status.notice));
+    setText(el.notice, notes.join(" · "));
+    show(el.notice, notes.length > 0);
+
+    const auto = mode === "autonomous";
+    show(el.decisionRow, auto);
+    if (auto) {
+      const d = status.decision;
+      setText(el.decision, typeof d === "number" ? (CMD_NAMES[d] || d) : (d || "—"));
+      const outs = Array.isArray(status.outputs) ? status.outputs : [];
+      el.outs.forEach((meter, i) => { meter.value = num(outs[i], 0); });
+    }
+    const coach = status.coaching || {};
+    show(el.coaching, auto && !!coach.enabled);
+    setText(el.corrections, num(coach.corrections, 0));
+    setText(el.perMinute, num(coach.per_minute, 0).toFixed(1));
+  }
+
+  // The best-fitness sparkline; sized to its CSS box, so render repaints it on resize too.
   function drawFitness(history) {
-    const c = $("fitness");
+    const c = el.fitness;
     const dpr = window.devicePixelRatio || 1;
     const cw = Math.max(1, Math.round(c.clientWidth * dpr));
     const ch = Math.max(1, Math.round(c.clientHeight * dpr));
@@ -227,142 +364,40 @@
     g.stroke();
   }
 
-  // ------------------------------------------------------------------ status
-
-  function num(v, d) { return typeof v === "number" && isFinite(v) ? v : d; }
-
-  function render() {
-    const mode = status.mode || "idle";
-    const estop = !!status.estop;
-    body.dataset.mode = mode;
-    body.dataset.estop = String(estop);
-    $("mode-tag").textContent = MODE_LABELS[mode] || mode;
-    document.querySelectorAll("button.mode").forEach((b) => {
-      b.setAttribute("aria-pressed", String(b.dataset.mode === mode));
-    });
-    const e = $("estop");
-    e.classList.toggle("hidden", !estop);
-    e.dataset.estop = String(estop);
-    $("btn-stop").textContent = estop ? "STOPPED" : "STOP";
-
-    const road = num(status.road, 0), roadCap = num(status.road_capacity, 30);
-    $("road").textContent = road + "/" + roadCap;
-    const meter = $("road-meter");
-    meter.max = roadCap; meter.value = road;
-
-    const cases = status.cases || {};
-    $("cases-f").textContent = num(cases.F, 0);
-    $("cases-l").textContent = num(cases.L, 0);
-    $("cases-r").textContent = num(cases.R, 0);
-    $("cases-cap").textContent = "/" + num(status.cases_capacity, 15);
-
-    const evo = status.evolution || {};
-    const gen = num(evo.generation, 0);
-    const best = evo.best_fitness;
-    let evoText = evo.running ? "running" : (gen > 0 ? "paused" : "waiting for cases");
-    if (gen > 0) evoText += " · gen " + gen;
-    if (typeof best === "number") evoText += " · best " + best.toFixed(3);
-    $("evo").textContent = evoText;
-    drawFitness(evo.history);
-
-    const link = status.link || {};
-    const linkEl = $("link");
-    linkEl.dataset.ok = String(!!link.connected);
-    linkEl.textContent = link.connected ? "link ok" : "link down";
-    linkEl.title = link.detail || "motor link";
-    const cam = status.camera || {};
-    body.dataset.cameraStale = String(!!cam.stale);
-    if (cam.stale) $("fps").textContent = "camera stale";
-
-    const notes = [];
-    if (status.faults && typeof status.faults === "object") {
-      for (const [name, detail] of Object.entries(status.faults)) notes.push(name + ": " + detail);
-    }
-    if (status.notice) notes.push(String(status.notice));
-    const notice = $("notice");
-    notice.textContent = notes.join(" · ");
-    notice.classList.toggle("hidden", notes.length === 0);
-
-    const auto = mode === "autonomous";
-    $("decision-row").classList.toggle("hidden", !auto);
-    if (auto) {
-      const d = status.decision;
-      $("decision").textContent = typeof d === "number" ? (CMD_NAMES[d] || d) : (d || "—");
-      const outs = Array.isArray(status.outputs) ? status.outputs : [];
-      ["out-f", "out-l", "out-r"].forEach((id, i) => { $(id).value = num(outs[i], 0); });
-    }
-    const coach = status.coaching || {};
-    $("coaching").classList.toggle("hidden", !(auto && coach.enabled));
-    $("corrections").textContent = num(coach.corrections, 0);
-    $("per-minute").textContent = num(coach.per_minute, 0).toFixed(1);
-    updateRole();
-    drawView();
-  }
-
-  function updateRole(reason) {
-    const el = $("role");
-    const open = body.dataset.conn === "open";
-    const driving = open && role === "driver";
-    el.dataset.role = driving ? "driver" : "watcher";
-    el.textContent = driving ? "driving" : "watching";
-    body.dataset.role = driving ? "driver" : "watcher";
-    const t = $("takeover");
-    t.classList.toggle("hidden", !open || driving);
-    if (!driving && open) {
-      $("takeover-text").textContent = hasDriver
-        ? "Another phone is driving. You are watching."
-        : "Nobody is driving.";
-    }
-    if (reason && !driving && open) $("takeover-text").textContent = reason + ". You are watching.";
-    document.querySelectorAll("button.drive, button.mode, #btn-reset").forEach((b) => {
-      b.disabled = !driving;
-    });
-  }
-
-  function showBanner(text) { const b = $("banner"); b.textContent = text; b.classList.remove("hidden"); }
-  function hideBanner() { $("banner").classList.add("hidden"); }
-
   // ------------------------------------------------------------------ hold to drive
 
   function startHold(cmd, by) {
-    if (role !== "driver") return;
-    if (held !== cmd || heldBy !== by) stopHold(false);
-    held = cmd;
-    heldBy = by;
-    document.querySelectorAll("button.drive").forEach((b) => {
-      b.dataset.held = String(b.dataset.cmd === cmd);
-    });
+    if (state.role !== "driver") return;
+    if (state.held !== cmd || state.heldBy !== by) stopHold(false);
+    update({ held: cmd, heldBy: by });
     send({ type: "drive", command: cmd });
-    clearInterval(repeatTimer);
-    repeatTimer = setInterval(() => {
+    clearInterval(io.repeatTimer);
+    io.repeatTimer = setInterval(() => {
       if (!send({ type: "drive", command: cmd })) stopHold(false);
     }, REPEAT_MS);
   }
 
   function stopHold(tell) {
-    clearInterval(repeatTimer);
-    repeatTimer = null;
-    const was = held;
-    held = null;
-    heldBy = null;
-    document.querySelectorAll("button.drive").forEach((b) => { b.dataset.held = "false"; });
+    clearInterval(io.repeatTimer);
+    io.repeatTimer = null;
+    const was = state.held;
+    update({ held: null, heldBy: null });
     if (was && tell !== false) send({ type: "release" });
   }
 
-  document.querySelectorAll("button.drive").forEach((b) => {
+  for (const b of el.drives) {
     b.addEventListener("pointerdown", (ev) => {
       ev.preventDefault();
       try { b.setPointerCapture(ev.pointerId); } catch (err) { /* synthetic pointer */ }
       startHold(b.dataset.cmd, "p" + ev.pointerId);
     });
-    const end = (ev) => { if (heldBy === "p" + ev.pointerId) stopHold(true); };
+    const end = (ev) => { if (state.heldBy === "p" + ev.pointerId) stopHold(true); };
     b.addEventListener("pointerup", end);
     b.addEventListener("pointercancel", end);
     b.addEventListener("lostpointercapture", end);
     b.addEventListener("contextmenu", (ev) => ev.preventDefault());
-  });
+  }
 
-  const KEYS = { ArrowUp: "F", ArrowLeft: "L", ArrowRight: "R", KeyW: "F", KeyA: "L", KeyD: "R" };
   window.addEventListener("keydown", (ev) => {
     if (ev.code === "Space" || ev.code === "Escape") {
       ev.preventDefault();
@@ -372,11 +407,11 @@
     const cmd = KEYS[ev.code];
     if (!cmd) return;
     ev.preventDefault();
-    if (ev.repeat && held === cmd) return; // our own timer repeats; the OS's autorepeat is ignored
+    if (ev.repeat && state.held === cmd) return; // our own timer repeats; the OS's autorepeat is ignored
     startHold(cmd, "key:" + ev.code);
   });
   window.addEventListener("keyup", (ev) => {
-    if (heldBy === "key:" + ev.code) stopHold(true);
+    if (state.heldBy === "key:" + ev.code) stopHold(true);
   });
   // Losing the page (app switch, screen off) must never leave a command held.
   window.addEventListener("blur", () => stopHold(true));
@@ -388,15 +423,15 @@
     stopHold(false);
     send({ type: "stop" });
   }
-  $("btn-stop").addEventListener("pointerdown", (ev) => { ev.preventDefault(); pressStop(); });
-  $("btn-stop").addEventListener("click", (ev) => { if (ev.detail === 0) pressStop(); });
-  $("btn-reset").addEventListener("click", () => send({ type: "reset" }));
-  $("btn-claim").addEventListener("click", () => send({ type: "claim" }));
-  document.querySelectorAll("button.mode").forEach((b) => {
+  el.stop.addEventListener("pointerdown", (ev) => { ev.preventDefault(); pressStop(); });
+  el.stop.addEventListener("click", (ev) => { if (ev.detail === 0) pressStop(); });
+  el.reset.addEventListener("click", () => send({ type: "reset" }));
+  el.claim.addEventListener("click", () => send({ type: "claim" }));
+  for (const b of el.modes) {
     b.addEventListener("click", () => { stopHold(true); send({ type: "mode", mode: b.dataset.mode }); });
-  });
-  window.addEventListener("resize", () => drawFitness((status.evolution || {}).history));
+  }
+  window.addEventListener("resize", () => render(state));
 
-  drawView();
+  draw();
   connect();
 })();
