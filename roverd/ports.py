@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -15,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
-    from roverd.core.remote import RemoteEvent
+    from roverd.core.remote import ClientMessage, ErrorReply, Role, ServerMessage
 
 FrameArray = npt.NDArray[np.uint8]
 
@@ -157,11 +158,48 @@ class MotorLink(Protocol):
 
 
 @runtime_checkable
+class RemoteHub(Protocol):
+    """The runtime's one remote policy, as an adapter sees it (roverd.app.remote_hub).
+
+    An adapter registers each of its clients with `connect`, hands over every message it
+    decoded with `receive` and says `disconnect` when the client is gone; the hub puts the
+    events on the runtime's queue and calls `deliver` with the replies for that client.
+    """
+
+    def connect(self, client: str, deliver: Callable[[ServerMessage], None], *, claim: bool = False) -> None:
+        """`client` (an id unique across remotes) arrived; `deliver` must not block or raise.
+        `claim`: it becomes the driver at once (a button box has no claim button)."""
+        ...
+
+    def disconnect(self, client: str) -> None:
+        """`client` is gone: only its own hold is released (if it drove)."""
+        ...
+
+    def receive(self, client: str, message: ClientMessage | ErrorReply) -> None:
+        """A message from `client`, or the ErrorReply the adapter made of a bad one."""
+        ...
+
+    def role(self, client: str) -> Role:
+        """The client's role: driver or watcher."""
+        ...
+
+    @property
+    def driver(self) -> str | None:
+        """The client that drives, or None."""
+        ...
+
+    @property
+    def clients(self) -> tuple[str, ...]:
+        """Every connected client of every remote."""
+        ...
+
+
+@runtime_checkable
 class RemoteChannel(Protocol):
     """A remote (phone page, BLE button box) as the runtime sees it."""
 
-    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
-        """Serve until cancelled, putting RemoteEvents on `events`."""
+    async def run(self, hub: RemoteHub) -> None:
+        """Serve until cancelled, handing every client and message to `hub`."""
         ...
 
     def publish_status(self, status: dict[str, object]) -> None:

@@ -1,7 +1,9 @@
 """The motor link over BLE (bleak): a Nordic UART Service, or an HM-10 module, wired to the Arduino.
 
 The same line protocol as on USB serial. The device is found by address or by name
-(LinkConfig.ble_address / ble_name). Writes are cut to the characteristic's largest
+(LinkConfig.ble_address / ble_name) with the scanning, UUIDs and client Protocol that
+roverd.adapters.ble shares with the BLE remote; reconnecting with backoff is the
+ReconnectingMotorLink's, as for the serial link. Writes are cut to the characteristic's largest
 write-without-response (MTU - 3, 20 bytes on an HM-10). The bleak client is made by a
 factory, so tests give a fake one and the real backend is imported only when used.
 """
@@ -11,58 +13,28 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Awaitable, Callable
-from typing import Any, Protocol, cast
+from typing import Any
 
+from roverd.adapters.ble import (
+    NUS_RX,
+    NUS_SERVICE,
+    NUS_TX,
+    BleCharacteristic,
+    BleClient,
+    BleServices,
+    ble_errors,
+    bleak_client,
+)
 from roverd.adapters.motor_link import ByteStream, ReconnectingMotorLink
 from roverd.adapters.settings import LinkConfig
 from roverd.errors import LinkError
 from roverd.ports import Clock
 
-# Nordic UART Service: the host writes to RX, the board notifies on TX.
-NUS_SERVICE = "6e400001-b5a3-f393-e0a9-e50e24dcca9e"
-NUS_RX = "6e400002-b5a3-f393-e0a9-e50e24dcca9e"
-NUS_TX = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"
 # HM-10 (and its clones): one characteristic both ways.
 HM10_SERVICE = "0000ffe0-0000-1000-8000-00805f9b34fb"
 HM10_CHAR = "0000ffe1-0000-1000-8000-00805f9b34fb"
 MIN_CHUNK = 20  # ATT default MTU 23 minus 3
 RECEIVE_QUEUE = 256  # notifications waiting to be read; more means the reader is stuck
-
-
-class BleCharacteristic(Protocol):
-    """The part of bleak's BleakGATTCharacteristic used here."""
-
-    @property
-    def uuid(self) -> str: ...
-
-    @property
-    def properties(self) -> list[str]: ...
-
-    @property
-    def max_write_without_response_size(self) -> int: ...
-
-
-class BleServices(Protocol):
-    def get_characteristic(self, specifier: str) -> BleCharacteristic | None: ...
-
-
-class BleClient(Protocol):
-    """The part of bleak's BleakClient used here."""
-
-    @property
-    def is_connected(self) -> bool: ...
-
-    @property
-    def services(self) -> BleServices: ...
-
-    async def connect(self) -> Any: ...
-
-    async def disconnect(self) -> Any: ...
-
-    async def start_notify(self, char_specifier: Any, callback: Callable[[Any, bytearray], None]) -> Any: ...
-
-    async def write_gatt_char(self, char_specifier: Any, data: bytes, response: bool) -> Any: ...
-
 
 # (config, on_disconnect) -> an unconnected client for the configured device
 BleClientFactory = Callable[[LinkConfig, Callable[[], None]], Awaitable[BleClient]]
@@ -70,28 +42,10 @@ BleClientFactory = Callable[[LinkConfig, Callable[[], None]], Awaitable[BleClien
 
 async def bleak_client_factory(config: LinkConfig, on_disconnect: Callable[[], None]) -> BleClient:
     """Scan for the configured device with bleak and wrap it in a BleakClient."""
-    try:
-        from bleak import BleakClient, BleakScanner
-    except ImportError as error:  # pragma: no cover - bleak is a dependency
-        raise LinkError(f"BLE needs the bleak package: {error}") from None
-    timeout = config.connect_timeout_s / 2
-    try:
-        if config.ble_address:
-            device = await BleakScanner.find_device_by_address(config.ble_address, timeout=timeout)
-            wanted = f"address {config.ble_address}"
-        else:
-            device = await BleakScanner.find_device_by_name(config.ble_name, timeout=timeout)
-            wanted = f"name {config.ble_name!r}"
-    except Exception as error:  # bleak raises backend-specific errors (no adapter, no D-Bus)
-        raise LinkError(f"BLE scan failed: {error}; is Bluetooth on (bluetoothctl power on)?") from None
-    if device is None:
-        raise LinkError(
-            f"no BLE device with {wanted} seen within {timeout:g} s; power the board, or set "
-            "link.ble_address / link.ble_name in config.toml"
-        )
-    client = BleakClient(device, disconnected_callback=lambda _client: on_disconnect())
-    # bleak's types are narrower (Literal property names) than this module's Protocol.
-    return cast(BleClient, client)
+    return await bleak_client(
+        config.ble_address, config.ble_name, config.connect_timeout_s / 2,
+        "link.ble_address / link.ble_name", on_disconnect,
+    )
 
 
 class BleStream:
@@ -123,8 +77,8 @@ class BleStream:
             piece = data[start : start + self.chunk]
             try:
                 await self._client.write_gatt_char(self._write_char, piece, self._response)
-            except Exception as error:  # backend errors differ per OS
-                raise LinkError(f"BLE write failed: {error}") from None
+            except ble_errors() as error:
+                raise LinkError(f"BLE write failed: {error or type(error).__name__}") from None
 
     def write_urgent(self, data: bytes) -> None:
         task = asyncio.get_running_loop().create_task(self._write_quietly(data))
@@ -142,7 +96,7 @@ class BleStream:
                 # cancel of close itself (wait_for in a suppress(CancelledError) did both).
                 await asyncio.wait(set(self._urgent), timeout=0.5)
         finally:
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(*ble_errors()):
                 await self._client.disconnect()
 
 
@@ -181,13 +135,13 @@ async def open_ble_stream(config: LinkConfig, factory: BleClientFactory) -> BleS
         write_char, notify_char = _find_uart(client.services)
         await client.start_notify(notify_char, on_notify)
     except LinkError:
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(*ble_errors()):
             await client.disconnect()
         raise
-    except Exception as error:  # backend errors differ per OS
-        with contextlib.suppress(Exception):
+    except ble_errors() as error:
+        with contextlib.suppress(*ble_errors()):
             await client.disconnect()
-        raise LinkError(f"BLE connect failed: {error}") from None
+        raise LinkError(f"BLE connect failed: {error or type(error).__name__}") from None
     chunk = max(MIN_CHUNK, int(write_char.max_write_without_response_size))
     response = "write-without-response" not in write_char.properties
     return BleStream(client, write_char, chunk, response, received)

@@ -1,11 +1,16 @@
-"""A BLE remote: a bleak central connected to a Nordic UART peripheral that sends command lines.
+"""A BLE remote: a bleak central connected to a Nordic UART button box whose lines become client messages.
 
 The peripheral (a button box, or a phone app in peripheral mode) notifies lines on the NUS TX
 characteristic: `F`, `L`, `R` (drive, repeated while held, like the web page), `S` (stop:
 latches the e-stop), `C` (clear the e-stop), `M <mode>` (idle, train_vision, training,
-autonomous). Refused lines are answered with `err <reason>` on the NUS RX characteristic.
-The same dead-man rule as the web remote applies; a disconnect releases and the central
-reconnects with exponential backoff. The bleak client is made by an injected factory.
+autonomous). This adapter only turns them into the protocol's client messages and hands them
+to the runtime's RemoteHub, which applies the one policy of every remote; an ErrorReply of the
+hub (a bad line, a refusal) is written back as `err <reason>` on the NUS RX characteristic.
+
+The claim rule: the box has no claim button, so it claims when it connects (the latest asker
+wins, as on the web page: a phone that drove is told it watches, and can take over again with
+its own claim). When the box disconnects, only its own hold is released; a box that was
+watching leaves the driver's hold alone. The central reconnects with exponential backoff.
 """
 
 from __future__ import annotations
@@ -13,55 +18,49 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import time
 from collections.abc import Awaitable, Callable
-from typing import Any, Protocol
+from dataclasses import dataclass
 
+from roverd.adapters.ble import (
+    NUS_RX,
+    NUS_TX,
+    Backoff,
+    BleClient,
+    ble_errors,
+    bleak_client,
+    connect_with_backoff,
+)
 from roverd.adapters.settings import RemoteConfig
-from roverd.core.commands import Command
 from roverd.core.remote import (
     MODE_NAMES,
-    DriverArbiter,
+    ClientMessage,
+    DriveMessage,
+    ErrorReply,
+    ModeMessage,
     ModeName,
-    RateLimiter,
-    Release,
-    RemoteEvent,
-    Reset,
-    SetMode,
-    Stop,
+    ResetMessage,
+    RoleMessage,
+    ServerMessage,
+    StopMessage,
 )
-from roverd.errors import LinkError
+from roverd.ports import Clock, MonotonicClock, RemoteHub
 
 log = logging.getLogger(__name__)
 
-NUS_SERVICE = "6e400001-b5a3-f393-e0a9-e50e24dcca9e"
-NUS_RX = "6e400002-b5a3-f393-e0a9-e50e24dcca9e"
-"""Central -> peripheral (write): our `err` replies."""
-NUS_TX = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"
-"""Peripheral -> central (notify): the command lines."""
-
 CLIENT_ID = "ble"
-
-
-class BleClient(Protocol):
-    """The part of bleak.BleakClient this adapter uses."""
-
-    @property
-    def is_connected(self) -> bool: ...
-
-    async def connect(self) -> Any: ...
-
-    async def disconnect(self) -> Any: ...
-
-    async def start_notify(self, char_specifier: str, callback: Callable[..., Any]) -> None: ...
-
-    async def write_gatt_char(
-        self, char_specifier: str, data: bytes, response: bool | None = None
-    ) -> None: ...
-
+"""The box's client id at the hub (there is one BLE remote)."""
+INBOX = 64  # notifications waiting to be decoded; a flooding box loses lines, not memory
+OUTBOX = 8  # `err` replies waiting to be written; more are dropped
+REPLY_BYTES = 180  # an `err` line is cut to this (a few ATT writes at most)
 
 ClientFactory = Callable[[Callable[[], None]], Awaitable[BleClient]]
 """Given the disconnect callback, find the peripheral and return an unconnected client."""
+
+_DRIVES: dict[str, DriveMessage] = {
+    "F": DriveMessage(command="F"),
+    "L": DriveMessage(command="L"),
+    "R": DriveMessage(command="R"),
+}
 
 
 class LineDecoder:
@@ -94,86 +93,77 @@ class LineDecoder:
         return lines
 
 
-def parse_line(line: str) -> Command | RemoteEvent | str:
-    """A Command to hold, an event, or an error text naming what was wrong. Never raises."""
+def parse_line(line: str) -> ClientMessage | ErrorReply:
+    """The client message a line stands for, or an ErrorReply naming what was wrong. Never raises."""
     text = line.strip()
     word, _, rest = text.partition(" ")
     upper = word.upper()
-    if upper in ("F", "L", "R") and not rest:
-        return Command.from_letter(upper)
+    if upper in _DRIVES and not rest:
+        return _DRIVES[upper]
     if upper == "S" and not rest:
-        return Stop(CLIENT_ID)
+        return StopMessage()
     if upper == "C" and not rest:
-        return Reset(CLIENT_ID)
+        return ResetMessage()
     if upper == "M":
         mode = rest.strip().lower()
-        if mode in MODE_NAMES:
-            name: ModeName = mode
-            return SetMode(name, CLIENT_ID)
-        return f"mode {mode!r} unknown; one of {', '.join(MODE_NAMES)}"
-    return f"line {text[:40]!r} unknown; send F, L, R, S, C or M <mode>"
+        for name in MODE_NAMES:
+            if mode == name:
+                chosen: ModeName = name
+                return ModeMessage(mode=chosen)
+        return ErrorReply(field="mode", message=f"mode {mode!r} unknown; one of {', '.join(MODE_NAMES)}")
+    return ErrorReply(field="(line)", message=f"line {text[:40]!r} unknown; send F, L, R, S, C or M <mode>")
 
 
-async def bleak_factory(config: RemoteConfig, scan_timeout: float = 10.0) -> ClientFactory:
-    """The real factory: scan for the configured address or name, then a BleakClient."""
-    from bleak import BleakClient, BleakScanner
+def bleak_factory(config: RemoteConfig, scan_timeout: float = 10.0) -> ClientFactory:
+    """The real factory: scan for `remote.ble_address` (or `ble_name`), then a BleakClient."""
 
     async def make(on_disconnect: Callable[[], None]) -> BleClient:
-        if config.ble_address:
-            device = await BleakScanner.find_device_by_address(config.ble_address, timeout=scan_timeout)
-        else:
-            device = await BleakScanner.find_device_by_name(config.ble_name, timeout=scan_timeout)
-        if device is None:
-            wanted = config.ble_address or config.ble_name
-            raise LinkError(
-                f"BLE remote {wanted!r} not found in {scan_timeout:g} s; is it on and advertising "
-                "the Nordic UART Service? (remote.ble_address / remote.ble_name)"
-            )
-        client: BleClient = BleakClient(device, disconnected_callback=lambda _c: on_disconnect())
-        return client
+        return await bleak_client(
+            config.ble_address, config.ble_name, scan_timeout, "remote.ble_address / remote.ble_name",
+            on_disconnect,
+        )
 
     return make
 
 
+@dataclass(eq=False)
+class _Connection:
+    """One connected box and the notifications it sent (None: it disconnected)."""
+
+    client: BleClient
+    inbox: asyncio.Queue[bytes | None]
+
+
 class BleRemote:
-    """Keep a BLE remote connected and turn its lines into RemoteEvents; see roverd.ports.RemoteChannel."""
+    """Keep a BLE button box connected, its lines going to the hub; see roverd.ports.RemoteChannel."""
 
     def __init__(
         self,
-        factory: ClientFactory | None,
-        hold_timeout: float = 0.3,
+        factory: ClientFactory,
+        *,
         max_line_bytes: int = 64,
-        max_lines_per_s: float = 40.0,
         backoff_initial: float = 0.5,
         backoff_max: float = 10.0,
-        config: RemoteConfig | None = None,
-        now: Callable[[], float] = time.monotonic,
-        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        clock: Clock | None = None,
     ) -> None:
         self._factory = factory
-        self._config = config
-        self.hold_timeout = hold_timeout
         self.max_line_bytes = max_line_bytes
-        self.max_lines_per_s = max_lines_per_s
         self.backoff_initial = backoff_initial
         self.backoff_max = backoff_max
-        self._now = now
-        self._sleep = sleep
+        self._clock = clock or MonotonicClock()
         self.connected = False
         self.connections = 0
         self.failures = 0
         self.last_error = ""
 
     @classmethod
-    def from_config(cls, config: RemoteConfig) -> BleRemote:
+    def from_config(cls, config: RemoteConfig, clock: Clock | None = None) -> BleRemote:
         """A BLE remote for `config.ble_address` (or `ble_name`) with the real bleak client."""
         return cls(
-            None,
-            hold_timeout=config.hold_timeout_s,
+            bleak_factory(config),
             max_line_bytes=min(config.max_message_bytes, 256),
-            max_lines_per_s=config.max_messages_per_s,
             backoff_max=config.ble_reconnect_max_s,
-            config=config,
+            clock=clock,
         )
 
     def publish_status(self, status: dict[str, object]) -> None:
@@ -182,100 +172,86 @@ class BleRemote:
     def publish_frame(self, jpeg: bytes) -> None:
         """A button box has no screen: frames are not sent over BLE."""
 
-    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
-        """Connect, serve, reconnect with exponential backoff; until cancelled."""
-        if self._factory is None:
-            assert self._config is not None
-            self._factory = await bleak_factory(self._config)
-        delay = self.backoff_initial
+    async def run(self, hub: RemoteHub) -> None:
+        """Connect, serve the box as a client of `hub`, reconnect with backoff; until cancelled."""
+        backoff = Backoff(self.backoff_initial, self.backoff_max)
         while True:
-            if await self._session(self._factory, events):
-                delay = self.backoff_initial
-            await self._sleep(delay)
-            delay = min(delay * 2.0, self.backoff_max)
+            connection = await connect_with_backoff(self._open, backoff, self._clock, self._failed)
+            await self._serve(connection, hub)
+            await self._clock.sleep(backoff.next())
 
-    async def _session(self, factory: ClientFactory, events: asyncio.Queue[RemoteEvent]) -> bool:
-        """One connection, from connect to disconnect; True if it got connected."""
-        gone = asyncio.Event()
-        inbox: asyncio.Queue[bytes] = asyncio.Queue(maxsize=64)
+    async def _open(self) -> _Connection:
+        inbox: asyncio.Queue[bytes | None] = asyncio.Queue(INBOX)
+        loop = asyncio.get_running_loop()
 
         def on_data(_sender: object, data: bytearray) -> None:
-            with contextlib.suppress(asyncio.QueueFull):  # a flooding box loses lines, not memory
+            with contextlib.suppress(asyncio.QueueFull):
                 inbox.put_nowait(bytes(data))
 
+        def ended() -> None:
+            if inbox.full():  # the end must get through: it costs the oldest line
+                inbox.get_nowait()
+            inbox.put_nowait(None)
+
+        def on_disconnect() -> None:  # bleak may call it from another thread
+            loop.call_soon_threadsafe(ended)
+
+        client = await self._factory(on_disconnect)
         try:
-            client = await factory(gone.set)
             await client.connect()
             await client.start_notify(NUS_TX, on_data)
-        except (LinkError, OSError, TimeoutError) as error:
-            self._failed(error)
-            return False
-        except Exception as error:  # bleak raises its own BleakError family
-            if type(error).__module__.split(".")[0] != "bleak":
-                raise
-            self._failed(error)
-            return False
+        except BaseException:
+            with contextlib.suppress(*ble_errors()):
+                await client.disconnect()
+            raise
+        return _Connection(client, inbox)
+
+    async def _serve(self, connection: _Connection, hub: RemoteHub) -> None:
+        """One connection, from connect to disconnect: the box is a client of `hub` meanwhile."""
+        client = connection.client
+        outbox: asyncio.Queue[bytes] = asyncio.Queue(OUTBOX)
+
+        def deliver(message: ServerMessage) -> None:
+            if isinstance(message, ErrorReply):
+                # a watching box's refused presses are routine; a bad line means a wrong box
+                level = logging.DEBUG if message.field == "type" else logging.WARNING
+                log.log(level, "BLE remote: %s", message.message)
+                with contextlib.suppress(asyncio.QueueFull):
+                    outbox.put_nowait(f"err {message.message}\n".encode()[:REPLY_BYTES])
+            elif isinstance(message, RoleMessage):
+                log.info("BLE remote is the %s: %s", message.role, message.reason)
+
         self.connected = True
         self.connections += 1
         log.info("BLE remote connected")
-        arbiter = DriverArbiter(self.hold_timeout)
-        arbiter.claim(CLIENT_ID)
+        hub.connect(CLIENT_ID, deliver, claim=True)
+        writer = asyncio.create_task(self._write_replies(client, outbox), name="ble-remote-replies")
         decoder = LineDecoder(self.max_line_bytes)
-        limiter = RateLimiter(self.max_lines_per_s)
         try:
-            while not gone.is_set() and client.is_connected:
-                for event in await self._next_lines(inbox, gone, arbiter, decoder, limiter, client):
-                    await events.put(event)
+            while client.is_connected:
+                data = await connection.inbox.get()
+                if data is None:
+                    break
+                for line in decoder.feed(data):
+                    hub.receive(CLIENT_ID, parse_line(line))
         finally:
             self.connected = False
-            await events.put(Release("BLE remote disconnected"))
-            with contextlib.suppress(Exception):
+            hub.disconnect(CLIENT_ID)
+            writer.cancel()
+            await asyncio.wait([writer])  # neither swallows nor ignores a cancel of this task
+            with contextlib.suppress(*ble_errors()):
                 await client.disconnect()
-        return True
+            log.info("BLE remote disconnected")
 
-    async def _next_lines(
-        self,
-        inbox: asyncio.Queue[bytes],
-        gone: asyncio.Event,
-        arbiter: DriverArbiter,
-        decoder: LineDecoder,
-        limiter: RateLimiter,
-        client: BleClient,
-    ) -> list[RemoteEvent]:
-        deadline = arbiter.deadline
-        timeout = None if deadline is None else max(0.0, deadline - self._now())
-        get = asyncio.ensure_future(inbox.get())
-        lost = asyncio.ensure_future(gone.wait())
-        try:
-            done, _ = await asyncio.wait({get, lost}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            for task in (get, lost):
-                task.cancel()
-        out: list[RemoteEvent] = []
-        if get in done:
-            for line in decoder.feed(get.result()):
-                out.extend(await self._line(line, arbiter, limiter, client))
-        out.extend(arbiter.tick(self._now()))
-        return out
+    async def _write_replies(self, client: BleClient, outbox: asyncio.Queue[bytes]) -> None:
+        while True:
+            data = await outbox.get()
+            try:
+                await client.write_gatt_char(NUS_RX, data, False)
+            except ble_errors() as error:
+                log.warning("BLE remote: reply not sent: %s", error or type(error).__name__)
 
-    async def _line(
-        self, line: str, arbiter: DriverArbiter, limiter: RateLimiter, client: BleClient
-    ) -> list[RemoteEvent]:
-        parsed = parse_line(line)
-        if isinstance(parsed, Stop):  # never rate-limited
-            return [parsed]
-        if not limiter.allow(self._now()):
-            return []
-        if isinstance(parsed, str):
-            log.warning("BLE remote: %s", parsed)
-            with contextlib.suppress(Exception):
-                await client.write_gatt_char(NUS_RX, f"err {parsed}\n".encode()[:180], False)
-            return []
-        if isinstance(parsed, Command):
-            return arbiter.drive(CLIENT_ID, parsed, self._now())
-        return [parsed]
-
-    def _failed(self, error: BaseException) -> None:
+    def _failed(self, error: Exception, delay: float) -> None:
         self.failures += 1
         self.last_error = str(error) or type(error).__name__
-        log.warning("BLE remote: connection failed: %s", self.last_error)
+        log.warning("BLE remote: connection failed: %s; retrying in %.1f s", self.last_error, delay)

@@ -2,8 +2,10 @@
 
 Security: every request needs the pairing token (`?token=` or the cookie set after the first
 valid request), compared in constant time; a websocket handshake also needs an acceptable
-Origin. Safety: one driver at a time, and a held drive command expires `hold_timeout_s` after
-its last repeat (the dead-man rule of roverd.core.remote.DriverArbiter).
+Origin. The adapter only moves text: each websocket message is parsed with
+`parse_client_message` and handed (or the ErrorReply for a bad one) to the runtime's
+RemoteHub, which holds the one policy of every remote (driver, rate limits, dead-man:
+roverd.core.remote_session) and hands back the replies for this page's clients.
 """
 
 from __future__ import annotations
@@ -13,8 +15,6 @@ import contextlib
 import hmac
 import itertools
 import logging
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from http.cookies import CookieError, SimpleCookie
@@ -27,29 +27,14 @@ from websockets.http11 import Request, Response
 
 from roverd.adapters.settings import RemoteConfig
 from roverd.core.remote import (
-    ClaimMessage,
-    DriveMessage,
-    DriverArbiter,
-    ErrorReply,
     FrameNotice,
-    ModeMessage,
-    PingMessage,
-    PongMessage,
-    RateLimiter,
-    ReleaseMessage,
-    RemoteEvent,
-    Reset,
-    ResetMessage,
-    Role,
-    RoleChange,
     RoleMessage,
-    SetMode,
-    Stop,
-    StopMessage,
+    ServerMessage,
     encode,
     encode_status,
     parse_client_message,
 )
+from roverd.ports import Clock, MonotonicClock, RemoteHub
 
 log = logging.getLogger(__name__)
 # A connection must send its HTTP request (and finish the websocket handshake) this fast;
@@ -128,7 +113,6 @@ class _Client:
 
     id: str
     ws: ServerConnection
-    limiter: RateLimiter
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     status: dict[str, object] | None = None
     frame: bytes | None = None
@@ -137,7 +121,6 @@ class _Client:
     frame_in_flight: bool = False
     frames_sent: int = 0
     frames_dropped: int = 0
-    refused: int = 0
 
 
 class ConnectionCaps:
@@ -147,12 +130,12 @@ class ConnectionCaps:
     a handshake timeout or a file descriptor for long; refusals are logged once a second.
     """
 
-    def __init__(self, total: int, per_address: int, now: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, total: int, per_address: int, clock: Clock | None = None) -> None:
         self.total = total
         self.per_address = per_address
         self.open: dict[str, int] = {}
         self.refused = 0
-        self._now = now
+        self._clock = clock or MonotonicClock()
         self._reported_at = -1e9
         self._reported = 0
 
@@ -160,12 +143,12 @@ class ConnectionCaps:
         """Count a new connection from `address`; False when it must be refused."""
         if sum(self.open.values()) >= self.total or self.open.get(address, 0) >= self.per_address:
             self.refused += 1
-            if self._now() - self._reported_at >= 1.0:
+            if self._clock.now() - self._reported_at >= 1.0:
                 log.warning(
                     "refused %d connection(s) over the caps (%d in all, %d per address; last from %s)",
                     self.refused - self._reported, self.total, self.per_address, address,
                 )
-                self._reported_at, self._reported = self._now(), self.refused
+                self._reported_at, self._reported = self._clock.now(), self.refused
             return False
         self.open[address] = self.open.get(address, 0) + 1
         return True
@@ -215,14 +198,13 @@ class WebRemote:
         config: RemoteConfig,
         token: str,
         web_dir: Path = WEB_DIR,
-        now: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
     ) -> None:
         self.config = config
         self._token = token
         self.web_dir = web_dir
-        self._now = now
-        self.arbiter = DriverArbiter(config.hold_timeout_s)
-        self.caps = ConnectionCaps(config.max_connections, config.max_connections_per_address, now)
+        self._clock = clock or MonotonicClock()
+        self.caps = ConnectionCaps(config.max_connections, config.max_connections_per_address, self._clock)
         self.clients: dict[str, _Client] = {}
         self.ready = asyncio.Event()
         self.port: int | None = None
@@ -230,15 +212,14 @@ class WebRemote:
         self._status: dict[str, object] = {}
         self._frame_seq = 0
         self._last_frame_at: float | None = None
-        self._deadline_changed = asyncio.Event()
-        self._events: asyncio.Queue[RemoteEvent] | None = None
+        self._hub: RemoteHub | None = None
         self._files = self._load_files()
 
     # ------------------------------------------------------------------ runtime side
 
-    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
-        """Listen on the configured host and port; serve until cancelled."""
-        self._events = events
+    async def run(self, hub: RemoteHub) -> None:
+        """Listen on the configured host and port, every page a client of `hub`; until cancelled."""
+        self._hub = hub
         server: Server
         async with serve(
             self._handle,
@@ -261,7 +242,7 @@ class WebRemote:
             self.ready.set()
             log.info("phone remote listening on %s:%s", self.config.host, self.port)
             try:
-                await self._dead_man()
+                await asyncio.Event().wait()  # serve until cancelled
             finally:
                 self.ready.clear()
 
@@ -274,7 +255,7 @@ class WebRemote:
 
     def publish_frame(self, jpeg: bytes) -> None:
         """Offer a JPEG to every client; one still sending the last frame skips this one."""
-        now = self._now()
+        now = self._clock.now()
         if (
             self._last_frame_at is not None
             and now - self._last_frame_at < FRAME_SLACK / self.config.frame_rate
@@ -356,19 +337,17 @@ class WebRemote:
     # ------------------------------------------------------------------ websocket
 
     async def _handle(self, ws: ServerConnection) -> None:
-        client = _Client(
-            id=f"web-{next(self._ids)}",
-            ws=ws,
-            limiter=RateLimiter(self.config.max_messages_per_s),
-        )
+        hub = self._hub
+        assert hub is not None, "run() sets the hub before the server accepts"
+        client = _Client(id=f"web-{next(self._ids)}", ws=ws)
         self.clients[client.id] = client
         client.status = self._status
-        client.notices.append(encode(RoleMessage(role="watcher", reason="connected")))
+        hub.connect(client.id, lambda message: self._deliver(client, message))
         self._announce_roles()
-        sender = asyncio.create_task(self._send_loop(client), name=f"{client.id}-send")
+        sender = asyncio.create_task(self._send_loop(client, hub), name=f"{client.id}-send")
         try:
             async for raw in ws:
-                await self._receive(client, raw)
+                hub.receive(client.id, parse_client_message(raw, self.config.max_message_bytes))
         except ConnectionClosed:
             pass
         finally:
@@ -376,83 +355,16 @@ class WebRemote:
             with contextlib.suppress(asyncio.CancelledError):
                 await sender
             del self.clients[client.id]
-            await self._emit(self.arbiter.disconnect(client.id))
-            self._deadline_changed.set()
+            hub.disconnect(client.id)
             self._announce_roles()
 
-    async def _receive(self, client: _Client, raw: str | bytes) -> None:
-        message = parse_client_message(raw, self.config.max_message_bytes)
-        if isinstance(message, ErrorReply):
-            self._notify(client, encode(message))
-            return
-        if isinstance(message, StopMessage):  # safety first: never rate-limited, anyone may stop
-            await self._emit([Stop(client.id)])
-            return
-        if not client.limiter.allow(self._now()):
-            client.refused += 1
-            if client.refused == 1 or client.refused % 50 == 0:
-                self._notify(
-                    client,
-                    encode(
-                        ErrorReply(
-                            field="(rate)",
-                            message=f"over {self.config.max_messages_per_s:g} messages a second;"
-                            " message dropped",
-                        )
-                    ),
-                )
-            return
-        if isinstance(message, PingMessage):
-            self._notify(client, encode(PongMessage(id=message.id)))
-            return
-        if isinstance(message, ClaimMessage):
-            events, changes = self.arbiter.claim(client.id)
-            await self._emit(events)
-            self._deadline_changed.set()
-            self._apply_roles(changes)
-            return
-        if client.id != self.arbiter.driver:
-            self._notify(
-                client,
-                encode(
-                    ErrorReply(
-                        field="type",
-                        message=f"{message.type}: you are watching; send claim to drive",
-                    )
-                ),
-            )
-            return
-        if isinstance(message, DriveMessage):
-            await self._emit(self.arbiter.drive(client.id, message.drive_command, self._now()))
-            self._deadline_changed.set()
-        elif isinstance(message, ReleaseMessage):
-            await self._emit(self.arbiter.release(client.id))
-            self._deadline_changed.set()
-        elif isinstance(message, ResetMessage):
-            await self._emit([Reset(client.id)])
-        elif isinstance(message, ModeMessage):
-            await self._emit([SetMode(message.mode, client.id)])
-
-    async def _emit(self, events: list[RemoteEvent]) -> None:
-        if self._events is None:
-            return
-        for event in events:
-            await self._events.put(event)
-
-    def _notify(self, client: _Client, text: str) -> None:
-        if len(client.notices) < 32:  # bounded: a client that never reads loses replies
-            client.notices.append(text)
+    def _deliver(self, client: _Client, message: ServerMessage) -> None:
+        """A reply of the hub for this page (bounded: a client that never reads loses replies)."""
+        if len(client.notices) < 32:
+            client.notices.append(encode(message))
         client.wake.set()
-
-    def _role(self, client_id: str) -> Role:
-        return "driver" if client_id == self.arbiter.driver else "watcher"
-
-    def _apply_roles(self, changes: list[RoleChange]) -> None:
-        for change in changes:
-            target = self.clients.get(change.client)
-            if target is not None:
-                self._notify(target, encode(RoleMessage(role=change.role, reason=change.reason)))
-        self._announce_roles()
+        if isinstance(message, RoleMessage):
+            self._announce_roles()  # the driver changed: has_driver and roles in every status
 
     def _announce_roles(self) -> None:
         """Everyone's status shows the new driver / client count soon."""
@@ -460,7 +372,7 @@ class WebRemote:
             client.status = self._status
             client.wake.set()
 
-    async def _send_loop(self, client: _Client) -> None:
+    async def _send_loop(self, client: _Client, hub: RemoteHub) -> None:
         ws = client.ws
         try:
             while True:
@@ -473,9 +385,9 @@ class WebRemote:
                     await ws.send(
                         encode_status(
                             status,
-                            role=self._role(client.id),
-                            has_driver=self.arbiter.driver is not None,
-                            clients=len(self.clients),
+                            role=hub.role(client.id),
+                            has_driver=hub.driver is not None,
+                            clients=len(hub.clients),
                         )
                     )
                 if client.frame is not None:
@@ -487,24 +399,6 @@ class WebRemote:
                     client.frames_sent += 1
         except ConnectionClosed:
             return
-
-    async def _dead_man(self) -> None:
-        """Release a held command whose repeat is late; sleeps until the next deadline."""
-        while True:
-            deadline = self.arbiter.deadline
-            self._deadline_changed.clear()
-            if deadline is None:
-                await self._deadline_changed.wait()
-                continue
-            delay = deadline - self._now()
-            if delay > 0:
-                # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancel that
-                # arrives as the event is set (a drive repeat), and the server never ends.
-                with contextlib.suppress(TimeoutError):
-                    async with asyncio.timeout(delay):
-                        await self._deadline_changed.wait()
-                continue
-            await self._emit(self.arbiter.tick(self._now()))
 
 
 def encode_jpeg(image_bgr: object, quality: int) -> bytes:

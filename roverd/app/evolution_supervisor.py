@@ -1,179 +1,97 @@
-"""Evolution beside the event loop: a spawn-context process pool runs chunks of generations.
+"""Evolution beside the event loop: a lineage evolved chunk by chunk in a process pool.
 
-The worker process keeps the Evolution between chunks (it never travels back: unpickling
-it rebuilds large tables) and returns per chunk the progress and, when the best beat the
-controller in use, a ready Controller. It is sent the compact case table (built off the
-loop, cached per case), never the frames. The supervisor runs on the event loop: it sends new cases between
-chunks, reports progress, hands every improved controller to `on_improved` (which swaps
-it in, on the loop, in one assignment) and stops cleanly when asked or cancelled. Nothing
-here blocks the loop: the loop only awaits futures.
+A lineage is one GA run: its name, seed and generation budget, and its `EvolutionState`
+value, which every chunk job carries to the worker and every result brings back. The
+supervisor keeps it (the daemon saves it with its state, so a restart resumes the same
+lineage), sends the cases when they changed, reports progress and hands every improved
+controller to `on_improved`, which swaps it in on the loop in one assignment.
+
+Two drivers share the job and result logic (`job`, `adopt`): the daemon's `run()`, which
+evolves as fast as the pool goes and never blocks the loop, and the simulator, which asks
+for exactly the generations its case-counted schedule grants (`job` / `adopt` around any
+executor), so the same seed gives the same numbers inline or in the pool.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import itertools
+import json
 import math
-import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from concurrent.futures import Executor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
-import numpy.typing as npt
 
+from roverd.app.evolution_worker import CaseSnapshot, ChunkJob, ChunkResult, run_chunk, warm_up
 from roverd.app.logs import EventLog
-from roverd.errors import RoverError
+from roverd.errors import InputError, RoverError
 from roverd.workers import spawn_pool
 
 if TYPE_CHECKING:
-    from roverd.app.config import EvolutionConfig
-    from roverd.core.cases import CaseValues, PackedCases, TrainingCases, ValuesCache
     from roverd.core.controller import Controller
-    from roverd.core.evolve import Evolution, GAParams
-    from roverd.core.regions import RegionLayout
-    from roverd.core.vision import RoadLibrary
+    from roverd.core.evolve import EvolutionState
+    from roverd.core.settings import EvolutionConfig
 
 STATUS_HISTORY = 400  # points of the fitness curve sent in each status
-MAX_WORKER_FAILURES = 3  # worker deaths in a row before a session gives up
-
-
-# --------------------------------------------------------------------------- messages
-
-
-@dataclass(frozen=True)
-class CaseSnapshot:
-    """The training data of one moment as the worker needs it: the packed cases, the road models.
-
-    The worker builds the case table itself (and keeps each case's integral between
-    snapshots), so the daemon never holds a table: its memory stays the packed cases.
-    """
-
-    version: int
-    cases: PackedCases
-    spec: dict[str, Any]
-    histograms: npt.NDArray[np.float32]
-    capacity: int
-    mirror: bool = False  # the worker appends the mirrored cases
-
-    def values(
-        self, layout: RegionLayout, cache: ValuesCache | None = None
-    ) -> tuple[CaseValues, RoadLibrary]:
-        """The cases' box values under `layout` (mirrors added when asked) and the road
-        library they were computed with; `cache` keeps each case's values between snapshots."""
-        from roverd.core.vision import HistogramSpec, RoadLibrary
-
-        spec = HistogramSpec.from_dict(self.spec)
-        library = RoadLibrary.from_histograms(spec, self.histograms, self.capacity)
-        values = self.cases.values(library, layout, cache if cache is not None else {}, mirror=self.mirror)
-        return values, library
-
-
-@dataclass(frozen=True)
-class ChunkJob:
-    """Run `generations` more generations of `session` (creating it from `data` if new)."""
-
-    session: str
-    layout: str
-    params: GAParams
-    seed: int
-    generations: int
-    data_version: int
-    data: CaseSnapshot | None
-    reference_fitness: float
-    provenance: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class ChunkResult:
-    """What one chunk achieved."""
-
-    session: str
-    needs_data: bool = False
-    generation: int = 0
-    best_fitness: float = 1.0
-    bests: list[float] = field(default_factory=list)
-    controller: Controller | None = None
-    seconds: float = 0.0
-
-
-def snapshot_of(
-    version: int, cases: TrainingCases, library: RoadLibrary, mirror: bool = False
-) -> CaseSnapshot:
-    """A snapshot of cases and road library, cheap enough for the loop (nothing is computed;
-    the packed bytes are shared). `mirror`: the worker adds every case mirrored."""
-    return CaseSnapshot(
-        version=version,
-        cases=cases.packed(),
-        mirror=mirror,
-        spec=library.spec.to_dict(),
-        histograms=library.histograms,
-        capacity=library.capacity,
-    )
-
-
-# --------------------------------------------------------------------------- the worker side
+MAX_WORKER_FAILURES = 3  # worker deaths in a row before a lineage gives up
+LINEAGE_FORMAT = 1
 
 
 @dataclass
-class _Session:
-    evolution: Evolution
-    library: RoadLibrary
-    data_version: int
-    cache: ValuesCache = field(default_factory=dict)  # each case's box values, kept between snapshots
+class Lineage:
+    """One GA run as the daemon keeps it: name, seed, budget and the newest state."""
 
+    name: str
+    seed: int
+    layout: str
+    budget: int
+    state: EvolutionState | None = None
+    best_fitness: float | None = None
+    history: list[float] = field(default_factory=list)
 
-_SESSIONS: dict[str, _Session] = {}
+    @property
+    def generation(self) -> int:
+        """Generations run so far."""
+        return self.state.generation if self.state is not None else 0
 
+    def to_npz(self) -> bytes:
+        """The lineage as npz bytes (no pickle): its state and a JSON header."""
+        from roverd.core.evolve import state_to_npz
 
-def run_chunk(job: ChunkJob) -> ChunkResult:
-    """Worker-process entry point: one chunk of generations."""
-    from roverd.core.evolve import Evolution
-    from roverd.core.regions import RegionLayout
+        header = {"format": LINEAGE_FORMAT, "name": self.name, "seed": self.seed,
+                  "layout": self.layout, "budget": self.budget, "best_fitness": self.best_fitness}
+        state = state_to_npz(self.state) if self.state is not None else b""
+        buffer = io.BytesIO()
+        np.savez(buffer, header=np.array(json.dumps(header)), state=np.frombuffer(state, np.uint8))
+        return buffer.getvalue()
 
-    started = time.perf_counter()
-    session = _SESSIONS.get(job.session)
-    if job.data is not None:
-        cache = session.cache if session is not None else {}
-        layout = RegionLayout.parse(job.layout)
-        table, library = job.data.values(layout, cache)
-        if session is None:
-            _SESSIONS.clear()  # one session at a time; an old one is finished
-            evolution = Evolution(layout, job.params, table, np.random.default_rng(job.seed))
-            session = _Session(evolution, library, job.data.version, cache)
-            _SESSIONS[job.session] = session
-        else:
-            session.evolution.set_table(table)
-            session.library = library
-            session.data_version = job.data.version
-    elif session is None or session.data_version != job.data_version:
-        return ChunkResult(job.session, needs_data=True)
-    evolution = session.evolution
-    reports = evolution.run(job.generations)
-    _, best = evolution.best
-    controller = None
-    if best < job.reference_fitness:
-        controller = evolution.controller(session.library, job.provenance)
-    return ChunkResult(
-        session=job.session,
-        generation=evolution.generation,
-        best_fitness=best,
-        bests=[report.best_fitness for report in reports],
-        controller=controller,
-        seconds=time.perf_counter() - started,
-    )
+    @classmethod
+    def from_npz(cls, data: bytes, source: str = "lineage") -> Lineage:
+        """A lineage saved by `to_npz`; InputError naming what is wrong otherwise."""
+        from roverd.core.evolve import state_from_npz
 
-
-def _warm_up() -> int:
-    import roverd.core.evolve  # noqa: F401  (import the heavy modules once, off the clock)
-
-    return 0
-
-
-# --------------------------------------------------------------------------- the loop side
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
+                header = json.loads(str(arrays["header"]))
+                state_bytes = arrays["state"].tobytes()
+        except (OSError, ValueError, KeyError) as error:
+            raise InputError(f"{source}: not a saved lineage ({error})") from None
+        if not isinstance(header, dict) or header.get("format") != LINEAGE_FORMAT:
+            raise InputError(f"{source}: lineage format {header!r} is not {LINEAGE_FORMAT}")
+        try:
+            state = state_from_npz(state_bytes) if state_bytes else None
+            best = header["best_fitness"]
+            return cls(str(header["name"]), int(header["seed"]), str(header["layout"]),
+                       int(header["budget"]), state, None if best is None else float(best),
+                       list(state.history) if state is not None else [])
+        except (KeyError, TypeError, ValueError) as error:
+            raise InputError(f"{source}: bad lineage header ({error})") from None
 
 
 @dataclass(frozen=True)
@@ -196,12 +114,12 @@ class Progress:
 
 
 class EvolutionSupervisor:
-    """Runs evolution sessions in a process pool while the event loop goes on."""
+    """Runs lineages in a process pool while the event loop goes on."""
 
     def __init__(
         self,
         config: EvolutionConfig,
-        snapshot: Callable[[int], Awaitable[CaseSnapshot]],
+        snapshot: Callable[[int], CaseSnapshot],
         on_improved: Callable[[Controller, ChunkResult], None],
         *,
         on_progress: Callable[[Progress], None] | None = None,
@@ -210,12 +128,10 @@ class EvolutionSupervisor:
         executor_factory: Callable[[], Executor] = spawn_pool,
         resume: bool = False,
     ) -> None:
-        """`resume`: a new start carries on the last session's lineage (its population, in the
-        worker) instead of a fresh one: coaching adds cases to a controller being refined."""
-        from roverd.core.evolve import GAParams
-
+        """`snapshot(version)`: the cases now (an instant, on the loop). `resume`: a new start
+        carries on the last lineage instead of a fresh one (coaching refines a controller)."""
         self.config = config
-        self.params = GAParams.from_config(config)
+        self.params = config.ga_params()
         self._snapshot = snapshot
         self._on_improved = on_improved
         self._on_progress = on_progress
@@ -226,12 +142,13 @@ class EvolutionSupervisor:
         self._wake = asyncio.Event()
         self._active = False
         self._data_version = 0
-        self._sessions = itertools.count(1)
+        self._sent_version: int | None = None  # the cases the worker has
+        self._scored_version: int | None = None  # the cases the lineage's state was scored on
+        self._names = itertools.count(1)
         self._resume = resume
-        self._last_session: tuple[str, int] | None = None
-        self.generation = 0
-        self.best_fitness: float | None = None
-        self.history: list[float] = []
+        self.lineage: Lineage | None = None
+        self._carry_on = False
+        self._reference_now = math.inf
         self.swaps = 0
         self.chunks = 0
         self.running = False
@@ -239,13 +156,19 @@ class EvolutionSupervisor:
 
     # ------------------------------------------------------------------ requests (on the loop)
 
+    def restore(self, lineage: Lineage) -> None:
+        """A lineage from the state directory: the next start carries it on."""
+        self.lineage = lineage
+        self._carry_on = True
+        self._scored_version = -1  # scored on cases this process never saw: score anew
+
     def start(self) -> None:
-        """Run evolution on the current cases (a running session carries on)."""
+        """Run evolution on the current cases (a running lineage carries on)."""
         self._active = True
         self._wake.set()
 
     def stop(self, reason: str) -> None:
-        """End the running session after its current chunk; its result is discarded."""
+        """End the running lineage after its current chunk."""
         if self._active:
             self.log("evolution_stop_requested", reason=reason)
         self._active = False
@@ -257,11 +180,87 @@ class EvolutionSupervisor:
         self._wake.set()
 
     @property
+    def generation(self) -> int:
+        """The current lineage's generation (0 before any)."""
+        return self.lineage.generation if self.lineage is not None else 0
+
+    @property
+    def best_fitness(self) -> float | None:
+        """The current lineage's best fitness so far."""
+        return self.lineage.best_fitness if self.lineage is not None else None
+
+    @property
     def progress(self) -> Progress:
         """Where evolution stands."""
-        return Progress(self.running, self.generation, self.best_fitness, self.history)
+        history = self.lineage.history if self.lineage is not None else []
+        return Progress(self.running, self.generation, self.best_fitness, history)
 
-    # ------------------------------------------------------------------ the task
+    # ------------------------------------------------------------------ jobs and results
+
+    def begin(self) -> Lineage:
+        """Open a lineage: the last one carried on (resume, or restored), else a fresh one."""
+        restored = self._carry_on
+        carry = self.lineage is not None and (self._resume or restored)
+        self._carry_on = False
+        if carry and self.lineage is not None:
+            lineage = self.lineage
+            if not restored:  # a restart keeps the saved budget: it finishes the same run
+                lineage.budget = max(lineage.budget, lineage.generation + self.config.generations)
+        else:
+            number = next(self._names)
+            lineage = Lineage(f"s{number}", self.config.seed + number - 1, self.config.regions,
+                              self.config.generations)
+            self.lineage = lineage
+            self._scored_version = None
+        self._sent_version = None
+        self._reference_now = self._reference()
+        self.log("evolution_started", resumed=carry, lineage=lineage.name, layout=lineage.layout,
+                 seed=lineage.seed, generation=lineage.generation,
+                 population=self.params.population, generations=lineage.budget)
+        return lineage
+
+    def job(self, generations: int) -> ChunkJob:
+        """The next chunk of the open lineage: `generations` more, on the newest cases."""
+        lineage = self.lineage
+        if lineage is None:
+            raise InputError("evolution: no lineage open; call begin() first")
+        data = None
+        if self._sent_version != self._data_version:
+            data = self._snapshot(self._data_version)
+            self._sent_version = data.version
+        rescore = lineage.state is not None and self._scored_version != self._sent_version
+        if rescore and self._scored_version is not None:
+            # Judged on new cases, the lineage's best is the measure from now on.
+            self._reference_now = math.inf
+        return ChunkJob(
+            lineage=lineage.name, layout=lineage.layout, params=self.params, seed=lineage.seed,
+            state=lineage.state, generations=generations, data_version=self._sent_version or 0,
+            data=data, reference_fitness=self._reference_now, rescore=rescore,
+            provenance={"lineage": lineage.name, "seed": lineage.seed},
+        )
+
+    def adopt(self, result: ChunkResult) -> bool:
+        """Take a chunk's result: the lineage moves on, an improved controller is swapped in.
+        False when the worker lacked the cases (the next job sends them)."""
+        lineage = self.lineage
+        if lineage is None or result.lineage != lineage.name:
+            return False
+        if result.needs_data:
+            self._sent_version = None
+            return False
+        self._scored_version = self._sent_version
+        lineage.state = result.state
+        lineage.history.extend(result.bests)
+        lineage.best_fitness = result.best_fitness
+        self.chunks += 1
+        if result.controller is not None:
+            self._reference_now = result.best_fitness
+            self.swaps += 1
+            self._on_improved(result.controller, result)
+        self._report()
+        return True
+
+    # ------------------------------------------------------------------ the daemon's task
 
     async def run(self) -> None:
         """Serve start/stop requests until cancelled; the pool is shut down on the way out."""
@@ -270,7 +269,7 @@ class EvolutionSupervisor:
                 await self._wake.wait()
                 self._wake.clear()
                 if self._active:
-                    await self._session()
+                    await self._evolve()
         finally:
             self.running = False
             await self._shutdown()
@@ -280,7 +279,7 @@ class EvolutionSupervisor:
             # The pool starts its worker on the first submit, in the submitting thread: do both
             # in a thread so the loop never waits for a process to be spawned.
             executor = await asyncio.to_thread(self._executor_factory)
-            await asyncio.to_thread(lambda: executor.submit(_warm_up).result())
+            await asyncio.to_thread(lambda: executor.submit(warm_up).result())
             self._executor = executor
         return self._executor
 
@@ -296,229 +295,68 @@ class EvolutionSupervisor:
         for process in list(getattr(executor, "_processes", {}).values()):
             process.terminate()
 
-    async def _session(self) -> None:
-        resumed = self._resume and self._last_session is not None
-        if resumed and self._last_session is not None:
-            session, seed = self._last_session
-            budget = self.generation + self.config.generations
-        else:
-            session = f"s{next(self._sessions)}"
-            seed = self.config.seed + int(session[1:]) - 1
-            budget = self.config.generations
-            self.generation, self.history, self.best_fitness = 0, [], None
-        self._last_session = (session, seed)
-        layout = self.config.regions
-        sent_version: int | None = None
+    async def _evolve(self) -> None:
+        lineage = self.begin()
         failures = 0
-        reference = self._reference()
         self.running = True
-        self.log(
-            "evolution_started",
-            resumed=resumed,
-            session=session,
-            layout=layout,
-            seed=seed,
-            population=self.params.population,
-            generations=budget,
-        )
         self._report()
         loop = asyncio.get_running_loop()
         try:
             while self._active:
-                data = None
-                if sent_version != self._data_version:
-                    try:
-                        data = await self._snapshot(self._data_version)
-                    except RoverError as error:
-                        self.last_error = str(error)
-                        self.log("evolution_failed", level="error", session=session, reason=str(error))
-                        self._active = False
-                        break
-                    if sent_version is not None:
-                        # Judged on new cases, the lineage's best is the measure from now on.
-                        reference = math.inf
-                        budget = self.generation + self.config.generations
-                    sent_version = data.version
-                if data is None and self.generation >= budget:
-                    self.running = False
-                    self._report()
-                    self.log(
-                        "evolution_idle",
-                        session=session,
-                        generation=self.generation,
-                        best_fitness=self.best_fitness,
-                        reason="generation budget reached",
-                    )
-                    await self._wake.wait()
-                    self._wake.clear()
-                    self.running = self._active
+                changed = self._sent_version != self._data_version
+                if changed and self._scored_version is not None and self._scored_version >= 0:
+                    # new cases for a running lineage (not a restored one's first): a new budget
+                    lineage.budget = lineage.generation + self.config.generations
+                if not changed and lineage.generation >= lineage.budget:
+                    await self._idle(lineage)
                     continue
-                job = ChunkJob(
-                    session=session,
-                    layout=layout,
-                    params=self.params,
-                    seed=seed,
-                    generations=min(self.config.chunk_generations, budget - self.generation)
-                    or self.config.chunk_generations,
-                    data_version=sent_version,
-                    data=data,
-                    reference_fitness=reference,
-                    provenance={"session": session, "seed": seed},
-                )
+                try:
+                    job = self.job(min(self.config.chunk_generations, lineage.budget - lineage.generation)
+                                   or self.config.chunk_generations)
+                except RoverError as error:
+                    self._fail(lineage, str(error), "send new cases or switch mode to start again")
+                    break
                 try:
                     executor = await self._ensure_executor()
                     result = await loop.run_in_executor(executor, run_chunk, job)
                 except BrokenProcessPool:
                     self._executor = None
-                    sent_version = None
+                    self._sent_version = None
                     failures += 1
                     if failures >= MAX_WORKER_FAILURES:
-                        self.log(
-                            "evolution_failed",
-                            level="error",
-                            session=session,
-                            reason=f"the worker process died {failures} times in a row",
-                            fix="check memory and the journal; a new start retries",
-                        )
-                        self._active = False
+                        self._fail(lineage, f"the worker process died {failures} times in a row",
+                                   "check memory and the journal; a new start retries")
                         break
-                    self.log(
-                        "evolution_worker_lost",
-                        level="warning",
-                        session=session,
-                        fix="a new worker starts; the session restarts from the cases",
-                    )
+                    self.log("evolution_worker_lost", level="warning", lineage=lineage.name,
+                             fix="a new worker starts; the lineage carries on from its last state")
                     continue
                 except Exception as error:  # a failing chunk ends evolution, never the daemon
-                    self.last_error = f"{type(error).__name__}: {error}"
-                    self.log(
-                        "evolution_failed",
-                        level="error",
-                        session=session,
-                        reason=self.last_error,
-                        fix="driving goes on; switch mode or send new cases to start again",
-                    )
-                    self._active = False
+                    self._fail(lineage, f"{type(error).__name__}: {error}",
+                               "driving goes on; switch mode or send new cases to start again")
                     break
                 failures = 0
-                if not self._active:
-                    break
-                if result.needs_data:
-                    sent_version = None
-                    continue
-                self.chunks += 1
-                self.generation = result.generation
-                self.history.extend(result.bests)
-                self.best_fitness = result.best_fitness
-                if result.controller is not None:
-                    reference = result.best_fitness
-                    self.swaps += 1
-                    self._on_improved(result.controller, result)
-                self._report()
+                if self._active:
+                    self.adopt(result)
         finally:
             self.running = False
-            self.log(
-                "evolution_ended",
-                session=session,
-                generation=self.generation,
-                best_fitness=self.best_fitness,
-                swaps=self.swaps,
-            )
+            self.log("evolution_ended", lineage=lineage.name, generation=lineage.generation,
+                     best_fitness=lineage.best_fitness, swaps=self.swaps)
             self._report()
+
+    async def _idle(self, lineage: Lineage) -> None:
+        self.running = False
+        self._report()
+        self.log("evolution_idle", lineage=lineage.name, generation=lineage.generation,
+                 best_fitness=lineage.best_fitness, reason="generation budget reached")
+        await self._wake.wait()
+        self._wake.clear()
+        self.running = self._active
+
+    def _fail(self, lineage: Lineage, reason: str, fix: str) -> None:
+        self.last_error = reason
+        self.log("evolution_failed", level="error", lineage=lineage.name, reason=reason, fix=fix)
+        self._active = False
 
     def _report(self) -> None:
         if self._on_progress is not None:
             self._on_progress(self.progress)
-
-
-# --------------------------------------------------------------------------- the benchmark
-
-
-def synthetic_training(
-    seed: int = 7, n_cases: int = 45, n_samples: int = 30, coached: int = 0
-) -> tuple[TrainingCases, RoadLibrary]:
-    """Cases and a road library from synthetic road images (a blue band on a grey floor).
-
-    `n_cases` demonstrations, then `coached` approvals (as coaching in Autonomous stores).
-    The floor is per-pixel noise: the worst case for the compressed case store.
-    """
-    from roverd.core.cases import TrainingCases
-    from roverd.core.commands import Command
-    from roverd.core.vision import RoadLibrary
-
-    rng = np.random.default_rng(seed)
-    library = RoadLibrary(capacity=n_samples)
-    cases = TrainingCases(
-        per_command=max(1, n_cases // 3), min_per_command=1, coached_per_command=-(-coached // 3)
-    )
-    total = n_cases + coached
-    for i in range(max(total, n_samples)):
-        command = Command(i % 3)
-        image = rng.integers(90, 140, size=(480, 640, 3), dtype=np.uint8)
-        centre = 320 + {Command.FORWARD: 0, Command.LEFT: -150, Command.RIGHT: 150}[command]
-        centre += int(rng.integers(-30, 31))
-        x0, x1 = max(0, centre - 120), min(640, centre + 120)
-        noise = rng.integers(-15, 16, size=(280, x1 - x0, 3))
-        image[200:, x0:x1] = np.array([200, 150, 60]) + noise
-        image[420:, 270:370] = (200, 150, 60)
-        if i < n_samples:
-            library.add_sample(image)
-        if i < total:
-            cases.add(image, command, source="demonstration" if i < n_cases else "approval")
-    return cases, library
-
-
-def bench_loop_lag(seconds: float = 4.0, population: int = 75, regions: str = "fixed10") -> dict[str, float]:
-    """Run evolution for `seconds` and measure the event loop's lag meanwhile (milliseconds).
-
-    A 5 ms ticker measures how late the loop wakes; `loop_lag_max_ms` covers the whole run
-    (worker start included), `loop_lag_max_evolving_ms` only the time after the first chunk.
-    On a busy machine both include the OS scheduling the loop's thread late.
-    """
-    from roverd.app.config import EvolutionConfig
-
-    cases, library = synthetic_training()
-    config = EvolutionConfig(
-        regions=regions, population=population, generations=100_000, chunk_generations=10
-    )
-    lags: list[float] = []
-    running: list[float] = []  # after the first chunk: the worker is up, evolution runs
-    swaps: list[float] = []
-
-    async def main() -> dict[str, float]:
-        async def snapshot(version: int) -> CaseSnapshot:
-            return snapshot_of(version, cases, library)  # an instant: nothing is computed
-
-        supervisor = EvolutionSupervisor(
-            config, snapshot, lambda c, r: swaps.append(r.best_fitness), log=EventLog(echo=False)
-        )
-        task = asyncio.create_task(supervisor.run())
-        loop = asyncio.get_running_loop()
-        supervisor.start()
-        end = loop.time() + seconds
-        period = 0.005
-        while loop.time() < end:
-            due = loop.time() + period
-            await asyncio.sleep(period)
-            lag = max(0.0, loop.time() - due)
-            lags.append(lag)
-            if supervisor.chunks:
-                running.append(lag)
-        supervisor.stop("bench done")
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-        ordered = sorted(lags)
-        return {
-            "seconds": seconds,
-            "generations": float(supervisor.generation),
-            "chunks": float(supervisor.chunks),
-            "hot_swaps": float(len(swaps)),
-            "best_fitness": float(supervisor.best_fitness or 1.0),
-            "loop_lag_max_ms": 1000.0 * ordered[-1],
-            "loop_lag_p99_ms": 1000.0 * ordered[int(0.99 * (len(ordered) - 1))],
-            "loop_lag_mean_ms": 1000.0 * float(np.mean(ordered)),
-            "loop_lag_max_evolving_ms": 1000.0 * max(running, default=0.0),
-        }
-
-    return asyncio.run(main())

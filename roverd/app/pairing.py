@@ -15,7 +15,7 @@ import segno
 
 from roverd.app.config import RemoteConfig
 from roverd.errors import ConfigError, StateError
-from roverd.ports import RemoteChannel
+from roverd.ports import Clock, RemoteChannel
 
 TOKEN_FILE = "remote_token"
 """The token's file name inside the state directory (mode 0600)."""
@@ -124,14 +124,15 @@ def show_pairing(url: str, out: TextIO, qr: bool = True) -> None:
     out.flush()
 
 
-def remotes_from_config(config: RemoteConfig, token: str) -> list[RemoteChannel]:
-    """The remotes named in `config.enabled`, ready for the runtime to run."""
+def remotes_from_config(config: RemoteConfig, token: str, clock: Clock | None = None) -> list[RemoteChannel]:
+    """The remotes named in `config.enabled`, ready for the runtime to run with its RemoteHub;
+    `clock` (default: the monotonic clock) paces their frames and reconnections."""
     remotes: list[RemoteChannel] = []
     enabled: Sequence[str] = config.enabled
     if "web" in enabled:
         from roverd.adapters.web_remote import WebRemote
 
-        remotes.append(WebRemote(config, token))
+        remotes.append(WebRemote(config, token, clock=clock))
     if "ble" in enabled:
         if not (config.ble_name or config.ble_address):
             raise ConfigError(
@@ -140,5 +141,5 @@ def remotes_from_config(config: RemoteConfig, token: str) -> list[RemoteChannel]
             )
         from roverd.adapters.ble_remote import BleRemote
 
-        remotes.append(BleRemote.from_config(config))
+        remotes.append(BleRemote.from_config(config, clock))
     return remotes

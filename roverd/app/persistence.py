@@ -25,6 +25,7 @@ from roverd.app.logs import EventLog
 from roverd.errors import RoverError, StateError, first_problem
 
 if TYPE_CHECKING:
+    from roverd.app.evolution_supervisor import Lineage
     from roverd.core.cases import Replacement, TrainingCases
     from roverd.core.controller import Controller
     from roverd.core.vision import HistogramSpec, RoadLibrary
@@ -33,6 +34,7 @@ LIBRARY_FILE = "road_library.npz"
 CASES_FILE = "cases.npz"
 CONTROLLER_FILE = "controller.json"
 HISTORY_FILE = "history.json"
+LINEAGE_FILE = "lineage.npz"  # the evolution lineage: its GA state, seed and budget
 FORMAT_VERSION = 1
 # cases.npz: version 2 holds each case's packed cell histograms (roverd.core.cases) with the
 # histogram spec and each case's source; version 1 held PNG frames and is still read.
@@ -206,6 +208,7 @@ class Restored:
     cases: TrainingCases | None = None
     controller: Controller | None = None
     history: dict[str, Any] = field(default_factory=dict)
+    lineage: Lineage | None = None
     quarantined: list[Path] = field(default_factory=list)
 
 
@@ -364,6 +367,19 @@ class StateStore:
             raise StateError(first_problem(error)) from None
         return {"fitness": list(model.fitness), "swaps": [s.model_dump() for s in model.swaps]}
 
+    def load_lineage(self) -> Lineage:
+        """The stored evolution lineage; StateError when unreadable."""
+        from roverd.app.evolution_supervisor import Lineage
+
+        try:
+            data = self.path(LINEAGE_FILE).read_bytes()
+        except OSError as error:
+            raise StateError(f"unreadable ({error})") from None
+        try:
+            return Lineage.from_npz(data, LINEAGE_FILE)
+        except RoverError as error:
+            raise StateError(str(error)) from None
+
     def restore(
         self,
         spec: HistogramSpec,
@@ -384,6 +400,7 @@ class StateStore:
             (CASES_FILE, cases, "cases"),
             (CONTROLLER_FILE, self.load_controller, "controller"),
             (HISTORY_FILE, self.load_history, "history"),
+            (LINEAGE_FILE, self.load_lineage, "lineage"),
         ]
         for name, load, attribute in loaders:
             if not self.path(name).exists():
@@ -403,6 +420,7 @@ class StateStore:
             road=len(restored.library) if restored.library is not None else 0,
             cases=list(restored.cases.counts) if restored.cases is not None else [0, 0, 0],
             controller=restored.controller is not None,
+            generation=restored.lineage.generation if restored.lineage is not None else 0,
             quarantined=len(restored.quarantined),
         )
         return restored

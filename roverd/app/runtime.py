@@ -17,22 +17,18 @@ import contextlib
 import time
 from collections import deque
 from collections.abc import Callable, Coroutine, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
-from roverd.app.evolution_supervisor import (
-    CaseSnapshot,
-    ChunkResult,
-    EvolutionSupervisor,
-    Progress,
-    snapshot_of,
-)
+from roverd.app.evolution_supervisor import EvolutionSupervisor, Progress
+from roverd.app.evolution_worker import CaseSnapshot, ChunkResult, snapshot_of
 from roverd.app.logs import EventLog
 from roverd.app.persistence import (
     CASES_FILE,
     CONTROLLER_FILE,
     HISTORY_FILE,
     LIBRARY_FILE,
+    LINEAGE_FILE,
     StateStore,
     encode_history,
     encode_library,
@@ -146,6 +142,10 @@ class Runtime:
         self.machine = mode_machine(config.drive, config.learning)
         self._interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
         self.events: asyncio.Queue[Any] = asyncio.Queue()
+        from roverd.app.remote_hub import RemoteHub
+
+        # One remote policy (driver, rate limits, dead-man) shared by every remote.
+        self.remote_hub = RemoteHub.from_config(config.remote, self.events, self.clock)
         self.stop_event = asyncio.Event()
         self.stop_reason = ""
         self.ready = asyncio.Event()
@@ -205,6 +205,8 @@ class Runtime:
         if restored.controller is not None:
             self.session.controller = restored.controller
         self.session.history = restored.history or {"fitness": [], "swaps": []}
+        if restored.lineage is not None:
+            self.supervisor.restore(restored.lineage)
         self.machine.cases_ready = self.session.cases.ready
         self.machine.has_controller = self.session.controller is not None
 
@@ -221,8 +223,9 @@ class Runtime:
                 self._start(group, "status", self._status_loop())
                 self._start(group, "persist", self._persist_loop())
                 self._start(group, "evolution", self.supervisor.run())
+                self._start(group, "remote_hub", self.remote_hub.run())
                 for i, remote in enumerate(self.devices.remotes):
-                    self._start(group, f"remote{i}", remote.run(self.events))
+                    self._start(group, f"remote{i}", remote.run(self.remote_hub))
                 for i, side in enumerate(self.side_tasks):
                     self._start(group, f"side{i}", side())
                 self.ready.set()
@@ -437,8 +440,9 @@ class Runtime:
         cases = self.session.cases
         try:
             async with self._cases_lock:  # FIFO: cases are stored in the order they were taken
-                # Binning and compression run off the loop: they cost the loop nothing.
-                kept = await asyncio.to_thread(cases.add, frame.image, command, source=kind)
+                # Binning and compression run off the loop; the store changes only on the loop.
+                cells = await asyncio.to_thread(cases.pack, frame.image)
+                kept = cases.add_packed(cells, command, source=kind)
         except RoverError as error:
             self.log("rejected", request="training case", reason=str(error))
             return
@@ -482,11 +486,10 @@ class Runtime:
 
     # ------------------------------------------------------------------ evolution
 
-    async def _snapshot(self, version: int) -> CaseSnapshot:
-        async with self._cases_lock:
-            # An instant under the lock (the packed bytes are shared, not copied); the worker
-            # builds the table, so recording a case never waits behind evolution.
-            return snapshot_of(version, self.session.cases, self.session.library, self.config.learning.mirror)
+    def _snapshot(self, version: int) -> CaseSnapshot:
+        # An instant on the loop, where alone cases are added (the packed bytes are shared, not
+        # copied); the worker computes the box values, so recording never waits for evolution.
+        return snapshot_of(version, self.session.cases, self.session.library, self.config.learning.mirror)
 
     def _reference_fitness(self) -> float:
         controller = self.session.controller
@@ -514,6 +517,8 @@ class Runtime:
         if progress.history:
             self.session.history["fitness"] = list(progress.history)
             self._mark_dirty(HISTORY_FILE)
+        if self.supervisor.lineage is not None and self.supervisor.lineage.state is not None:
+            self._mark_dirty(LINEAGE_FILE)
 
     # ------------------------------------------------------------------ camera
 
@@ -739,14 +744,18 @@ class Runtime:
             library = s.library.copy()
             jobs.append((LIBRARY_FILE, version, lambda: encode_library(library)))
         if CASES_FILE in names:
-            async with self._cases_lock:
-                version = self._changed.get(CASES_FILE, 0)
-                cases = s.cases.copy()  # an instant: the cases themselves are shared
+            version = self._changed.get(CASES_FILE, 0)
+            cases = s.cases.copy()  # an instant on the loop: the cases themselves are shared
             jobs.append((CASES_FILE, version, lambda: encode_training_cases(cases)))
         if CONTROLLER_FILE in names and s.controller is not None:
             version = self._changed.get(CONTROLLER_FILE, 0)
             text = s.controller.to_json()
             jobs.append((CONTROLLER_FILE, version, lambda: text.encode("utf-8")))
+        lineage = self.supervisor.lineage
+        if LINEAGE_FILE in names and lineage is not None:
+            version = self._changed.get(LINEAGE_FILE, 0)
+            saved = replace(lineage, history=[])  # the state is a value: the copy is an instant
+            jobs.append((LINEAGE_FILE, version, saved.to_npz))
         if HISTORY_FILE in names:
             version = self._changed.get(HISTORY_FILE, 0)
             history = {

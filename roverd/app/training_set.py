@@ -1,18 +1,23 @@
-"""One training set on the simulated rover, start to score: Train Vision, Training, evolution, test laps.
+"""One training set on the simulated rover, start to score, through the daemon's own parts.
 
-The story follows thesis 4.2-4.3 step by step:
-1. Train Vision: the teacher drives the training track; each drive command samples the
-   50 x 50 bottom-centre patch into the road library (30 samples).
-2. Training: the teacher drives again; each drive command stores (frame, command) in the
-   training cases (15 per command, 45 in all). Evolution starts as soon as every command
-   has 10 cases and keeps going while the remaining cases arrive: before each new case is
-   added, `generations_per_case` more generations run on the cases so far; then the table
-   is updated (`Evolution.set_table`). The rest of the generations run on the full library.
-3. Test: the best controller drives the testing track clockwise and counter-clockwise under
-   the protocol of `roverd.sim.course`.
+The story follows thesis 4.2-4.3 step by step, with the operator as a remote client of a
+`SimulatedDaemon` (mode machine, remote policy, road library, case store, evolution
+supervisor):
+1. Train Vision: the operator drives the training track; each press samples the 50 x 50
+   bottom-centre patch into the road library (30 samples).
+2. Training: each press stores (frame, command) in the case store (15 per command). The
+   mode machine starts evolution as soon as every command has 10 cases; from then on each
+   case grants `generations_per_case` generations, run as a chunk in the pool while the
+   rover drives the next step and adopted (hot-swap included) before the next case. The
+   rest of the generations run on the full library.
+3. Coaching (roverd profile): in Autonomous the operator follows the rover over passes of
+   the training track and overrides it; the machine stores corrections and approvals, and
+   `coaching_generations` more run after each pass.
+4. Test: the controller in use drives the testing track clockwise and counter-clockwise in
+   Autonomous under the protocol of `roverd.sim.course`.
 
 The schedule is counted in cases, never in wall time, so the same seed gives the same
-numbers whether evolution runs inline or in a process pool (`PoolEvolution`).
+numbers whether evolution runs inline or in a process pool.
 """
 
 from __future__ import annotations
@@ -21,26 +26,26 @@ import functools
 import math
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor, Future
-from dataclasses import dataclass, field, replace
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from roverd.app.config import RoverConfig, SimConfig
-from roverd.core.cases import CaseTable, TrainingCases
+from roverd.app.evolution_worker import ChunkResult, InlineExecutor
+from roverd.app.sim_daemon import AutonomousDriver, SimulatedDaemon
+from roverd.core.cases import TrainingCases
 from roverd.core.controller import Controller
-from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout, coverage, middle_third_share
-from roverd.core.vision import RoadLibrary
 from roverd.errors import InputError
 from roverd.sim.course import Course, Driver, LapResult, run_lap
 from roverd.sim.render import Renderer
 from roverd.sim.rover import RoverParams, SimRover, rover_from_config
-from roverd.sim.teacher import CoachingPass, Teacher, collect_road_samples
-from roverd.sim.track import BUILTIN_TRACKS, Pose, Track, builtin_track, wrap_angle
+from roverd.sim.teacher import Teacher
+from roverd.sim.track import BUILTIN_TRACKS, Pose, Track, builtin_track
 from roverd.sim.world import World
 
 ImageU8 = npt.NDArray[np.uint8]
@@ -196,54 +201,6 @@ class TrainingSetResult:
         return out
 
 
-class EvolutionRunner(Protocol):
-    """Runs chunks of generations: `start` a chunk, then `collect` the evolved Evolution."""
-
-    def start(self, evolution: Evolution, generations: int) -> None: ...
-
-    def collect(self) -> Evolution: ...
-
-
-def _run_chunk(evolution: Evolution, generations: int) -> Evolution:
-    """Worker side of PoolEvolution: evolve and send the whole Evolution back."""
-    evolution.run(generations)
-    return evolution
-
-
-class InlineEvolution:
-    """Runs each chunk in this process when it is collected."""
-
-    def __init__(self) -> None:
-        self._pending: tuple[Evolution, int] | None = None
-
-    def start(self, evolution: Evolution, generations: int) -> None:
-        self._pending = (evolution, generations)
-
-    def collect(self) -> Evolution:
-        if self._pending is None:
-            raise InputError("collect() without start()")
-        evolution, generations = self._pending
-        self._pending = None
-        return _run_chunk(evolution, generations)
-
-
-class PoolEvolution:
-    """Runs each chunk in an executor (a process pool) while this process keeps driving."""
-
-    def __init__(self, executor: Executor) -> None:
-        self.executor = executor
-        self._future: Future[Evolution] | None = None
-
-    def start(self, evolution: Evolution, generations: int) -> None:
-        self._future = self.executor.submit(_run_chunk, evolution, generations)
-
-    def collect(self) -> Evolution:
-        if self._future is None:
-            raise InputError("collect() without start()")
-        future, self._future = self._future, None
-        return future.result()
-
-
 def load_track(name_or_path: str) -> Track:
     """A built-in track by name, else a track file."""
     if name_or_path in BUILTIN_TRACKS:
@@ -264,40 +221,6 @@ def world_for(track: Track, sim: SimConfig) -> World:
     return _world(track.model_dump_json(), sim.model_dump_json())
 
 
-class ControllerDriver:
-    """The rover in Autonomous mode: render the camera, let the controller decide, do the step."""
-
-    def __init__(
-        self, renderer: Renderer, rover: SimRover, controller: Controller, sim: SimConfig,
-        rng: np.random.Generator, hysteresis: float = 0.0, reversal_forward: bool = False,
-    ) -> None:
-        self.renderer = renderer
-        self.rover = rover
-        self.controller = controller
-        self.decider = controller.decider(hysteresis, reversal_forward)
-        self.sim = sim
-        self.rng = rng
-        self.commands = [0, 0, 0]
-
-    def place(self, pose: Pose) -> Pose:
-        """Put the rover down by hand: centred and aligned up to the placement noise."""
-        sim = self.sim
-        dx, dy = self.rng.normal(0.0, sim.placement_noise_m, 2)
-        dh = math.radians(float(self.rng.normal(0.0, sim.placement_noise_deg)))
-        placed = Pose(pose.x + float(dx), pose.y + float(dy), wrap_angle(pose.heading + dh))
-        self.rover.place(placed)
-        self.renderer.reset()
-        self.decider.reset()
-        return placed
-
-    def step(self) -> Pose:
-        frame = self.renderer.render(self.rover.pose, self.rng, self.rover.yaw_rate)
-        command = self.decider.decide(frame)
-        self.commands[int(command)] += 1
-        self.rover.step(command)
-        return self.rover.pose
-
-
 def decision_cap(course: Course, params: RoverParams) -> int:
     """Decisions allowed per lap: DECISION_CAP_FACTOR x the ideal forward and turn steps."""
     turning = sum(abs(c.turn_deg) for c in course.corners)
@@ -305,71 +228,74 @@ def decision_cap(course: Course, params: RoverParams) -> int:
     return math.ceil(DECISION_CAP_FACTOR * ideal)
 
 
-def _layout_and_params(spec: TrainingSetSpec, config: RoverConfig) -> tuple[RegionLayout, GAParams]:
-    layout = RegionLayout.parse(spec.regions)
-    params = replace(config.evolution.ga_params(), weights=spec.weights)
-    return layout, params
-
-
 def run_training_set(
     spec: TrainingSetSpec,
     config: RoverConfig | None = None,
     *,
-    runner: EvolutionRunner | None = None,
+    executor: Executor | None = None,
     progress: Progress | None = None,
     on_controller: Callable[[Controller], None] | None = None,
 ) -> TrainingSetResult:
-    """Run one training set end to end; same spec and config, same numbers.
+    """Run one training set end to end through the daemon's parts; same spec and config,
+    same numbers, whether `executor` is a process pool or None (inline).
 
-    With `config` None the built-in defaults of the `roverd` profile apply.
+    With `config` None the built-in defaults of the `roverd` profile apply. `on_controller`
+    sees every controller the supervisor swaps in.
     """
     config = config if config is not None else RoverConfig()
+    config = config.model_copy(update={"evolution": config.evolution.model_copy(
+        update={"regions": spec.regions, "weights": spec.weights, "seed": spec.seed})})
     say = progress if progress is not None else (lambda _line: None)
-    runner = runner if runner is not None else InlineEvolution()
-    learning = config.learning
+    learning, sim = config.learning, config.sim
     t0 = time.perf_counter()
-    sim = config.sim
     seeds = np.random.SeedSequence([spec.seed, 0x0A0E]).spawn(4)
-    evolution_rng, test_rng, place_rng, coach_rng = (np.random.default_rng(s) for s in seeds)
-    layout, params = _layout_and_params(spec, config)
+    _unused, test_rng, place_rng, coach_rng = (np.random.default_rng(s) for s in seeds)
 
+    def swapped(controller: Controller, result: ChunkResult) -> None:
+        say(f"evolution: generation {result.generation}: controller hot-swapped, best fitness "
+            f"{result.best_fitness:.4f}")
+        if on_controller is not None:
+            on_controller(controller)
+
+    daemon = SimulatedDaemon(config, executor or InlineExecutor(), on_swap=swapped)
+    interval = config.drive.decision_interval_s
     training = world_for(builtin_track("training"), sim)
     rover_rng, drive_rng = np.random.default_rng(spec.seed).spawn(2)  # as teacher.teach does
     teacher = Teacher(sim)
-    rover = rover_from_config(training.track.point_at(0.0), sim, rover_rng)
+    daemon.rover = rover_from_config(training.track.point_at(0.0), sim, rover_rng)
     training_renderer = Renderer(training, sim)
-    drive = teacher.drive_session(training, rover, training_renderer, drive_rng)
+    # The daemon's drive effect moves the rover (in daemon.press), so the teacher does not.
+    drive = teacher.drive_session(training, daemon.rover, training_renderer, drive_rng,
+                                  step=lambda _command: None)
 
-    # 1. Train Vision
-    library = config.vision.library()
-    vision_steps = collect_road_samples(library, drive, spec.road_samples, config.vision.patch)
-    say(f"train vision: {len(library)} road samples in {vision_steps} drive commands")
-
-    # 2. Training, with evolution from the moment every command has 10 cases
-    per_command = config.cases.per_command
-    cases = config.cases.store(library.spec)
-
-    def table() -> CaseTable:
-        return cases.table(library, mirror=learning.mirror)
-
-    evolution: Evolution | None = None
-    started_at = 0
-    running = False
-    owed = 0.0  # generations earned by arriving cases, not yet run
-    training_steps = 0
+    # 1. Train Vision: every press samples the road under the rover
+    daemon.set_mode("train_vision")
+    vision_steps = 0
     for frame, command in drive:
-        if running and evolution is not None:
-            evolution = runner.collect()  # the chunk ran while this frame was being driven
-            running = False
-            _announce(evolution, library, say, on_controller, f"cases {_counts(cases)}")
-        cases.add(frame, command)
+        daemon.press(frame, command)
+        daemon.advance(interval)
+        vision_steps += 1
+        if vision_steps >= spec.road_samples:
+            break
+    say(f"train vision: {len(daemon.library)} road samples in {vision_steps} drive commands")
+
+    # 2. Training: every press stores a case; evolution starts when every command has enough
+    # and gets `generations_per_case` generations per case from then on (one chunk at a time,
+    # running in the pool while the rover drives the next step)
+    daemon.set_mode("training")
+    cases, per_command = daemon.cases, config.cases.per_command
+    started_at, owed, training_steps = 0, 0.0, 0
+    for frame, command in drive:
+        daemon.finish_generations()
+        evolving = daemon.machine.evolving
+        daemon.press(frame, command)
+        daemon.advance(interval)
         training_steps += 1
-        if evolution is None and cases.ready:
-            evolution = Evolution(layout, params, table(), evolution_rng)
+        if not started_at and daemon.machine.evolving:
             started_at = len(cases)
             say(f"training: every command has {config.cases.min_per_command} cases "
                 f"({_counts(cases)}): evolution starts")
-        elif evolution is not None:
+        elif evolving:
             owed += spec.generations_per_case
         if min(cases.counts) >= per_command:
             break
@@ -378,105 +304,86 @@ def run_training_set(
                 f"after {training_steps} drive commands the cases are {_counts(cases)}, not "
                 f"{per_command} of each; raise sim.teacher_max_steps"
             )
-        if evolution is not None and owed >= 1 and evolution.generation < spec.generations:
-            chunk = min(int(owed), spec.generations - evolution.generation)
+        if daemon.machine.evolving and owed >= 1 and daemon.generation < spec.generations:
+            chunk = min(int(owed), spec.generations - daemon.generation)
             owed -= chunk
-            evolution.set_table(table())
-            runner.start(evolution, chunk)
-            running = True
+            daemon.start_generations(chunk)
     drive.close()
-    if running and evolution is not None:
-        evolution = runner.collect()
-    if evolution is None:
+    daemon.finish_generations()
+    if not daemon.machine.evolving:
         raise InputError(
             f"the teacher gave cases {_counts(cases)}: fewer than "
             f"{config.cases.min_per_command} of some command, so evolution never started"
         )
     learning_started = time.perf_counter()
-    evolution.set_table(table())
-    while_training = evolution.generation
+    while_training = daemon.generation
     say(f"training: library complete ({_counts(cases)}) after {training_steps} drive commands; "
         f"{while_training} generations ran while cases arrived")
-    chunk_size = max(1, config.evolution.chunk_generations)
+    daemon.evolve(spec.generations - daemon.generation)
 
-    def evolve_until(target: int, note: str) -> Evolution:
-        assert evolution is not None
-        current = evolution
-        while current.generation < target:
-            runner.start(current, min(chunk_size, target - current.generation))
-            current = runner.collect()
-            _announce(current, library, say, on_controller, note)
-        return current
-
-    evolution = evolve_until(spec.generations, f"of {spec.generations}")
-
-    # 3. Coaching: the operator follows the rover on the training track and corrects it
+    # 3. Coaching: in Autonomous the operator follows the rover and overrides it
     interventions: list[int] = []
     noise_presses: list[int] = []
     coaching_steps = 0
     laps = learning.coaching_laps if learning.coaching else 0
     coach_rover = rover_from_config(training.track.point_at(0.0), sim, coach_rng)
-    cap = _coaching_cap(training.track, RoverParams.from_config(sim))
+    if laps:
+        daemon.set_mode("autonomous")
     for lap_number in range(laps):
-        decider = evolution.controller(library).decider(learning.hysteresis, learning.reversal_forward)
+        daemon.rover = coach_rover
         coached = teacher.coach_pass(
-            training, coach_rover, training_renderer, coach_rng, decider.decide,
-            direction=1 if lap_number % 2 == 0 else -1, max_steps=cap, on_reset=decider.reset,
+            training, coach_rover, training_renderer, coach_rng, daemon.decide_or_hold,
+            direction=1 if lap_number % 2 == 0 else -1, max_steps=_step_cap(training.track, sim),
+            on_reset=daemon.reset_decider, step=daemon.coach_step,
         )
-        _store_coached(cases, coached, learning.approval_window_s, config.drive.decision_interval_s)
         interventions.append(coached.interventions)
         noise_presses.append(coached.noise_presses)
         coaching_steps += coached.steps
         learning_started = time.perf_counter()
-        evolution.set_table(table())
-        target = evolution.generation + learning.coaching_generations
-        evolution = evolve_until(target, f"coaching pass {lap_number + 1}")
+        daemon.evolve(learning.coaching_generations)
         say(f"coaching pass {lap_number + 1} of {laps}: {coached.interventions} interventions in "
             f"{coached.steps} steps (a perfect rover would get {coached.noise_presses}), "
             f"{coached.placements} put back; corrections kept {cases.corrections}")
     learning_seconds = time.perf_counter() - learning_started
-
-    _genome, best_fitness = evolution.best
-    controller = evolution.controller(
-        library, {"seed": spec.seed, "source": "roverd sim", "weights": spec.weights}
-    )
+    controller = daemon.controller
+    if controller is None:
+        raise InputError("evolution swapped in no controller; raise the generations")
     boxes = controller.boxes
 
-    # 4. Test laps, unaided
+    # 4. Test laps in Autonomous, unaided
+    daemon.set_mode("idle")
+    daemon.set_mode("autonomous")
     test_track = load_track(spec.track)
     course = Course(test_track)
-    world = world_for(test_track, sim)
-    renderer = Renderer(world, sim)
+    renderer = Renderer(world_for(test_track, sim), sim)
     rover_params = RoverParams.from_config(sim)
     rover = SimRover(Pose(0.0, 0.0, 0.0), rover_params, test_rng)
     cap = decision_cap(course, rover_params)
     laps_driven = []
     for direction in course.directions:
-        driver = ControllerDriver(
-            renderer, rover, controller, sim, place_rng, learning.hysteresis, learning.reversal_forward
-        )
+        driver = AutonomousDriver(daemon, renderer, rover, sim, place_rng)
         lap = run_lap(course, direction, driver, max_decisions=cap)
         say(f"test {direction}: passed {len(lap.passed)} of {len(course.corners)} corners; "
             f"failed {', '.join(f'{f.corner} ({f.reason})' for f in lap.failed) or 'none'}; "
             f"{lap.decisions} decisions")
         laps_driven.append(LapRecord.from_lap(lap))
-    passed = sum(len(lap.passed) for lap in laps_driven)
+    lineage = daemon.supervisor.lineage
     return TrainingSetResult(
         track=test_track.name,
-        regions=layout.name,
+        regions=spec.regions,
         weights=spec.weights,
-        generations=evolution.generation,
+        generations=daemon.generation,
         seed=spec.seed,
-        corners_passed=passed,
+        corners_passed=sum(len(lap.passed) for lap in laps_driven),
         corners_total=course.corners_total,
         coverage=float(coverage(boxes)),
         middle_third=float(middle_third_share(boxes)),
-        best_fitness=float(best_fitness),
+        best_fitness=float(controller.fitness),
         boxes=tuple((int(b[0]), int(b[1]), int(b[2]), int(b[3])) for b in boxes),
-        fitness_curve=tuple(float(f) for f in evolution.history),
+        fitness_curve=tuple(float(f) for f in (lineage.history if lineage is not None else [])),
         evolution_started_at=started_at,
         generations_while_training=while_training,
-        road_samples=len(library),
+        road_samples=len(daemon.library),
         case_counts=cases.counts,
         teacher_steps=vision_steps + training_steps,
         laps=tuple(laps_driven),
@@ -486,28 +393,15 @@ def run_training_set(
         interventions=tuple(interventions),
         noise_presses=tuple(noise_presses),
         corrections_kept=cases.corrections,
-        decision_interval_s=config.drive.decision_interval_s,
+        decision_interval_s=interval,
         seconds=time.perf_counter() - t0,
         learning_seconds=learning_seconds,
     )
 
 
-def _store_coached(
-    cases: TrainingCases, coached: CoachingPass, window_s: float, interval_s: float
-) -> None:
-    """Store a pass's presses as corrections and, as the daemon does, the steps the rover
-    drove within `window_s` of the last press as approvals."""
-    last_press: int | None = None
-    for step, (frame, command, pressed) in enumerate(coached.watched):
-        if pressed:
-            last_press = step
-            cases.add(frame, command, source="correction")
-        elif last_press is not None and (step - last_press) * interval_s <= window_s:
-            cases.add(frame, command, source="approval")
-
-
-def _coaching_cap(track: Track, params: RoverParams) -> int:
-    """Steps a coaching pass may take: DECISION_CAP_FACTOR x a perfect driver's steps."""
+def _step_cap(track: Track, sim: SimConfig) -> int:
+    """Steps a pass may take: DECISION_CAP_FACTOR x a perfect driver's steps."""
+    params = RoverParams.from_config(sim)
     turning = sum(abs(c.turn_deg) for c in track.corners)
     ideal = track.length / params.forward_step_m + math.radians(turning) / params.turn_step
     return math.ceil(DECISION_CAP_FACTOR * ideal)
@@ -516,16 +410,6 @@ def _coaching_cap(track: Track, params: RoverParams) -> int:
 def _counts(cases: TrainingCases) -> str:
     f, left, right = cases.counts
     return f"F{f}/L{left}/R{right}"
-
-
-def _announce(
-    evolution: Evolution, library: RoadLibrary, say: Progress,
-    on_controller: Callable[[Controller], None] | None, note: str,
-) -> None:
-    _, fitness = evolution.best
-    say(f"evolution: generation {evolution.generation} {note}: best fitness {fitness:.4f}")
-    if on_controller is not None:
-        on_controller(evolution.controller(library, {"generation": evolution.generation}))
 
 
 def first_frame(spec: TrainingSetSpec, config: RoverConfig | None = None) -> tuple[ImageU8, Pose]:
@@ -539,10 +423,8 @@ def first_frame(spec: TrainingSetSpec, config: RoverConfig | None = None) -> tup
 
 
 __all__ = [
-    "ControllerDriver",
+    "AutonomousDriver",
     "Driver",
-    "InlineEvolution",
-    "PoolEvolution",
     "TrainingSetResult",
     "TrainingSetSpec",
     "run_training_set",

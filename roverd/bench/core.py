@@ -163,7 +163,7 @@ def bench_learning(seed: int = 0) -> dict[str, Any]:
         cases.add(felt_track_frame(rng, COMMANDS[i % 3]), COMMANDS[i % 3], source="approval")
     layout = RegionLayout.parse(roverd.evolution.regions)
     evolution = Evolution(
-        layout, GAParams.from_config(roverd.evolution), cases.table(library, mirror=True), rng
+        layout, roverd.evolution.ga_params(), cases.table(library, mirror=True), rng
     )
     evolution.run(20)
     cases.add(felt_track_frame(rng, Command.LEFT), Command.LEFT, source="correction")  # the last case
@@ -178,7 +178,7 @@ def bench_learning(seed: int = 0) -> dict[str, Any]:
     for i in range(3 * thesis.cases.per_command):
         base_cases.add(felt_track_frame(rng, COMMANDS[i % 3]), COMMANDS[i % 3])
     t0 = time.perf_counter()
-    base = Evolution(layout, GAParams.from_config(thesis.evolution), base_cases.table(library), rng)
+    base = Evolution(layout, thesis.evolution.ga_params(), base_cases.table(library), rng)
     base.run(300)
     base.controller(library)
     thesis_s = time.perf_counter() - t0

@@ -35,7 +35,7 @@ def write_full_state(state: Path) -> TrainingCases:
     import numpy as np
 
     from roverd.app.config import RoverConfig
-    from roverd.app.evolution_supervisor import synthetic_training
+    from roverd.bench.evolution import synthetic_training
     from roverd.core.evolve import Evolution, GAParams
     from roverd.core.regions import RegionLayout
 

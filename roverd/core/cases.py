@@ -291,8 +291,18 @@ class TrainingCases:
         self, frame_bgr: ImageArray, command: Command | int, *, source: CaseSource = "demonstration"
     ) -> bool:
         """Store one case of a 640 x 480 BGR frame; False when the library did not keep it."""
-        frame = check_frame_size(frame_bgr)
-        return self._append(pack_cells(self.spec.cell_histograms(frame)), Command(command), source=source)
+        return self.add_packed(self.pack(frame_bgr), command, source=source)
+
+    def pack(self, frame_bgr: ImageArray) -> bytes:
+        """A 640 x 480 BGR frame's packed cell histograms: the costly half of `add`, which
+        changes nothing, so it may run in another thread while the library takes cases."""
+        return pack_cells(self.spec.cell_histograms(check_frame_size(frame_bgr)))
+
+    def add_packed(
+        self, cells: bytes, command: Command | int, *, source: CaseSource = "demonstration"
+    ) -> bool:
+        """Store one case packed by `pack` (an instant); False when the library did not keep it."""
+        return self._append(cells, Command(command), source=source)
 
     def _append(
         self, cells: bytes, command: Command, serial: int | None = None,

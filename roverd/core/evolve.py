@@ -1,15 +1,22 @@
 """Evolution of regions and net weights: Algorithm 2's fitness and a seeded generational GA.
 
-The GA is ask/tell over numpy arrays (population x genes) with an injected
-`numpy.random.Generator`; the same seed gives the same run bit for bit. A genome is
+The GA is pure functions over a frozen `EvolutionState` (population x genes, fitness,
+self-adaptive steps, generation, best-fitness history, the RNG's position as JSON):
+`ask(state, params)` returns the state with the next generation bred into
+`asked`, `tell(state, fitness)` adopts it. Nothing is changed in place, so a state can be
+kept, compared, saved without pickle (`state_to_npz`) and resumed anywhere; the same seed
+gives the same run bit for bit. `Evolution` binds a state to a case table. A genome is
 `<weights..., x1, y1, ..., xn, yn>` as in the thesis. Fitness is minimised.
 """
 
 from __future__ import annotations
 
+import io
+import json
+import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from dataclasses import dataclass, fields, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -17,6 +24,7 @@ import numpy.typing as npt
 from roverd.core.cases import CaseTable, CaseValues, RegionValues
 from roverd.core.net import backprop, forward, n_weights
 from roverd.core.regions import GRID_H, GRID_W, RegionLayout
+from roverd.core.settings import GAParams as GAParams  # the GA settings live with the other core sections
 from roverd.errors import InputError
 
 if TYPE_CHECKING:
@@ -24,7 +32,6 @@ if TYPE_CHECKING:
     from roverd.core.vision import RoadLibrary
 
 Array = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 MARGIN = 0.4
 CATEGORIES = 3
 
@@ -64,38 +71,6 @@ def fitness(outputs: npt.ArrayLike, labels: npt.ArrayLike) -> float:
 
 
 @dataclass(frozen=True)
-class GAParams:
-    """The GA's settings; defaults are the thesis's (Tables 4.1 and 4.3)."""
-
-    population: int = 75
-    tournament: int = 3
-    mutation_rate: float = 0.2
-    mutation_step: float = 0.1
-    coordinate_step: int = 2
-    elitism: int = 2
-    weight_init: float = 1.0
-    weights: Literal["evolve", "backprop"] = "evolve"
-    backprop_iterations: int = 40
-    backprop_rate: float = 0.5
-    optimiser: Literal["ga", "self_adaptive"] = "ga"
-
-    def __post_init__(self) -> None:
-        if self.population < max(self.tournament, self.elitism + 1, 2):
-            raise InputError(
-                f"population {self.population} too small for tournament {self.tournament} "
-                f"and elitism {self.elitism}"
-            )
-        if self.tournament < 2:
-            raise InputError(f"tournament {self.tournament}: two parents need a tournament of >= 2")
-
-    @classmethod
-    def from_config(cls, config: Any) -> GAParams:
-        """From an EvolutionConfig-like object (attributes of the same names)."""
-        names = cls.__dataclass_fields__
-        return cls(**{name: getattr(config, name) for name in names if hasattr(config, name)})
-
-
-@dataclass(frozen=True)
 class GenerationReport:
     """Progress of one generation."""
 
@@ -107,97 +82,252 @@ class GenerationReport:
 # Self-adaptive weight steps: each individual's step lives in [STEP_MIN, STEP_MAX] and is
 # multiplied by exp(TAU * N(0, 1)) in every child (Schwefel's 1/sqrt(n) rule uses n ~ 45).
 STEP_MIN, STEP_MAX, TAU = 0.01, 2.0, 0.15
+STATE_FORMAT, STATE_VERSION = "roverd.evolution-state", 1
 
 
-class GeneticAlgorithm:
-    """Generational GA as ask/tell: tournament of 3, the two best are parents, uniform crossover,
-    per-gene mutation, elitism. Fitness starts at 0.0, so the first selection is random.
+def _frozen(values: npt.ArrayLike, name: str, shape: tuple[int, ...] | None = None) -> Array:
+    out = np.array(values, dtype=np.float64)  # a copy: no caller's array can change it later
+    out.flags.writeable = False
+    if shape not in (None, out.shape):
+        raise InputError(f"evolution state: {name} has shape {out.shape}, expected {shape}")
+    return out
 
-    `optimiser="ga"` mutates a weight by U[-mutation_step, mutation_step] (the thesis);
-    `"self_adaptive"` gives each individual its own step, inherited from its first parent
-    and perturbed log-normally, and mutates by N(0, step): steps that make better children
-    spread through the population (an evolution strategy's self-adaptation).
+
+def _rng_text(rng: np.random.Generator) -> str:
+    return json.dumps(rng.bit_generator.state, default=lambda a: np.asarray(a).tolist())
+
+
+def _generator(rng_state: str) -> np.random.Generator:
+    try:
+        state = json.loads(rng_state)
+        kind = getattr(np.random, str(state["bit_generator"]), None)
+        if not (isinstance(kind, type) and issubclass(kind, np.random.BitGenerator)):
+            raise ValueError(f"{state['bit_generator']!r} is not a numpy bit generator")
+        bits = kind(0)
+        bits.state = state
+    except (ValueError, TypeError, KeyError) as error:
+        raise InputError(f"evolution state: rng_state is no bit generator's state ({error})") from None
+    return np.random.Generator(bits)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class EvolutionState:
+    """One moment of a GA run as a value: the current generation (population (P, genes),
+    fitness (P,), self-adaptive steps (P,)), the RNG position, the best fitness of every
+    generation so far, and the generation `ask` bred that `tell` has not adopted yet.
+
+    Arrays are read-only copies; every operation returns a new state.
     """
 
-    def __init__(self, layout: RegionLayout, params: GAParams, rng: np.random.Generator) -> None:
-        self.layout = layout
-        self.params = params
-        self.rng = rng
-        self.n_weights = n_weights(layout.n)
-        self.n_genes = self.n_weights + layout.n_coord_genes
-        p = params.population
-        weights = rng.uniform(-params.weight_init, params.weight_init, size=(p, self.n_weights))
-        coords = layout.random_coords(rng, p).astype(np.float64)
-        self.population: Array = np.concatenate([weights, coords], axis=1)
-        self.fitness: Array = np.zeros(p)
-        self.steps: Array = np.full(p, params.mutation_step)
-        self._asked_steps: Array = self.steps
-        self._coord_max = np.tile([GRID_W - 1, GRID_H - 1], layout.n_coord_genes // 2)
-
-    def ask(self) -> Array:
-        """The next generation (P, genes): the elite copied, the rest bred by tournament."""
-        p, rng = self.params, self.rng
-        order = np.argsort(self.fitness, kind="stable")
-        elite = self.population[order[: p.elitism]]
-        m = p.population - p.elitism
-        contestants = rng.integers(0, p.population, size=(m, p.tournament))
-        ranked = np.argsort(self.fitness[contestants], axis=1, kind="stable")
-        first = np.take_along_axis(contestants, ranked[:, :1], axis=1)[:, 0]
-        second = np.take_along_axis(contestants, ranked[:, 1:2], axis=1)[:, 0]
-        take_first = rng.random((m, self.n_genes)) < 0.5
-        children = np.where(take_first, self.population[first], self.population[second])
-        steps = self.steps[first]
-        if p.optimiser == "self_adaptive":
-            steps = np.clip(steps * np.exp(TAU * rng.standard_normal(m)), STEP_MIN, STEP_MAX)
-        self._mutate(children, steps)
-        self._asked_steps = np.concatenate([self.steps[order[: p.elitism]], steps])
-        return np.concatenate([elite, children], axis=0)
-
-    def _mutate(self, children: Array, steps: Array) -> None:
-        p, rng, w = self.params, self.rng, self.n_weights
-        hit = rng.random(children.shape) < p.mutation_rate
-        if p.optimiser == "self_adaptive":
-            noise = rng.standard_normal((children.shape[0], w)) * steps[:, None]
-        else:
-            noise = rng.uniform(-p.mutation_step, p.mutation_step, size=(children.shape[0], w))
-        children[:, :w] += np.where(hit[:, :w], noise, 0.0)
-        if self.layout.n_coord_genes:
-            step = p.coordinate_step
-            moves = rng.integers(1, step + 1, size=(children.shape[0], self.layout.n_coord_genes))
-            moves *= rng.choice(np.array([-1, 1]), size=moves.shape)
-            coords = children[:, w:] + np.where(hit[:, w:], moves, 0)
-            children[:, w:] = np.clip(coords, 0, self._coord_max)
-
-    def tell(self, population: Array, fitness: Array) -> None:
-        """Adopt an evaluated generation."""
-        if population.shape != self.population.shape or fitness.shape != (population.shape[0],):
-            raise InputError(
-                f"tell: expected population {self.population.shape} and fitness ({population.shape[0]},)"
-            )
-        self.population = population
-        self.fitness = fitness
-        if self._asked_steps.shape == fitness.shape:
-            self.steps = self._asked_steps
-
-
-@dataclass
-class Evolution:
-    """A GA bound to a case table: `run(generations)` evolves, `best` is the current best.
-
-    Picklable, so a process pool can run chunks of generations and send it back.
-    """
-
-    layout: RegionLayout
-    params: GAParams
-    table: CaseTable | CaseValues  # CaseValues: the box values already taken (workers)
-    rng: np.random.Generator
+    layout: str  # the RegionLayout's name: the genes follow from it
+    population: Array
+    fitness: Array
+    steps: Array
+    rng_state: str  # the numpy bit generator's `.state` as JSON text
     generation: int = 0
-    history: list[float] = field(default_factory=list)
+    history: tuple[float, ...] = ()
+    asked: Array | None = None
+    asked_steps: Array | None = None
 
     def __post_init__(self) -> None:
-        self.ga = GeneticAlgorithm(self.layout, self.params, self.rng)
-        self._values = self._values_of(self.table)
-        self._evaluated = False
+        layout = RegionLayout.parse(self.layout)
+        genes = n_weights(layout.n) + layout.n_coord_genes
+        population = _frozen(self.population, "population")
+        if population.ndim != 2 or population.shape[1] != genes:
+            raise InputError(f"evolution state: population has shape {population.shape}, expected "
+                             f"(P, {genes}) for layout {layout.name}")
+        if len(self.history) != self.generation:
+            raise InputError(f"evolution state: {len(self.history)} history entries for generation "
+                             f"{self.generation}")
+        if (self.asked is None) != (self.asked_steps is None):
+            raise InputError("evolution state: asked and asked_steps come together")
+        object.__setattr__(self, "population", population)
+        object.__setattr__(self, "generation", int(self.generation))
+        object.__setattr__(self, "history", tuple(float(h) for h in self.history))
+        p = population.shape[0]
+        shapes = {"fitness": (p,), "steps": (p,), "asked": population.shape, "asked_steps": (p,)}
+        for name, shape in shapes.items():
+            if (value := getattr(self, name)) is not None:
+                object.__setattr__(self, name, _frozen(value, name, shape))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Through __init__, so an unpickled state is read-only and checked like any other.
+        return (EvolutionState, tuple(getattr(self, f.name) for f in fields(self)))
+
+    @property
+    def evaluated(self) -> bool:
+        """Whether the current generation has fitness (every generation after the first has)."""
+        return self.generation > 0
+
+    @property
+    def candidates(self) -> Array:
+        """The generation `ask` bred, awaiting `tell`."""
+        if self.asked is None:
+            raise InputError("evolution state: nothing asked; call ask(state, params) first")
+        return self.asked
+
+    def generator(self) -> np.random.Generator:
+        """A fresh Generator at this state's RNG position (drawing from it changes no state)."""
+        return _generator(self.rng_state)
+
+
+def initial_state(layout: RegionLayout, params: GAParams, rng: int | np.random.Generator) -> EvolutionState:
+    """Generation 0: weights U[-weight_init, weight_init], coordinates uniform on the grid, fitness
+    0.0 (so the first selection is random). A Generator `rng` is copied, never advanced."""
+    gen = _generator(_rng_text(rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)))
+    p = params.population
+    weights = gen.uniform(-params.weight_init, params.weight_init, size=(p, n_weights(layout.n)))
+    coords = layout.random_coords(gen, p).astype(np.float64)
+    return EvolutionState(layout.name, np.concatenate([weights, coords], axis=1), np.zeros(p),
+                          np.full(p, params.mutation_step), _rng_text(gen))
+
+
+def ask(state: EvolutionState, params: GAParams) -> EvolutionState:
+    """The state with the next generation bred into `asked` and the RNG advanced; pure.
+
+    Tournaments of `tournament`, each one's two best are parents, uniform crossover, per-gene
+    mutation, the `elitism` best copied. `optimiser="ga"` mutates a weight by U[-mutation_step,
+    mutation_step] (the thesis); `"self_adaptive"` by N(0, step), each child's step its first
+    parent's perturbed log-normally, so steps that make better children spread.
+    """
+    p, population, fitness_ = params, state.population, state.fitness
+    if population.shape[0] != p.population:
+        raise InputError(f"evolution state has {population.shape[0]} individuals, the GA settings "
+                         f"a population of {p.population}")
+    rng, layout = state.generator(), RegionLayout.parse(state.layout)
+    order = np.argsort(fitness_, kind="stable")
+    m = p.population - p.elitism
+    contestants = rng.integers(0, p.population, size=(m, p.tournament))
+    ranked = np.argsort(fitness_[contestants], axis=1, kind="stable")
+    first = np.take_along_axis(contestants, ranked[:, :1], axis=1)[:, 0]
+    second = np.take_along_axis(contestants, ranked[:, 1:2], axis=1)[:, 0]
+    take_first = rng.random((m, population.shape[1])) < 0.5
+    children = np.where(take_first, population[first], population[second])
+    steps = state.steps[first]
+    if p.optimiser == "self_adaptive":
+        steps = np.clip(steps * np.exp(TAU * rng.standard_normal(m)), STEP_MIN, STEP_MAX)
+    w = n_weights(layout.n)
+    hit = rng.random(children.shape) < p.mutation_rate
+    if p.optimiser == "self_adaptive":
+        noise = rng.standard_normal((m, w)) * steps[:, None]
+    else:
+        noise = rng.uniform(-p.mutation_step, p.mutation_step, size=(m, w))
+    children[:, :w] += np.where(hit[:, :w], noise, 0.0)
+    if layout.n_coord_genes:
+        moves = rng.integers(1, p.coordinate_step + 1, size=(m, layout.n_coord_genes))
+        moves *= rng.choice(np.array([-1, 1]), size=moves.shape)
+        coords = children[:, w:] + np.where(hit[:, w:], moves, 0)
+        children[:, w:] = np.clip(coords, 0, np.tile([GRID_W - 1, GRID_H - 1], layout.n_coord_genes // 2))
+    elite = order[: p.elitism]
+    return replace(state, asked=np.concatenate([population[elite], children]),
+                   asked_steps=np.concatenate([state.steps[elite], steps]), rng_state=_rng_text(rng))
+
+
+def tell(state: EvolutionState, fitness: npt.ArrayLike, population: Array | None = None) -> EvolutionState:
+    """The asked generation adopted with its fitness: the next generation, its best in history.
+
+    `population` stands for the asked genomes when evaluation changed them (backprop training).
+    """
+    asked, scores = state.candidates, np.asarray(fitness, dtype=np.float64)
+    adopted = asked if population is None else population
+    if adopted.shape != asked.shape or scores.shape != (asked.shape[0],):
+        raise InputError(f"tell: expected population {asked.shape} and fitness ({asked.shape[0]},), "
+                         f"got {adopted.shape} and {scores.shape}")
+    steps = state.steps if state.asked_steps is None else state.asked_steps
+    return EvolutionState(state.layout, adopted, scores, steps, state.rng_state, state.generation + 1,
+                          (*state.history, float(scores.min())))
+
+
+def state_to_npz(state: EvolutionState) -> bytes:
+    """The state as an .npz archive of plain arrays (no pickle), with format, version and layout."""
+    arrays: dict[str, Any] = {
+        "format": np.array(STATE_FORMAT), "version": np.array(STATE_VERSION),
+        "layout": np.array(state.layout), "population": state.population, "fitness": state.fitness,
+        "steps": state.steps, "generation": np.array(state.generation),
+        "rng_state": np.array(state.rng_state), "history": np.array(state.history, dtype=np.float64),
+    }
+    if state.asked is not None:
+        arrays.update(asked=state.asked, asked_steps=state.asked_steps)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+_NPZ_ENTRIES = {  # name: (dtype kind, dimensions)
+    "format": ("U", 0), "version": ("i", 0), "layout": ("U", 0), "population": ("f", 2), "fitness": ("f", 1),
+    "steps": ("f", 1), "rng_state": ("U", 0), "generation": ("i", 0), "history": ("f", 1),
+    "asked": ("f", 2), "asked_steps": ("f", 1),
+}
+
+
+def state_from_npz(data: bytes, layout: RegionLayout | None = None) -> EvolutionState:
+    """The state `state_to_npz` wrote (of `layout`, when given); InputError naming what is wrong."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            arrays: dict[str, npt.NDArray[Any]] = {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise InputError(f"evolution state: not a readable .npz archive ({error})") from None
+
+    v: dict[str, Any] = {}
+    for name, (kind, ndim) in _NPZ_ENTRIES.items():
+        if name not in arrays:
+            if name.startswith("asked"):
+                continue
+            raise InputError(f"evolution state: the archive has no {name!r}")
+        a = arrays[name]
+        if a.dtype.kind != kind or a.ndim != ndim or (kind == "f" and a.dtype != np.float64):
+            expected = {"f": "float64", "i": "integer", "U": "text"}[kind]
+            raise InputError(f"evolution state: {name} is {a.dtype} with {a.ndim} dimensions, expected "
+                             f"{expected} with {ndim}")
+        v[name] = a.item() if ndim == 0 else a
+    if v["format"] != STATE_FORMAT:
+        raise InputError(f"evolution state: format {v['format']!r}, expected {STATE_FORMAT!r}")
+    if v["version"] != STATE_VERSION:
+        raise InputError(f"evolution state: format version {v['version']}; this roverd reads {STATE_VERSION}")
+    if layout is not None and v["layout"] != layout.name:
+        raise InputError(f"evolution state is for layout {v['layout']}, not {layout.name}")
+    state = EvolutionState(
+        v["layout"], v["population"], v["fitness"], v["steps"], v["rng_state"], v["generation"],
+        tuple(v["history"].tolist()), v.get("asked"), v.get("asked_steps"),
+    )
+    state.generator()  # the RNG state must load too
+    return state
+
+
+class Evolution:
+    """An `EvolutionState` bound to a case table: `run(generations)` evolves, `best` is the
+    current best. `state` is the whole lineage: save it (`state_to_npz`) and `resume` it.
+    """
+
+    def __init__(
+        self, layout: RegionLayout, params: GAParams, table: CaseTable | CaseValues,
+        rng: int | np.random.Generator | None = None, *, state: EvolutionState | None = None,
+    ) -> None:
+        """A new run from a seed or Generator (`rng`, copied, never advanced), or `state` resumed.
+
+        `table` may be CaseValues: the box values already taken (workers).
+        """
+        if state is None and rng is not None:
+            state = initial_state(layout, params, rng)
+        elif state is None or rng is not None:
+            raise InputError("Evolution: give a seed or Generator (a new run) or state= (a resumed one)")
+        if (state.layout, len(state.population)) != (layout.name, params.population):
+            raise InputError(f"evolution state: {len(state.population)} individuals of layout "
+                             f"{state.layout}, not {params.population} of {layout.name}")
+        self.layout, self.params, self.state, self.table = layout, params, state, table
+        self.n_weights = n_weights(layout.n)
+        self._values = self._values_of(table)
+
+    @classmethod
+    def resume(
+        cls, layout: RegionLayout, params: GAParams, table: CaseTable | CaseValues, state: EvolutionState
+    ) -> Evolution:
+        """A saved state continuing on `table`, with the numbers it would have had unstopped."""
+        return cls(layout, params, table, state=state)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Pickles as its values (a process pool ships it); the box values are rebuilt on arrival.
+        return (Evolution.resume, (self.layout, self.params, self.table, self.state))
 
     def _values_of(self, table: CaseTable | CaseValues) -> RegionValues:
         if isinstance(table, CaseValues):
@@ -206,26 +336,27 @@ class Evolution:
             return table.values
         return RegionValues(table, self.layout)
 
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        del state["_values"]  # rebuilt from the table on arrival; it can be tens of MB
-        return state
+    @property
+    def generation(self) -> int:
+        """Generations evolved so far."""
+        return self.state.generation
 
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._values = self._values_of(self.table)
+    @property
+    def history(self) -> list[float]:
+        """The best fitness of every generation so far (a copy)."""
+        return list(self.state.history)
 
     def set_table(self, table: CaseTable | CaseValues) -> None:
         """New cases arrived: evaluate on them from now on (the current generation is rescored)."""
         self.table = table
         self._values = self._values_of(table)
-        if self._evaluated:
-            population, scores = self.evaluate(self.ga.population)
-            self.ga.tell(population, scores)
+        if self.state.evaluated:
+            population, scores = self.evaluate(self.state.population)
+            self.state = replace(self.state, population=population, fitness=scores)
 
     def evaluate(self, population: Array) -> tuple[Array, Array]:
         """Fitness of each genome; the backprop variant also returns its trained weights."""
-        w = self.ga.n_weights
+        w = self.n_weights
         inputs = self._values.inputs(population[:, w:])
         weights = population[:, :w]
         if self.params.weights == "backprop":
@@ -242,13 +373,10 @@ class Evolution:
         """Evolve `generations` more generations; returns one report per generation."""
         reports = []
         for _ in range(generations):
-            population, scores = self.evaluate(self.ga.ask())
-            self.ga.tell(population, scores)
-            self._evaluated = True
-            self.generation += 1
-            best = float(scores.min())
-            self.history.append(best)
-            report = GenerationReport(self.generation, best, float(scores.mean()))
+            asked = ask(self.state, self.params)
+            population, scores = self.evaluate(asked.candidates)
+            self.state = tell(asked, scores, population)
+            report = GenerationReport(self.state.generation, self.state.history[-1], float(scores.mean()))
             reports.append(report)
             if on_generation is not None:
                 on_generation(report)
@@ -257,10 +385,10 @@ class Evolution:
     @property
     def best(self) -> tuple[Array, float]:
         """The best genome of the current generation and its fitness (1.0 before any generation)."""
-        if not self._evaluated:
-            return self.ga.population[0].copy(), 1.0
-        i = int(np.argmin(self.ga.fitness))
-        return self.ga.population[i].copy(), float(self.ga.fitness[i])
+        if not self.state.evaluated:
+            return self.state.population[0].copy(), 1.0
+        i = int(np.argmin(self.state.fitness))
+        return self.state.population[i].copy(), float(self.state.fitness[i])
 
     def controller(self, library: RoadLibrary, provenance: dict[str, Any] | None = None) -> Controller:
         """The current best as a Controller that can drive."""
@@ -273,7 +401,7 @@ class Evolution:
                 "table with this one and evolve on it"
             )
         genome, score = self.best
-        w = self.ga.n_weights
+        w = self.n_weights
         info = {"generation": self.generation, "layout": self.layout.name, **(provenance or {})}
         return Controller(
             layout=self.layout,

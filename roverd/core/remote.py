@@ -19,8 +19,9 @@ Server -> client:
     {"v": 1, "type": "error", "field": "command", "message": str}
     {"v": 1, "type": "pong", "id": 7}
 
-Everything here is pure: `parse_client_message` never raises, `DriverArbiter` and `RateLimiter`
-take the time as a parameter. The adapters (roverd.adapters.web_remote, ble_remote) do the I/O.
+Everything here is pure and `parse_client_message` never raises. The policy (who drives, rate
+limits, the dead-man rule) is roverd.core.remote_session, one for every remote; the adapters
+(roverd.adapters.web_remote, ble_remote) only turn their frames and lines into these messages.
 """
 
 from __future__ import annotations
@@ -29,14 +30,11 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Literal, TypeAlias
+from typing import Annotated, Literal, TypeAlias
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from roverd.core.commands import Command
-
-if TYPE_CHECKING:
-    pass
 
 PROTOCOL_VERSION = 1
 """The `v` field every message carries; a client speaking another version gets an error."""
@@ -304,104 +302,4 @@ class SetMode:
 
 
 RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode
-"""What a remote puts on the runtime's queue."""
-
-
-# --------------------------------------------------------------------------- pure logic
-
-
-class RateLimiter:
-    """A token bucket: `rate` messages a second on average, bursts up to `burst`."""
-
-    def __init__(self, rate: float, burst: float | None = None) -> None:
-        self.rate = float(rate)
-        self.burst = float(burst if burst is not None else max(rate, 1.0))
-        self._tokens = self.burst
-        self._last: float | None = None
-
-    def allow(self, now: float) -> bool:
-        """Take one token if there is one; False means the message must be refused."""
-        if self._last is not None:
-            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
-        self._last = now
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        return False
-
-
-@dataclass(frozen=True, slots=True)
-class RoleChange:
-    """A client's role changed; the adapter tells that client."""
-
-    client: str
-    role: Role
-    reason: str
-
-
-class DriverArbiter:
-    """Who drives, and the dead-man rule: a held command expires `hold_timeout` after a repeat.
-
-    Every method takes the current time and returns what must happen: events for the runtime's
-    queue and role changes to tell clients. No I/O, no clock of its own.
-    """
-
-    def __init__(self, hold_timeout: float) -> None:
-        self.hold_timeout = float(hold_timeout)
-        self.driver: str | None = None
-        self.held: Command | None = None
-        self._deadline: float | None = None
-
-    def claim(self, client: str) -> tuple[list[RemoteEvent], list[RoleChange]]:
-        """`client` becomes the driver; a held command of the previous driver is released."""
-        if self.driver == client:
-            return [], [RoleChange(client, "driver", "you are the driver")]
-        events: list[RemoteEvent] = []
-        changes: list[RoleChange] = []
-        if self.driver is not None:
-            changes.append(RoleChange(self.driver, "watcher", f"{client} took over driving"))
-            if self.held is not None:
-                events.append(Release("driver changed"))
-        self._clear()
-        self.driver = client
-        changes.append(RoleChange(client, "driver", "you are the driver"))
-        return events, changes
-
-    def drive(self, client: str, command: Command, now: float) -> list[RemoteEvent]:
-        """A drive repeat from `client`; only the driver's count. Returns Drive or nothing."""
-        if client != self.driver:
-            return []
-        self.held = command
-        self._deadline = now + self.hold_timeout
-        return [Drive(command, client)]
-
-    def release(self, client: str, reason: str = "released") -> list[RemoteEvent]:
-        """The driver let go of the button."""
-        if client != self.driver or self.held is None:
-            return []
-        self._clear()
-        return [Release(reason)]
-
-    def disconnect(self, client: str) -> list[RemoteEvent]:
-        """`client` is gone; if it was the driver, Release (always) and nobody drives."""
-        if client != self.driver:
-            return []
-        self._clear()
-        self.driver = None
-        return [Release("driver disconnected")]
-
-    def tick(self, now: float) -> list[RemoteEvent]:
-        """Release a held command whose repeat is late."""
-        if self._deadline is not None and now >= self._deadline:
-            self._clear()
-            return [Release("hold timeout: drive repeat late")]
-        return []
-
-    @property
-    def deadline(self) -> float | None:
-        """When the held command expires unless repeated (None when nothing is held)."""
-        return self._deadline
-
-    def _clear(self) -> None:
-        self.held = None
-        self._deadline = None
+"""What the remote policy (roverd.core.remote_session) puts on the runtime's queue."""

@@ -19,7 +19,6 @@ from roverd.core.vision import HistogramSpec
 if TYPE_CHECKING:
     from roverd.core.cases import TrainingCases
     from roverd.core.controller import Controller, Decider
-    from roverd.core.evolve import GAParams
     from roverd.core.modes import DriveTiming, ModeMachine
     from roverd.core.vision import RoadLibrary
 
@@ -92,20 +91,41 @@ class CasesConfig(Section):
         )
 
 
-class EvolutionConfig(Section):
-    regions: str = "fixed10"
+class GAParams(Section):
+    """The GA's settings; the defaults are the thesis's (Tables 4.1 and 4.3). The [evolution]
+    section (`EvolutionConfig`) extends them with what the supervisor needs."""
+
     population: int = Field(75, ge=4, le=10000)
-    generations: int = Field(300, ge=1, le=100000)
     tournament: int = Field(3, ge=2, le=100)
     mutation_rate: float = Field(0.2, ge=0.0, le=1.0)
-    mutation_step: float = Field(0.5, gt=0.0, le=10.0)
-    coordinate_step: int = Field(1, ge=1, le=31)
-    optimiser: Literal["ga", "self_adaptive"] = "ga"
+    mutation_step: float = Field(0.1, gt=0.0, le=10.0)
+    coordinate_step: int = Field(2, ge=1, le=31)
     elitism: int = Field(2, ge=0, le=100)
     weight_init: float = Field(1.0, gt=0.0, le=100.0)
     weights: Literal["evolve", "backprop"] = "evolve"
     backprop_iterations: int = Field(40, ge=1, le=10000)
     backprop_rate: float = Field(0.5, gt=0.0, le=100.0)
+    optimiser: Literal["ga", "self_adaptive"] = "ga"
+
+    @model_validator(mode="after")
+    def _population_fits(self) -> GAParams:
+        if self.population < max(self.tournament, self.elitism + 1):
+            raise ValueError(
+                f"population {self.population} too small for tournament {self.tournament} "
+                f"and elitism {self.elitism}"
+            )
+        return self
+
+
+class EvolutionConfig(GAParams):
+    """The [evolution] section: the GA's settings plus layout, budget, chunking and seed."""
+
+    regions: str = "fixed10"
+    generations: int = Field(300, ge=1, le=100000)
+    # The roverd profile's steps, chosen by measurement (docs/experiment.md); GAParams keeps
+    # the thesis's, which the thesis profile sets here.
+    mutation_step: float = Field(0.5, gt=0.0, le=10.0)
+    coordinate_step: int = Field(1, ge=1, le=31)
     chunk_generations: int = Field(10, ge=1, le=100000)
     seed: int = Field(1, ge=0)
 
@@ -118,10 +138,8 @@ class EvolutionConfig(Section):
         return value
 
     def ga_params(self) -> GAParams:
-        """The GA's settings of this section."""
-        from roverd.core.evolve import GAParams
-
-        return GAParams.from_config(self)
+        """The GA's settings of this section alone (what a worker is sent)."""
+        return GAParams.model_validate(self.model_dump(include=set(GAParams.model_fields)))
 
 
 class LearningConfig(Section):

@@ -16,7 +16,7 @@ Public API of the world (docs/simulator.md explains every constant):
 - ``roverd.sim.render``: ``Renderer(world, config=None)``;
   ``.render(pose, rng, yaw_rate=0.0)`` -> BGR uint8 480 x 640 x 3 with the nuisances of
   the config; ``.render_clean(pose)`` without them; ``.project(pose, x, y, z=0)`` -> pixel
-  or None; ``.reset()``; ``CameraModel``; ``bench_render() -> dict[str, float]``.
+  or None; ``.reset()``; ``CameraModel`` (its benchmark is ``roverd.bench.render``).
 - ``roverd.sim.rover``: ``SimRover(pose, RoverParams, rng)`` or
   ``rover_from_config(pose, sim_config, rng)``; ``.apply(left, right, dt)`` with wheel
   commands -255..255; ``.step(command)`` one thesis-style drive step; ``.place(pose)``;

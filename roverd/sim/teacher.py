@@ -154,6 +154,7 @@ class Teacher:
         direction: int = 1,
         max_steps: int = 1000,
         on_reset: Callable[[], None] | None = None,
+        step: Callable[[ImageU8, Command, Command], None] | None = None,
     ) -> CoachingPass:
         """Follow the rover driving itself over one pass of an open track, correcting it.
 
@@ -163,6 +164,8 @@ class Teacher:
         operator's command instead and becomes a correction (frame, command). Off the felt,
         the operator puts the rover back on the centreline, as when demonstrating;
         `on_reset` is then called (the rover's decider forgets its last command).
+        `step(frame, own, judged)` carries the step out (the daemon's parts); by default the
+        rover steps `judged` (a press drives it, agreeing lets the rover's own command stand).
         """
         track = world.track
         self.place(track, rover, _start_of(track), direction, rng)
@@ -178,7 +181,10 @@ class Teacher:
             judged = self.decide(track, pose, direction, rng)
             lap.watched.append((frame, judged, judged != own))
             lap.noise_presses += int(judged != self.intended(track, pose, direction))
-            rover.step(judged)
+            if step is None:
+                rover.step(judged)
+            else:
+                step(frame, own, judged)
             lap.steps += 1
             pose = rover.pose
             s = track.progress(pose.x, pose.y, direction)
@@ -204,11 +210,13 @@ class Teacher:
         rng: np.random.Generator,
         max_steps: int | None = None,
         direction: int = 1,
+        step: Callable[[Command], None] | None = None,
     ) -> Generator[tuple[ImageU8, Command], None, None]:
         """Drive passes over the track; yield (frame seen, command given) for every command.
 
         The frame is what the camera saw when the command was given; the rover executes the
-        command (one step) when the consumer asks for the next item. Passes alternate
+        command (one step) when the consumer asks for the next item; with `step` the consumer
+        has done so through `step` (the daemon's drive effect). Passes alternate
         direction; the rover is put down at the start of each pass.
         """
         track = world.track
@@ -222,7 +230,7 @@ class Teacher:
             frame = renderer.render(pose, rng, yaw_rate=rover.yaw_rate)
             command = self.decide(track, pose, direction, rng)
             yield frame, command
-            rover.step(command)
+            (rover.step if step is None else step)(command)
             steps += 1
             pose = rover.pose
             if not track.on_track(pose.x, pose.y):

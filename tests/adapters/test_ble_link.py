@@ -10,14 +10,8 @@ from typing import Any
 import pytest
 from waiting import wait_until as until
 
-from roverd.adapters.ble_link import (
-    HM10_CHAR,
-    NUS_RX,
-    NUS_TX,
-    BleClient,
-    BleMotorLink,
-    open_ble_stream,
-)
+from roverd.adapters.ble import NUS_RX, NUS_TX, BleClient
+from roverd.adapters.ble_link import HM10_CHAR, BleMotorLink, open_ble_stream
 from roverd.app.config import LinkConfig
 from roverd.errors import LinkError
 

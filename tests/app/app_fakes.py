@@ -15,7 +15,7 @@ from waiting import wait_until as wait_until  # re-exported for the app tests
 from roverd.app.config import RoverConfig, parse_config
 from roverd.core.remote import RemoteEvent
 from roverd.errors import LinkError
-from roverd.ports import Camera, Frame, FrameSlot, LinkHealth, MotorLink, RemoteChannel
+from roverd.ports import Camera, Frame, FrameSlot, LinkHealth, MotorLink, RemoteChannel, RemoteHub
 
 if TYPE_CHECKING:
     from roverd.app.logs import MemoryLog
@@ -149,8 +149,11 @@ class FakeRemote:
         self.queue: asyncio.Queue[RemoteEvent] | None = None
         self.ready = asyncio.Event()
 
-    async def run(self, events: asyncio.Queue[RemoteEvent]) -> None:
-        self.queue = events
+    async def run(self, hub: RemoteHub) -> None:
+        from roverd.app.remote_hub import RemoteHub as Hub
+
+        assert isinstance(hub, Hub)
+        self.queue = hub.events  # events as if they had passed the hub's policy
         self.ready.set()
         await asyncio.Event().wait()
 

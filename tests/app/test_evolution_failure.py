@@ -9,8 +9,10 @@ from typing import Any
 import pytest
 from app_fakes import small_config, wait_until
 
-from roverd.app.evolution_supervisor import CaseSnapshot, EvolutionSupervisor, run_chunk, synthetic_training
+from roverd.app.evolution_supervisor import EvolutionSupervisor
+from roverd.app.evolution_worker import CaseSnapshot, run_chunk
 from roverd.app.logs import MemoryLog
+from roverd.bench.evolution import synthetic_training
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -30,7 +32,7 @@ async def test_a_failing_chunk_is_logged_and_the_supervisor_keeps_serving() -> N
     config = small_config().evolution
     cases, library = synthetic_training(seed=3, n_cases=9, n_samples=3)
 
-    async def snapshot(version: int) -> CaseSnapshot:
+    def snapshot(version: int) -> CaseSnapshot:
         return CaseSnapshot(version, cases.packed(), library.spec.to_dict(), library.histograms, 30)
 
     log = MemoryLog()

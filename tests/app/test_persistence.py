@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from app_fakes import FakeCamera, FakeLink, FakeRemote, Running, make_runtime, small_config
 
-from roverd.app.evolution_supervisor import synthetic_training
 from roverd.app.logs import MemoryLog
 from roverd.app.persistence import (
     CASES_FILE,
@@ -23,6 +22,7 @@ from roverd.app.persistence import (
     encode_library,
     encode_training_cases,
 )
+from roverd.bench.evolution import synthetic_training
 from roverd.core.cases import TrainingCases
 from roverd.core.controller import Controller
 from roverd.core.evolve import Evolution, GAParams
@@ -260,7 +260,7 @@ async def test_the_daemon_never_builds_the_case_table_for_evolution(
         raise AssertionError("the daemon built a case table")
 
     monkeypatch.setattr(TrainingCases, "table", no_table)
-    data = await runtime._snapshot(1)
+    data = runtime._snapshot(1)
     assert isinstance(data.cases, PackedCases) and len(data.cases) == 30 and data.mirror
     assert not runtime._cases_lock.locked()
     monkeypatch.undo()

@@ -114,7 +114,7 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
         remote.send(rm.SetMode("autonomous", "phone"))
         await wait_until(lambda: len(log.events("evolution_started")) == 2, 5.0, "evolution resumes")
         first, second = log.events("evolution_started")
-        assert second["resumed"] == "true" and second["session"] == first["session"]
+        assert second["resumed"] == "true" and second["lineage"] == first["lineage"]
     assert board.lines()[-1] == "S"  # the stop is the last line written
     assert memory_log(runtime).events("stopped")[0]["code"] == "0"
     assert (tmp_path / "controller.json").exists() and (tmp_path / "cases.npz").exists()
@@ -123,7 +123,7 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
 async def test_training_without_road_samples_reports_instead_of_crashing(tmp_path: Path) -> None:
     from app_fakes import FakeCamera, FakeLink
 
-    from roverd.app.evolution_supervisor import synthetic_training
+    from roverd.bench.evolution import synthetic_training
 
     cases, _ = synthetic_training(seed=2, n_cases=30, n_samples=1)
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()

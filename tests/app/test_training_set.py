@@ -103,7 +103,7 @@ def test_controller_sees_what_evolution_saw() -> None:
     """The driving controller's outputs on the training frames give the fitness evolution reported."""
     from roverd.app.training_set import world_for
     from roverd.core.cases import TrainingCases
-    from roverd.core.evolve import Evolution, GAParams, fitness
+    from roverd.core.evolve import Evolution, fitness
     from roverd.core.regions import RegionLayout
     from roverd.sim.render import Renderer
     from roverd.sim.teacher import teach
@@ -125,7 +125,7 @@ def test_controller_sees_what_evolution_saw() -> None:
         table = cases.table(result.library, mirror=mirror)
         for name in ("static32", "fixed3", "variable2"):
             evolution = Evolution(
-                RegionLayout.parse(name), GAParams.from_config(config.evolution), table, rng
+                RegionLayout.parse(name), config.evolution.ga_params(), table, rng
             )
             evolution.run(3)
             controller = evolution.controller(result.library)

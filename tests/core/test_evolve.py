@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from roverd.core.cases import CaseTable
-from roverd.core.evolve import Evolution, GAParams, GeneticAlgorithm, fitness, fitness_batch
+from roverd.core.evolve import Evolution, GAParams, ask, fitness, fitness_batch, initial_state
 from roverd.core.regions import GRID_H, GRID_W, RegionLayout
 from roverd.errors import InputError
 
@@ -96,9 +97,9 @@ def test_same_seed_same_result_bit_for_bit() -> None:
     a = run("fixed3", 42, 30, table)
     b = run("fixed3", 42, 30, table)
     c = run("fixed3", 43, 30, table)
-    np.testing.assert_array_equal(a.ga.population, b.ga.population)
+    np.testing.assert_array_equal(a.state.population, b.state.population)
     assert a.history == b.history
-    assert not np.array_equal(a.ga.population, c.ga.population)
+    assert not np.array_equal(a.state.population, c.state.population)
 
 
 def test_ga_learns_when_one_region_decides_the_command() -> None:
@@ -112,7 +113,7 @@ def test_ga_learns_when_one_region_decides_the_command() -> None:
     evolution = run("fixed2", 0, 200, table, mutation_step=0.5)
     assert evolution.best[1] < 0.1
     genome, _ = evolution.best
-    boxes = evolution.layout.boxes(genome[evolution.ga.n_weights :])
+    boxes = evolution.layout.boxes(genome[evolution.n_weights :])
     deciding = [20 * 20, 10 * 20, 26 * 20, 14 * 20]
     overlaps = [
         max(0, min(b[2], deciding[2]) - max(b[0], deciding[0]))
@@ -132,7 +133,7 @@ def test_thesis_step_makes_steady_progress() -> None:
 def test_evolved_coordinates_stay_on_the_grid(layout: str) -> None:
     table = synthetic_table(np.random.default_rng(2), cases=15)
     evolution = run(layout, 3, 40, table, mutation_rate=0.9, coordinate_step=5)
-    coords = evolution.ga.population[:, evolution.ga.n_weights :]
+    coords = evolution.state.population[:, evolution.n_weights :]
     assert np.array_equal(coords, np.rint(coords))
     assert coords[:, 0::2].min() >= 0 and coords[:, 0::2].max() <= GRID_W - 1
     assert coords[:, 1::2].min() >= 0 and coords[:, 1::2].max() <= GRID_H - 1
@@ -142,16 +143,14 @@ def test_evolved_coordinates_stay_on_the_grid(layout: str) -> None:
 def test_first_selection_is_random_then_elitism_keeps_the_best() -> None:
     """Fitness starts at 0.0 for all, so the first tournaments pick their parents by draw order
     alone: every child of the first generation is made of its first two drawn contestants."""
-    import copy
-
     params = GAParams(mutation_rate=0.0)
-    ga = GeneticAlgorithm(RegionLayout.parse("fixed2"), params, np.random.default_rng(11))
-    assert np.all(ga.fitness == 0.0)
-    replay = copy.deepcopy(ga.rng)
-    children = ga.ask()[params.elitism :]
+    state = initial_state(RegionLayout.parse("fixed2"), params, np.random.default_rng(11))
+    assert np.all(state.fitness == 0.0)
+    replay = state.generator()
+    children = ask(state, params).candidates[params.elitism :]
     contestants = replay.integers(0, params.population, size=(len(children), params.tournament))
     for child, drawn in zip(children, contestants, strict=True):
-        a, b = ga.population[drawn[0]], ga.population[drawn[1]]
+        a, b = state.population[drawn[0]], state.population[drawn[1]]
         assert np.all((child == a) | (child == b))
     table = synthetic_table(np.random.default_rng(4))
     history = run("fixed2", 11, 60, table).history
@@ -161,10 +160,10 @@ def test_first_selection_is_random_then_elitism_keeps_the_best() -> None:
 def test_static_layout_evolves_weights_only() -> None:
     table = synthetic_table(np.random.default_rng(5))
     start = Evolution(RegionLayout.parse("static32"), GAParams(), table, np.random.default_rng(1))
-    before = start.ga.population.copy()
+    before = start.state.population
     start.run(5)
-    assert start.ga.n_genes == start.ga.n_weights == 111  # no coordinate genes at all
-    assert start.ga.population.shape == before.shape and not np.array_equal(start.ga.population, before)
+    assert start.state.population.shape[1] == start.n_weights == 111  # no coordinate genes at all
+    assert start.state.population.shape == before.shape and not np.array_equal(start.state.population, before)
     inputs = start._values.inputs(np.zeros((2, 0)))
     np.testing.assert_array_equal(inputs[0], inputs[1])  # every individual sees the 32 tiles
 
@@ -173,19 +172,21 @@ def test_backprop_variant_trains_weights_and_is_deterministic() -> None:
     table = synthetic_table(np.random.default_rng(6), cases=15)
     a = run("fixed3", 9, 3, table, weights="backprop", backprop_iterations=40)
     b = run("fixed3", 9, 3, table, weights="backprop", backprop_iterations=40)
-    np.testing.assert_array_equal(a.ga.population, b.ga.population)
+    np.testing.assert_array_equal(a.state.population, b.state.population)
     plain = run("fixed3", 9, 3, table)
-    assert not np.array_equal(a.ga.population[:, :12], plain.ga.population[:, :12])
+    assert not np.array_equal(a.state.population[:, :12], plain.state.population[:, :12])
 
 
 def test_evolution_pickles_and_continues_identically() -> None:
+    """A process pool ships an Evolution to a worker and back: it travels as its values."""
     table = synthetic_table(np.random.default_rng(7), cases=15)
     straight = run("variable3", 5, 20, table)
     halfway = run("variable3", 5, 10, table)
     resumed: Evolution = pickle.loads(pickle.dumps(halfway))
+    assert not resumed.state.population.flags.writeable  # still a frozen value after the trip
     resumed.run(10)
-    np.testing.assert_array_equal(resumed.ga.population, straight.ga.population)
-    assert resumed.generation == 20
+    np.testing.assert_array_equal(resumed.state.population, straight.state.population)
+    assert resumed.generation == 20 and resumed.history == straight.history
 
 
 def test_set_table_rescores_current_generation() -> None:
@@ -194,14 +195,17 @@ def test_set_table_rescores_current_generation() -> None:
     evolution.set_table(synthetic_table(rng, cases=45))
     assert len(evolution.table) == 45
     _, score = evolution.best
-    assert score == pytest.approx(float(evolution.ga.fitness.min()))
+    assert score == pytest.approx(float(evolution.state.fitness.min()))
+    assert evolution.generation == 20 and len(evolution.history) == 20  # rescoring is no generation
     evolution.run(5)
     assert evolution.generation == 25
 
 
 def test_params_validation() -> None:
-    with pytest.raises(InputError, match="population"):
+    with pytest.raises(ValidationError, match="population"):
         GAParams(population=2, tournament=3)
+    with pytest.raises(ValidationError, match="population 5 too small for tournament 6"):
+        GAParams(population=5, tournament=6)
 
 
 def test_self_adaptive_steps_are_inherited_perturbed_and_bounded() -> None:
@@ -209,14 +213,14 @@ def test_self_adaptive_steps_are_inherited_perturbed_and_bounded() -> None:
 
     table = synthetic_table(np.random.default_rng(1))
     evolution = run("fixed2", 0, 200, table, mutation_step=0.5, optimiser="self_adaptive")
-    steps = evolution.ga.steps
+    steps = evolution.state.steps
     assert steps.shape == (75,) and np.all((steps >= STEP_MIN) & (steps <= STEP_MAX))
     assert len(np.unique(steps)) > 10  # each individual carries its own step now
     assert evolution.best[1] < 0.1  # and it learns the deciding region as the plain GA does
     again = run("fixed2", 0, 200, table, mutation_step=0.5, optimiser="self_adaptive")
-    np.testing.assert_array_equal(again.ga.steps, steps)  # seeded like everything else
+    np.testing.assert_array_equal(again.state.steps, steps)  # seeded like everything else
     plain = run("fixed2", 0, 5, table, mutation_step=0.5)
-    assert np.all(plain.ga.steps == 0.5)
+    assert np.all(plain.state.steps == 0.5)
 
 
 def test_controller_refuses_a_library_other_than_the_tables() -> None:

@@ -18,7 +18,8 @@ import pytest
 from simboard import BoardPort
 from waiting import wait_until as until
 
-from roverd.adapters.ble_link import HM10_CHAR, BleClient, BleMotorLink
+from roverd.adapters.ble import BleClient
+from roverd.adapters.ble_link import HM10_CHAR, BleMotorLink
 from roverd.app.config import LinkConfig
 from roverd.app.firmware import FirmwareBuild, FirmwareSimulator
 

@@ -10,7 +10,8 @@ import numpy.typing as npt
 import pytest
 
 from roverd.app.config import SimConfig
-from roverd.sim.render import CameraModel, Renderer, bench_render
+from roverd.bench.render import bench_render
+from roverd.sim.render import CameraModel, Renderer
 from roverd.sim.track import Pose, Track, builtin_track
 from roverd.sim.world import World
 

@@ -1,4 +1,4 @@
-"""A scripted stand-in for the runtime behind the real WebRemote, for page tests in a browser.
+"""A scripted stand-in for the runtime behind the real WebRemote and RemoteHub, for page tests in a browser.
 
 Run: `python tests/web/scripted_rover.py --port 0 --state-dir DIR`; prints the pairing URL.
 It keeps a mode, a latched e-stop, a road count and case counts, moves a painted stripe in
@@ -18,8 +18,10 @@ import numpy as np
 from roverd.adapters.web_remote import WebRemote, encode_jpeg
 from roverd.app.config import RemoteConfig
 from roverd.app.pairing import load_or_create_token, pairing_url
+from roverd.app.remote_hub import RemoteHub
 from roverd.core.commands import Command
 from roverd.core.remote import Drive, Release, RemoteEvent, Reset, SetMode, Stop
+from roverd.ports import MonotonicClock
 
 
 class ScriptedRover:
@@ -98,8 +100,10 @@ async def main() -> int:
     token = load_or_create_token(Path(args.state_dir))
     remote = WebRemote(config, token)
     events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
+    hub = RemoteHub.from_config(config, events, MonotonicClock())
     rover = ScriptedRover()
-    server = asyncio.create_task(remote.run(events))
+    timer = asyncio.create_task(hub.run())
+    server = asyncio.create_task(remote.run(hub))
     await remote.ready.wait()
     assert remote.port is not None
     print(pairing_url("127.0.0.1", remote.port, token), flush=True)
@@ -113,7 +117,7 @@ async def main() -> int:
         remote.publish_status(rover.status())
         remote.publish_frame(encode_jpeg(rover.frame(), 70))
         await asyncio.sleep(0.1)
-        if server.done():
+        if server.done() or timer.done():
             return 1
 
 

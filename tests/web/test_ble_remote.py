@@ -1,130 +1,56 @@
-"""The BLE remote through an injected fake bleak client: lines become events, stops, reconnects."""
+"""The BLE remote through an injected fake bleak client and a real hub: lines, stops, reconnects."""
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
-from typing import Any
 
 import pytest
+from remote_fakes import BoxFactory, FakeClock, InstantSleepClock, running_hub
+from waiting import wait_until
 
-from roverd.adapters.ble_remote import (
-    NUS_RX,
-    NUS_TX,
-    BleClient,
-    BleRemote,
-    LineDecoder,
-    parse_line,
-)
+from roverd.adapters.ble import NUS_RX
+from roverd.adapters.ble_remote import BleRemote, LineDecoder, bleak_factory, parse_line
 from roverd.app.config import RemoteConfig
 from roverd.core.commands import Command
-from roverd.core.remote import Drive, Release, RemoteEvent, Reset, SetMode, Stop
+from roverd.core.remote import (
+    ClientMessage,
+    Drive,
+    DriveMessage,
+    ErrorReply,
+    ModeMessage,
+    Release,
+    Reset,
+    ResetMessage,
+    SetMode,
+    Stop,
+    StopMessage,
+)
 
 pytestmark = pytest.mark.timeout(20)
 
-
-class FakeBleClient:
-    """Plays a Nordic UART peripheral: `notify` sends bytes as the TX characteristic would."""
-
-    def __init__(self, on_disconnect: Callable[[], None], fail_connect: bool = False) -> None:
-        self._on_disconnect = on_disconnect
-        self._fail_connect = fail_connect
-        self._callback: Callable[..., Any] | None = None
-        self.connected = False
-        self.written: list[tuple[str, bytes]] = []
-        self.subscribed = asyncio.Event()
-
-    @property
-    def is_connected(self) -> bool:
-        return self.connected
-
-    async def connect(self) -> bool:
-        if self._fail_connect:
-            raise OSError("peripheral out of range")
-        self.connected = True
-        return True
-
-    async def disconnect(self) -> bool:
-        self.connected = False
-        return True
-
-    async def start_notify(self, char_specifier: str, callback: Callable[..., Any]) -> None:
-        assert char_specifier == NUS_TX
-        self._callback = callback
-        self.subscribed.set()
-
-    async def write_gatt_char(self, char_specifier: str, data: bytes, response: bool | None = None) -> None:
-        self.written.append((char_specifier, bytes(data)))
-
-    def notify(self, data: bytes) -> None:
-        assert self._callback is not None
-        self._callback(object(), bytearray(data))
-
-    def drop(self) -> None:
-        """The peripheral goes away, as bleak reports it."""
-        self.connected = False
-        self._on_disconnect()
-
-
-class FakeFactory:
-    """Hands out fake clients; the first `failures` attempts fail to connect."""
-
-    def __init__(self, failures: int = 0) -> None:
-        self.failures = failures
-        self.clients: list[FakeBleClient] = []
-        self.made = asyncio.Event()
-
-    async def __call__(self, on_disconnect: Callable[[], None]) -> BleClient:
-        fail = len(self.clients) < self.failures
-        client = FakeBleClient(on_disconnect, fail_connect=fail)
-        self.clients.append(client)
-        self.made.set()
-        return client
-
-    async def connected_client(self, index: int) -> FakeBleClient:
-        while len(self.clients) <= index:
-            self.made.clear()
-            await self.made.wait()
-        client = self.clients[index]
-        await client.subscribed.wait()
-        return client
-
-
-class RecordingSleep:
-    """Backoff sleeps are recorded and take no time."""
-
-    def __init__(self) -> None:
-        self.delays: list[float] = []
-
-    async def __call__(self, seconds: float) -> None:
-        self.delays.append(seconds)
-        await asyncio.sleep(0)
-
-
-async def next_event(queue: asyncio.Queue[RemoteEvent]) -> RemoteEvent:
-    return await asyncio.wait_for(queue.get(), 5)
+CONFIG = RemoteConfig(hold_timeout_s=5.0)  # no hold expires between two lines of a test
 
 
 @pytest.mark.parametrize(
     ("line", "expected"),
     [
-        ("F", Command.FORWARD),
-        ("l", Command.LEFT),
-        (" R ", Command.RIGHT),
-        ("S", Stop("ble")),
-        ("C", Reset("ble")),
-        ("M training", SetMode("training", "ble")),
-        ("m Train_Vision", SetMode("train_vision", "ble")),
+        ("F", DriveMessage(command="F")),
+        ("l", DriveMessage(command="L")),
+        (" R ", DriveMessage(command="R")),
+        ("S", StopMessage()),
+        ("C", ResetMessage()),
+        ("M training", ModeMessage(mode="training")),
+        ("m Train_Vision", ModeMessage(mode="train_vision")),
     ],
 )
-def test_lines_parse(line: str, expected: object) -> None:
+def test_lines_parse(line: str, expected: ClientMessage) -> None:
     assert parse_line(line) == expected
 
 
 @pytest.mark.parametrize("line", ["X", "FF", "F 1", "M fly", "M", "S now", "\x00"])
-def test_bad_lines_give_an_error_text(line: str) -> None:
+def test_bad_lines_give_an_error_reply(line: str) -> None:
     result = parse_line(line)
-    assert isinstance(result, str) and "unknown" in result
+    assert isinstance(result, ErrorReply) and "unknown" in result.message
 
 
 def test_line_decoder_splits_and_bounds() -> None:
@@ -135,90 +61,99 @@ def test_line_decoder_splits_and_bounds() -> None:
     assert decoder.dropped == 1
 
 
-async def test_lines_become_events_and_disconnect_releases() -> None:
-    factory = FakeFactory()
-    sleep = RecordingSleep()
-    remote = BleRemote(factory, hold_timeout=30.0, sleep=sleep)
-    events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
-    task = asyncio.create_task(remote.run(events))
-    try:
-        client = await factory.connected_client(0)
-        client.notify(b"M train_vision\nF\n")
-        assert await next_event(events) == SetMode("train_vision", "ble")
-        assert await next_event(events) == Drive(Command.FORWARD, "ble")
-        client.notify(b"F\nL")  # a line split across notifications
-        client.notify(b"\n")
-        assert await next_event(events) == Drive(Command.FORWARD, "ble")
-        assert await next_event(events) == Drive(Command.LEFT, "ble")
-        client.notify(b"Q\n")
-        client.notify(b"S\n")
-        assert await next_event(events) == Stop("ble")
-        assert client.written and client.written[0][0] == NUS_RX
-        assert client.written[0][1].startswith(b"err line 'Q' unknown")
-        client.drop()
-        assert await next_event(events) == Release("BLE remote disconnected")
-        second = await factory.connected_client(1)  # it reconnects by itself
+async def test_lines_become_events_and_the_drivers_disconnect_releases() -> None:
+    factory = BoxFactory()
+    clock = InstantSleepClock()
+    remote = BleRemote(factory, clock=clock)
+    async with running_hub(CONFIG) as hub:
+        hub.start(remote.run(hub.hub))
+        box = await factory.connected(0)
+        assert hub.hub.driver == "ble"  # the box claims when it connects
+        box.notify(b"M train_vision\nF\n")
+        assert await hub.next_event() == SetMode("train_vision", "ble")
+        assert await hub.next_event() == Drive(Command.FORWARD, "ble")
+        box.notify(b"F\nL")  # a line split across notifications
+        box.notify(b"\n")
+        assert await hub.next_event() == Drive(Command.FORWARD, "ble")
+        assert await hub.next_event() == Drive(Command.LEFT, "ble")
+        box.notify(b"Q\nC\nS\n")
+        assert await hub.next_event() == Reset("ble")
+        assert await hub.next_event() == Stop("ble")
+        await wait_until(lambda: bool(box.replies()), 5.0, "the err reply")
+        assert box.replies()[0].startswith(b"err line 'Q' unknown")
+        assert box.written[0][0] == NUS_RX
+        box.drop()
+        assert await hub.next_event() == Release("driver disconnected")
+        second = await factory.connected(1)  # it reconnects by itself
         assert remote.connections == 2 and remote.connected
         second.notify(b"R\n")
-        assert await next_event(events) == Drive(Command.RIGHT, "ble")
-    finally:
-        task.cancel()
-        with pytest.raises(asyncio.CancelledError):
-            await task
-    assert sleep.delays == [0.5]
+        assert await hub.next_event() == Drive(Command.RIGHT, "ble")
+    assert clock.delays == [0.5]
 
 
 async def test_held_command_expires_without_repeats() -> None:
-    factory = FakeFactory()
-    remote = BleRemote(factory, hold_timeout=0.05, sleep=RecordingSleep())
-    events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
-    task = asyncio.create_task(remote.run(events))
-    try:
-        client = await factory.connected_client(0)
-        client.notify(b"F\n")
-        assert await next_event(events) == Drive(Command.FORWARD, "ble")
-        event = await next_event(events)
+    factory = BoxFactory()
+    async with running_hub(RemoteConfig(hold_timeout_s=0.05)) as hub:
+        hub.start(BleRemote(factory, clock=InstantSleepClock()).run(hub.hub))
+        box = await factory.connected(0)
+        box.notify(b"F\n")
+        assert await hub.next_event() == Drive(Command.FORWARD, "ble")
+        event = await hub.next_event()
         assert isinstance(event, Release) and "late" in event.reason
-    finally:
-        task.cancel()
 
 
 async def test_reconnect_backs_off_exponentially_up_to_the_limit() -> None:
-    factory = FakeFactory(failures=6)
-    sleep = RecordingSleep()
-    remote = BleRemote(factory, backoff_initial=0.5, backoff_max=4.0, sleep=sleep)
-    events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
-    task = asyncio.create_task(remote.run(events))
-    try:
-        await factory.connected_client(6)
-        assert sleep.delays == [0.5, 1.0, 2.0, 4.0, 4.0, 4.0]
+    factory = BoxFactory(failures=6)
+    clock = InstantSleepClock()
+    remote = BleRemote(factory, backoff_initial=0.5, backoff_max=4.0, clock=clock)
+    async with running_hub(CONFIG) as hub:
+        hub.start(remote.run(hub.hub))
+        await factory.connected(6)
+        assert clock.delays == [0.5, 1.0, 2.0, 4.0, 4.0, 4.0]
         assert remote.failures == 6 and "out of range" in remote.last_error
-        assert events.empty()  # failed attempts never drive
-    finally:
-        task.cancel()
+        assert hub.drain() == []  # failed attempts never drive
+        assert hub.hub.clients == ("ble",)
 
 
 async def test_a_flooding_box_is_rate_limited_but_stop_still_gets_through() -> None:
-    factory = FakeFactory()
-    remote = BleRemote(
-        factory, hold_timeout=30.0, max_lines_per_s=5.0, now=lambda: 7.0, sleep=RecordingSleep()
-    )
-    events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
-    task = asyncio.create_task(remote.run(events))
-    try:
-        client = await factory.connected_client(0)
-        client.notify(b"F\n" * 40 + b"S\n")
-        got = [await next_event(events) for _ in range(6)]
+    factory = BoxFactory()
+    clock = FakeClock(7.0)  # time stands still: exactly the burst gets through
+    async with running_hub(RemoteConfig(hold_timeout_s=5.0, max_messages_per_s=5.0), clock) as hub:
+        hub.start(BleRemote(factory, clock=clock).run(hub.hub))
+        box = await factory.connected(0)
+        box.notify(b"F\n" * 40 + b"S\n")
+        got = [await hub.next_event() for _ in range(6)]
         assert got == [Drive(Command.FORWARD, "ble")] * 5 + [Stop("ble")]
+        await wait_until(lambda: bool(box.replies()), 5.0, "the rate notice")
+        assert box.replies() == [b"err over 5 messages a second; message dropped\n"]
         await asyncio.sleep(0.01)
-        assert events.empty()
-    finally:
-        task.cancel()
+        assert hub.drain() == []
+
+
+async def test_a_box_that_cannot_subscribe_is_let_go_and_retried() -> None:
+    factory = BoxFactory(notify_failures=1)
+    remote = BleRemote(factory, clock=InstantSleepClock())
+    async with running_hub(CONFIG) as hub:
+        hub.start(remote.run(hub.hub))
+        await factory.connected(1)
+        assert not factory.boxes[0].connected  # disconnected after the failed subscription
+        assert remote.failures == 1 and "notify timed out" in remote.last_error
+
+
+async def test_a_programming_error_is_not_taken_for_a_radio_failure() -> None:
+    async def broken(on_disconnect: object) -> object:
+        raise KeyError("bug")
+
+    remote = BleRemote(broken, clock=InstantSleepClock())  # type: ignore[arg-type]
+    async with running_hub(CONFIG) as hub:
+        task = asyncio.create_task(remote.run(hub.hub))
+        with pytest.raises(KeyError):
+            await asyncio.wait_for(task, 5.0)
+        assert remote.failures == 0
 
 
 def test_from_config_uses_the_remote_section() -> None:
-    config = RemoteConfig(
-        ble_name="rover-remote", hold_timeout_s=0.4, max_messages_per_s=12.0, ble_reconnect_max_s=3.0
-    )
+    config = RemoteConfig(ble_name="rover-remote", max_message_bytes=100, ble_reconnect_max_s=3.0)
     remote = BleRemote.from_config(config)
-    assert (remote.hold_timeout, remote.max_lines_per_s, remote.backoff_max) == (0.4, 12.0, 3.0)
+    assert (remote.max_line_bytes, remote.backoff_initial, remote.backoff_max) == (100, 0.5, 3.0)
+    assert callable(bleak_factory(config))  # made without importing or scanning anything

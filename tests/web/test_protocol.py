@@ -12,16 +12,12 @@ from hypothesis import strategies as st
 from roverd.core.commands import Command
 from roverd.core.remote import (
     ClaimMessage,
-    Drive,
     DriveMessage,
-    DriverArbiter,
     ErrorReply,
     FrameNotice,
     ModeMessage,
     PingMessage,
     PongMessage,
-    RateLimiter,
-    Release,
     ReleaseMessage,
     ResetMessage,
     RoleMessage,
@@ -176,60 +172,3 @@ def test_jsonable_cleans_numbers_json_cannot_carry() -> None:
     )
     assert cleaned == {"a": None, "b": 0.5, "c": [0, 1, 2], "d": [1, None], "e": str(object)}
     json.dumps(cleaned, allow_nan=False)
-
-
-# --------------------------------------------------------------------------- arbiter
-
-
-def test_only_the_driver_drives_and_the_latest_claim_wins() -> None:
-    arbiter = DriverArbiter(hold_timeout=0.3)
-    assert arbiter.drive("a", Command.FORWARD, 0.0) == []
-    _, changes = arbiter.claim("a")
-    assert [(c.client, c.role) for c in changes] == [("a", "driver")]
-    assert arbiter.drive("a", Command.FORWARD, 0.0) == [Drive(Command.FORWARD, "a")]
-    events, changes = arbiter.claim("b")
-    assert events == [Release("driver changed")]
-    assert [(c.client, c.role) for c in changes] == [("a", "watcher"), ("b", "driver")]
-    assert arbiter.drive("a", Command.LEFT, 0.1) == []
-    assert arbiter.drive("b", Command.LEFT, 0.1) == [Drive(Command.LEFT, "b")]
-
-
-def test_dead_man_releases_when_the_repeat_is_late() -> None:
-    arbiter = DriverArbiter(hold_timeout=0.3)
-    arbiter.claim("a")
-    arbiter.drive("a", Command.FORWARD, 1.0)
-    assert arbiter.tick(1.2) == []
-    arbiter.drive("a", Command.FORWARD, 1.2)  # a repeat in time moves the deadline
-    assert arbiter.deadline == pytest.approx(1.5)
-    assert arbiter.tick(1.45) == []
-    events = arbiter.tick(1.5)
-    assert len(events) == 1 and isinstance(events[0], Release) and "late" in events[0].reason
-    assert arbiter.tick(2.0) == []  # released once, not again
-    assert arbiter.deadline is None
-
-
-def test_driver_disconnect_releases_and_leaves_nobody_driving() -> None:
-    arbiter = DriverArbiter(hold_timeout=0.3)
-    arbiter.claim("a")
-    arbiter.drive("a", Command.RIGHT, 0.0)
-    assert arbiter.disconnect("b") == []
-    assert arbiter.disconnect("a") == [Release("driver disconnected")]
-    assert arbiter.driver is None
-
-
-def test_release_only_from_the_driver_holding_something() -> None:
-    arbiter = DriverArbiter(hold_timeout=0.3)
-    arbiter.claim("a")
-    assert arbiter.release("a") == []
-    arbiter.drive("a", Command.FORWARD, 0.0)
-    assert arbiter.release("b") == []
-    assert arbiter.release("a") == [Release("released")]
-
-
-def test_rate_limiter_refuses_a_flood_and_refills() -> None:
-    limiter = RateLimiter(rate=10.0, burst=10.0)
-    allowed = [limiter.allow(0.0) for _ in range(30)]
-    assert allowed.count(True) == 10
-    assert not limiter.allow(0.05)
-    assert limiter.allow(0.11)
-    assert sum(limiter.allow(10.0) for _ in range(30)) == 10

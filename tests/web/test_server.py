@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import http.client
 import json
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import pytest
+from remote_fakes import FakeClock, Hub, running_hub
 from waiting import wait_until
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
@@ -18,27 +20,22 @@ from roverd.adapters.web_remote import WebRemote, origin_allowed, token_matches
 from roverd.app.config import RemoteConfig
 from roverd.core.commands import Command
 from roverd.core.remote import Drive, Release, RemoteEvent, SetMode, Stop
+from roverd.ports import Clock
 
 pytestmark = pytest.mark.timeout(30)
 
 TOKEN = "test-token-0123456789abcdef"
 
 
-class FakeClock:
-    """A clock that only moves when told (the server's rate limits and frame pacing read it)."""
-
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
 @dataclass
 class Served:
     remote: WebRemote
-    events: asyncio.Queue[RemoteEvent]
+    hub: Hub
     port: int
+
+    @property
+    def events(self) -> asyncio.Queue[RemoteEvent]:
+        return self.hub.events
 
     @property
     def origin(self) -> Origin:
@@ -52,23 +49,22 @@ class Served:
         return await asyncio.wait_for(self.events.get(), timeout)
 
 
-async def start(config: RemoteConfig, clock: FakeClock | None = None) -> tuple[Served, asyncio.Task[None]]:
-    remote = WebRemote(config, TOKEN) if clock is None else WebRemote(config, TOKEN, now=clock)
-    events: asyncio.Queue[RemoteEvent] = asyncio.Queue()
-    task = asyncio.create_task(remote.run(events))
-    await asyncio.wait_for(remote.ready.wait(), 5)
-    assert remote.port
-    return Served(remote, events, remote.port), task
+@contextlib.asynccontextmanager
+async def start(config: RemoteConfig, clock: Clock | None = None) -> AsyncIterator[Served]:
+    """The web remote on a hub with the same clock (the rate limits and frame pacing read it)."""
+    async with running_hub(config, clock) as hub:
+        remote = WebRemote(config, TOKEN, clock=clock)
+        hub.start(remote.run(hub.hub))
+        await asyncio.wait_for(remote.ready.wait(), 5)
+        assert remote.port
+        yield Served(remote, hub, remote.port)
 
 
 @pytest.fixture
 async def served() -> AsyncIterator[Served]:
     # a hold timeout no loaded machine reaches between two sends of one test by accident
-    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, hold_timeout_s=1.0))
-    yield s
-    task.cancel()
-    with pytest.raises(asyncio.CancelledError):
-        await task
+    async with start(RemoteConfig(host="127.0.0.1", port=0, hold_timeout_s=1.0)) as s:
+        yield s
 
 
 async def recv_json(
@@ -289,35 +285,29 @@ def drain(queue: asyncio.Queue[RemoteEvent]) -> list[RemoteEvent]:
 
 
 async def test_oversized_message_closes_with_1009() -> None:
-    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, max_message_bytes=256))
-    try:
-        async with connect(s.ws_url(), origin=s.origin) as ws:
-            await ws.send(json.dumps({"v": 1, "type": "ping", "pad": "x" * 1000}))
-            with pytest.raises(ConnectionClosed) as info:
-                while True:
-                    await asyncio.wait_for(ws.recv(), 5)
-            assert info.value.rcvd is not None and info.value.rcvd.code == 1009
-    finally:
-        task.cancel()
+    config = RemoteConfig(host="127.0.0.1", port=0, max_message_bytes=256)
+    async with start(config) as s, connect(s.ws_url(), origin=s.origin) as ws:
+        await ws.send(json.dumps({"v": 1, "type": "ping", "pad": "x" * 1000}))
+        with pytest.raises(ConnectionClosed) as info:
+            while True:
+                await asyncio.wait_for(ws.recv(), 5)
+        assert info.value.rcvd is not None and info.value.rcvd.code == 1009
 
 
 async def test_flood_is_refused() -> None:
     clock = FakeClock()  # time stands still: exactly the burst gets through
-    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, max_messages_per_s=10.0), clock=clock)
-    try:
-        async with connect(s.ws_url(), origin=s.origin) as ws:
-            await send(ws, type="claim")  # one token
-            for _ in range(100):
-                await send(ws, type="drive", command="F")
-            error = await recv_json(ws, "error")
-            assert error["field"] == "(rate)"
-            await send(ws, type="stop")  # a stop is never refused
-            events = [await s.next_event() for _ in range(10)]
-            assert events[:9] == [Drive(Command.FORWARD, "web-1")] * 9
-            assert events[9] == Stop("web-1")
-            assert s.events.empty()
-    finally:
-        task.cancel()
+    config = RemoteConfig(host="127.0.0.1", port=0, max_messages_per_s=10.0)
+    async with start(config, clock) as s, connect(s.ws_url(), origin=s.origin) as ws:
+        await send(ws, type="claim")  # one token
+        for _ in range(100):
+            await send(ws, type="drive", command="F")
+        error = await recv_json(ws, "error")
+        assert error["field"] == "(rate)"
+        await send(ws, type="stop")  # a stop is never refused
+        events = [await s.next_event() for _ in range(10)]
+        assert events[:9] == [Drive(Command.FORWARD, "web-1")] * 9
+        assert events[9] == Stop("web-1")
+        assert s.events.empty()
 
 
 # --------------------------------------------------------------------------- frames
@@ -325,32 +315,28 @@ async def test_flood_is_refused() -> None:
 
 async def test_frames_are_paced_to_the_configured_rate() -> None:
     clock = FakeClock()
-    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, frame_rate=10.0), clock=clock)
-    try:
-        async with connect(s.ws_url(), origin=s.origin) as ws:
-            await recv_json(ws, "status")
-            for _ in range(5):  # all in the same instant: only the first goes
-                s.remote.publish_frame(b"\xff\xd8one")
-            first = await recv_json(ws, "frame")
-            assert await ws.recv() == b"\xff\xd8one"
-            clock.t += 0.05
-            s.remote.publish_frame(b"\xff\xd8early")  # 20 per second: too soon, skipped
-            clock.t += 0.05
-            s.remote.publish_frame(b"\xff\xd8two")
-            second = await recv_json(ws, "frame")
-            assert await ws.recv() == b"\xff\xd8two"
-            assert (first["seq"], second["seq"]) == (1, 2)
-            assert second["size"] == 5
-    finally:
-        task.cancel()
+    config = RemoteConfig(host="127.0.0.1", port=0, frame_rate=10.0)
+    async with start(config, clock) as s, connect(s.ws_url(), origin=s.origin) as ws:
+        await recv_json(ws, "status")
+        for _ in range(5):  # all in the same instant: only the first goes
+            s.remote.publish_frame(b"\xff\xd8one")
+        first = await recv_json(ws, "frame")
+        assert await ws.recv() == b"\xff\xd8one"
+        clock.t += 0.05
+        s.remote.publish_frame(b"\xff\xd8early")  # 20 per second: too soon, skipped
+        clock.t += 0.05
+        s.remote.publish_frame(b"\xff\xd8two")
+        second = await recv_json(ws, "frame")
+        assert await ws.recv() == b"\xff\xd8two"
+        assert (first["seq"], second["seq"]) == (1, 2)
+        assert second["size"] == 5
 
 
 async def test_slow_client_gets_dropped_frames_not_memory_growth() -> None:
     clock = FakeClock()
-    s, task = await start(RemoteConfig(host="127.0.0.1", port=0, frame_rate=60.0), clock=clock)
-    frame = bytes(200_000)
-    published = 150  # 30 MB in all: far beyond what the socket buffers hold
-    try:
+    async with start(RemoteConfig(host="127.0.0.1", port=0, frame_rate=60.0), clock=clock) as s:
+        frame = bytes(200_000)
+        published = 150  # 30 MB in all: far beyond what the socket buffers hold
         async with (
             connect(
                 s.ws_url(),
@@ -381,16 +367,12 @@ async def test_slow_client_gets_dropped_frames_not_memory_growth() -> None:
             assert slow_client.frames_dropped > published // 2
             pending = (slow_client.frame is not None) + slow_client.frame_in_flight
             assert slow_client.frames_sent + slow_client.frames_dropped + pending == published
-    finally:
-        task.cancel()
 
 
 async def test_connections_over_the_caps_are_refused_and_the_slots_come_back() -> None:
-    s, task = await start(
-        RemoteConfig(host="127.0.0.1", port=0, max_connections=6, max_connections_per_address=3)
-    )
     held: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
-    try:
+    config = RemoteConfig(host="127.0.0.1", port=0, max_connections=6, max_connections_per_address=3)
+    async with start(config) as s:
         for _ in range(5):  # half-open: connected, never sending a request
             held.append(await asyncio.open_connection("127.0.0.1", s.port))
         await asyncio.sleep(0.1)
@@ -403,18 +385,12 @@ async def test_connections_over_the_caps_are_refused_and_the_slots_come_back() -
         await wait_until(lambda: s.remote.caps.open == {}, 2.0, "slots released")
         status, _, _ = await asyncio.to_thread(http_get, s.port, "/")
         assert status == 401  # served again
-    finally:
-        for _reader, writer in held:
-            writer.close()
-        task.cancel()
-        with pytest.raises(asyncio.CancelledError):
-            await task
 
 
 def test_caps_count_per_address_and_in_all() -> None:
     from roverd.adapters.web_remote import ConnectionCaps
 
-    caps = ConnectionCaps(total=3, per_address=2, now=lambda: 0.0)
+    caps = ConnectionCaps(total=3, per_address=2, clock=FakeClock(0.0))
     assert caps.admit("a") and caps.admit("a") and not caps.admit("a")
     assert caps.admit("b") and not caps.admit("c")  # three in all
     caps.release("a")

@@ -11,10 +11,10 @@ from typing import Any
 
 import cv2
 
-from roverd.app.evolution_supervisor import bench_loop_lag
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
 from roverd.bench.daemon import bench_loop_lag_sim, bench_memory
-from roverd.sim.render import bench_render
+from roverd.bench.evolution import bench_loop_lag
+from roverd.bench.render import bench_render
 
 Section = tuple[str, Callable[[], dict[str, Any]]]
 

@@ -81,7 +81,6 @@ def run(args: argparse.Namespace) -> int:
     """Run one training set and write its report."""
     from roverd.app.report import write_report
     from roverd.app.training_set import (
-        PoolEvolution,
         TrainingSetSpec,
         first_frame,
         load_track,
@@ -103,23 +102,10 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"roverd sim: {line}", file=sys.stderr, flush=True)
 
-    best = [1.0]
-
-    def hot_swap(controller: Controller) -> None:
-        # The newest best of each chunk replaces the controller the rover would drive with.
-        if controller.fitness < best[0]:
-            best[0] = controller.fitness
-            say(
-                f"controller hot-swapped: fitness {controller.fitness:.4f}, "
-                f"generation {controller.provenance.get('generation')}"
-            )
-
     from roverd.workers import spawn_pool
 
-    with spawn_pool() as pool:
-        result = run_training_set(
-            spec, config, runner=PoolEvolution(pool), progress=say, on_controller=hot_swap
-        )
+    with spawn_pool() as pool:  # evolution runs in the daemon's worker pool; hot-swaps are said
+        result = run_training_set(spec, config, executor=pool, progress=say)
     frame, _pose = first_frame(spec, config)
     controller = Controller.from_json(result.controller_json)
     report = write_report(result, args.out, track, frame, controller.region_values(frame).tolist())

@@ -1,0 +1,275 @@
+"""The one remote policy, sans-I/O: who drives, who watches, rate limits and the dead-man rule.
+
+Every remote (the phone pages, the BLE button box) hands its clients' messages to one
+`RemoteSession`, so there is one driver across all of them and one set of rules:
+
+- STOP: anyone, driver or watcher, at any rate; never rate-limited, never refused.
+- Everything else counts against the client's token bucket (`max_messages_per_s`, burst as
+  large); a refused message is dropped, and the first and every 50th refusal of a client
+  get an ErrorReply with field `(rate)`.
+- A bad message (the adapter's ErrorReply from parsing) is answered with that ErrorReply.
+- `ping` is answered with a `pong` for anyone; `claim` makes the client the driver (the latest
+  asker wins; the previous driver becomes a watcher and its held command is released).
+- `drive`, `release`, `reset` and `mode` are the driver's; from a watcher they are refused with
+  "<type>: you are watching; send claim to drive".
+- A held drive command expires `hold_timeout` after its last repeat (`tick`); the driver
+  leaving releases it, a watcher leaving changes nothing for the driver.
+
+Every method takes the time and returns what must happen: events for the runtime's queue and
+replies addressed to clients. No I/O, no clock, no event loop (roverd.app.remote_hub runs it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, TypeAlias
+
+from roverd.core.commands import Command
+from roverd.core.remote import (
+    ClaimMessage,
+    ClientMessage,
+    Drive,
+    DriveMessage,
+    ErrorReply,
+    ModeMessage,
+    PingMessage,
+    PongMessage,
+    Release,
+    ReleaseMessage,
+    RemoteEvent,
+    Reset,
+    ResetMessage,
+    Role,
+    RoleMessage,
+    SetMode,
+    Stop,
+    StopMessage,
+)
+
+REFUSAL_NOTICE_EVERY = 50
+"""A flooding client is told about the first refused message and then every this many."""
+
+ReplyMessage: TypeAlias = RoleMessage | ErrorReply | PongMessage
+"""What the session answers a client with (the adapters encode it for their transport)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """`message` for the client `client` (only that client's adapter delivers it)."""
+
+    client: str
+    message: ReplyMessage
+
+
+class Outcome(NamedTuple):
+    """What a call of the session asks for: events for the runtime, replies for clients."""
+
+    events: list[RemoteEvent]
+    replies: list[Reply]
+
+
+class RateLimiter:
+    """A token bucket: `rate` messages a second on average, bursts up to `burst`."""
+
+    def __init__(self, rate: float, burst: float | None = None) -> None:
+        self.rate = float(rate)
+        self.burst = float(burst if burst is not None else max(rate, 1.0))
+        self._tokens = self.burst
+        self._last: float | None = None
+
+    def allow(self, now: float) -> bool:
+        """Take one token if there is one; False means the message must be refused."""
+        if self._last is not None:
+            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
+        self._last = now
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+
+@dataclass(frozen=True, slots=True)
+class RoleChange:
+    """A client's role changed; that client is told."""
+
+    client: str
+    role: Role
+    reason: str
+
+
+class DriverArbiter:
+    """Who drives, and the dead-man rule: a held command expires `hold_timeout` after a repeat.
+
+    Every method takes the current time and returns what must happen: events for the runtime's
+    queue and role changes to tell clients. No I/O, no clock of its own.
+    """
+
+    def __init__(self, hold_timeout: float) -> None:
+        self.hold_timeout = float(hold_timeout)
+        self.driver: str | None = None
+        self.held: Command | None = None
+        self._deadline: float | None = None
+
+    def claim(self, client: str) -> tuple[list[RemoteEvent], list[RoleChange]]:
+        """`client` becomes the driver; a held command of the previous driver is released."""
+        if self.driver == client:
+            return [], [RoleChange(client, "driver", "you are the driver")]
+        events: list[RemoteEvent] = []
+        changes: list[RoleChange] = []
+        if self.driver is not None:
+            changes.append(RoleChange(self.driver, "watcher", f"{client} took over driving"))
+            if self.held is not None:
+                events.append(Release("driver changed"))
+        self._clear()
+        self.driver = client
+        changes.append(RoleChange(client, "driver", "you are the driver"))
+        return events, changes
+
+    def drive(self, client: str, command: Command, now: float) -> list[RemoteEvent]:
+        """A drive repeat from `client`; only the driver's count. Returns Drive or nothing."""
+        if client != self.driver:
+            return []
+        self.held = command
+        self._deadline = now + self.hold_timeout
+        return [Drive(command, client)]
+
+    def release(self, client: str, reason: str = "released") -> list[RemoteEvent]:
+        """The driver let go of the button."""
+        if client != self.driver or self.held is None:
+            return []
+        self._clear()
+        return [Release(reason)]
+
+    def disconnect(self, client: str) -> list[RemoteEvent]:
+        """`client` is gone; if it was the driver, Release (always) and nobody drives."""
+        if client != self.driver:
+            return []
+        self._clear()
+        self.driver = None
+        return [Release("driver disconnected")]
+
+    def tick(self, now: float) -> list[RemoteEvent]:
+        """Release a held command whose repeat is late."""
+        if self._deadline is not None and now >= self._deadline:
+            self._clear()
+            return [Release("hold timeout: drive repeat late")]
+        return []
+
+    @property
+    def deadline(self) -> float | None:
+        """When the held command expires unless repeated (None when nothing is held)."""
+        return self._deadline
+
+    def _clear(self) -> None:
+        self.held = None
+        self._deadline = None
+
+
+@dataclass(slots=True)
+class _Client:
+    limiter: RateLimiter
+    refused: int = 0
+
+
+class RemoteSession:
+    """The policy every remote shares (module docstring): `receive(client, message, now)`.
+
+    Client ids are the adapters' ("web-3", "ble"); a client is known from `connect` to
+    `disconnect`. There is never more than one driver.
+    """
+
+    def __init__(self, hold_timeout: float, max_messages_per_s: float, burst: float | None = None) -> None:
+        self.max_messages_per_s = float(max_messages_per_s)
+        self._burst = burst
+        self._arbiter = DriverArbiter(hold_timeout)
+        self._clients: dict[str, _Client] = {}
+
+    # ------------------------------------------------------------------ clients
+
+    def connect(self, client: str, now: float, *, claim: bool = False) -> Outcome:
+        """`client` arrived: a watcher (told so), or the driver at once when `claim` (a button
+        box, which has no claim button, claims by connecting)."""
+        if client not in self._clients:
+            self._clients[client] = _Client(RateLimiter(self.max_messages_per_s, self._burst))
+        if claim:
+            return self._claim(client)
+        return Outcome([], [Reply(client, RoleMessage(role=self.role(client), reason="connected"))])
+
+    def disconnect(self, client: str, now: float) -> Outcome:
+        """`client` left: if it drove, its hold is released and nobody drives; otherwise nothing."""
+        self._clients.pop(client, None)
+        return Outcome(self._arbiter.disconnect(client), [])
+
+    # ------------------------------------------------------------------ messages
+
+    def receive(self, client: str, message: ClientMessage | ErrorReply, now: float) -> Outcome:
+        """One message from `client` (or the ErrorReply its adapter made of a bad one)."""
+        if isinstance(message, StopMessage):  # safety first: anyone, never rate-limited
+            return Outcome([Stop(client)], [])
+        state = self._clients.get(client)
+        if state is None:
+            return Outcome([], [])  # not connected (any more): nobody to answer
+        if not state.limiter.allow(now):
+            state.refused += 1
+            if state.refused == 1 or state.refused % REFUSAL_NOTICE_EVERY == 0:
+                notice = ErrorReply(
+                    field="(rate)",
+                    message=f"over {self.max_messages_per_s:g} messages a second; message dropped",
+                )
+                return Outcome([], [Reply(client, notice)])
+            return Outcome([], [])
+        if isinstance(message, ErrorReply):
+            return Outcome([], [Reply(client, message)])
+        if isinstance(message, PingMessage):
+            return Outcome([], [Reply(client, PongMessage(id=message.id))])
+        if isinstance(message, ClaimMessage):
+            return self._claim(client)
+        if client != self._arbiter.driver:
+            refusal = ErrorReply(
+                field="type", message=f"{message.type}: you are watching; send claim to drive"
+            )
+            return Outcome([], [Reply(client, refusal)])
+        return Outcome(self._driver_message(client, message, now), [])
+
+    def tick(self, now: float) -> list[RemoteEvent]:
+        """The dead-man rule: Release a held command whose repeat is late."""
+        return self._arbiter.tick(now)
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def deadline(self) -> float | None:
+        """When `tick` must run next: the held command's expiry (None when nothing is held)."""
+        return self._arbiter.deadline
+
+    @property
+    def driver(self) -> str | None:
+        """The client that drives, or None."""
+        return self._arbiter.driver
+
+    @property
+    def clients(self) -> tuple[str, ...]:
+        """The connected clients, in the order they came."""
+        return tuple(self._clients)
+
+    def role(self, client: str) -> Role:
+        """`client`'s role: "driver" or "watcher" (an unknown client watches)."""
+        return "driver" if client == self._arbiter.driver else "watcher"
+
+    # ------------------------------------------------------------------ internals
+
+    def _claim(self, client: str) -> Outcome:
+        events, changes = self._arbiter.claim(client)
+        replies = [Reply(c.client, RoleMessage(role=c.role, reason=c.reason)) for c in changes]
+        return Outcome(events, replies)
+
+    def _driver_message(
+        self, client: str, message: DriveMessage | ReleaseMessage | ResetMessage | ModeMessage, now: float
+    ) -> list[RemoteEvent]:
+        if isinstance(message, DriveMessage):
+            return self._arbiter.drive(client, message.drive_command, now)
+        if isinstance(message, ReleaseMessage):
+            return self._arbiter.release(client)
+        if isinstance(message, ResetMessage):
+            return [Reset(client)]
+        return [SetMode(message.mode, client)]

@@ -1,0 +1,202 @@
+"""The one remote policy, sans-I/O: messages and times in, events and addressed replies out."""
+
+from __future__ import annotations
+
+import pytest
+
+from roverd.core.commands import Command
+from roverd.core.remote import (
+    ClaimMessage,
+    Drive,
+    DriveMessage,
+    ErrorReply,
+    ModeMessage,
+    PingMessage,
+    PongMessage,
+    Release,
+    ReleaseMessage,
+    Reset,
+    ResetMessage,
+    RoleMessage,
+    SetMode,
+    Stop,
+    StopMessage,
+)
+from roverd.core.remote_session import DriverArbiter, Outcome, RateLimiter, RemoteSession, Reply
+
+F, L, R = DriveMessage(command="F"), DriveMessage(command="L"), DriveMessage(command="R")
+
+
+def session(rate: float = 40.0, hold: float = 0.3) -> RemoteSession:
+    return RemoteSession(hold_timeout=hold, max_messages_per_s=rate)
+
+
+def roles(outcome: Outcome) -> list[tuple[str, str]]:
+    return [(r.client, r.message.role) for r in outcome.replies if isinstance(r.message, RoleMessage)]
+
+
+# --------------------------------------------------------------------------- claim and watch
+
+
+def test_a_new_client_is_told_it_watches() -> None:
+    s = session()
+    out = s.connect("web-1", 0.0)
+    assert out == Outcome([], [Reply("web-1", RoleMessage(role="watcher", reason="connected"))])
+    assert s.clients == ("web-1",) and s.driver is None and s.role("web-1") == "watcher"
+
+
+def test_the_latest_claim_wins_and_the_old_driver_is_told() -> None:
+    s = session()
+    s.connect("a", 0.0)
+    s.connect("b", 0.0)
+    assert roles(s.receive("a", ClaimMessage(), 0.0)) == [("a", "driver")]
+    assert s.receive("a", F, 0.1).events == [Drive(Command.FORWARD, "a")]
+    out = s.receive("b", ClaimMessage(), 0.2)
+    assert out.events == [Release("driver changed")]  # a's held command ends
+    assert roles(out) == [("a", "watcher"), ("b", "driver")]
+    assert out.replies[0].message == RoleMessage(role="watcher", reason="b took over driving")
+    assert (s.driver, s.role("a"), s.role("b")) == ("b", "watcher", "driver")
+
+
+@pytest.mark.parametrize(
+    "message", [F, ReleaseMessage(), ResetMessage(), ModeMessage(mode="training")]
+)
+def test_a_watchers_driving_messages_are_refused(message: DriveMessage) -> None:
+    s = session()
+    s.connect("a", 0.0)
+    s.connect("b", 0.0)
+    s.receive("a", ClaimMessage(), 0.0)
+    out = s.receive("b", message, 0.1)
+    assert out.events == []
+    assert out.replies == [
+        Reply("b", ErrorReply(field="type", message=f"{message.type}: you are watching; send claim to drive"))
+    ]
+
+
+def test_the_drivers_messages_become_events() -> None:
+    s = session()
+    s.connect("a", 0.0)
+    s.receive("a", ClaimMessage(), 0.0)
+    assert s.receive("a", L, 0.1) == Outcome([Drive(Command.LEFT, "a")], [])
+    assert s.receive("a", ReleaseMessage(), 0.2) == Outcome([Release("released")], [])
+    assert s.receive("a", ReleaseMessage(), 0.3) == Outcome([], [])  # nothing held
+    assert s.receive("a", ResetMessage(), 0.4).events == [Reset("a")]
+    assert s.receive("a", ModeMessage(mode="autonomous"), 0.5).events == [SetMode("autonomous", "a")]
+
+
+def test_anyone_may_stop_and_ping() -> None:
+    s = session()
+    s.connect("a", 0.0)
+    s.connect("b", 0.0)
+    s.receive("a", ClaimMessage(), 0.0)
+    assert s.receive("b", StopMessage(), 0.1) == Outcome([Stop("b")], [])
+    assert s.receive("b", PingMessage(id=7), 0.1) == Outcome([], [Reply("b", PongMessage(id=7))])
+    assert s.receive("nobody", StopMessage(), 0.1).events == [Stop("nobody")]  # even unknown
+
+
+def test_a_bad_message_is_answered_with_its_error() -> None:
+    s = session()
+    s.connect("a", 0.0)
+    bad = ErrorReply(field="command", message="command: bad")
+    assert s.receive("a", bad, 0.0) == Outcome([], [Reply("a", bad)])
+
+
+def test_a_button_box_claims_by_connecting() -> None:
+    s = session()
+    s.connect("web-1", 0.0)
+    s.receive("web-1", ClaimMessage(), 0.0)
+    s.receive("web-1", F, 0.1)
+    out = s.connect("ble", 0.2, claim=True)
+    assert out.events == [Release("driver changed")]
+    assert roles(out) == [("web-1", "watcher"), ("ble", "driver")]
+    assert s.driver == "ble"
+
+
+# --------------------------------------------------------------------------- leaving
+
+
+def test_a_watcher_leaving_keeps_the_drivers_hold() -> None:
+    s = session()
+    s.connect("web-1", 0.0)
+    s.connect("ble", 0.0, claim=True)
+    s.receive("web-1", ClaimMessage(), 0.1)  # the page asked last: it drives
+    s.receive("web-1", F, 0.2)
+    assert s.disconnect("ble", 0.25) == Outcome([], [])
+    assert s.driver == "web-1" and s.deadline == pytest.approx(0.5)
+    assert s.receive("web-1", F, 0.3).events == [Drive(Command.FORWARD, "web-1")]
+
+
+def test_the_driver_leaving_releases_and_nobody_drives() -> None:
+    s = session()
+    s.connect("a", 0.0)
+    s.connect("b", 0.0)
+    s.receive("a", ClaimMessage(), 0.0)
+    s.receive("a", R, 0.1)
+    assert s.disconnect("a", 0.2) == Outcome([Release("driver disconnected")], [])
+    assert s.driver is None and s.deadline is None and s.clients == ("b",)
+    assert s.receive("a", PingMessage(id=1), 0.3) == Outcome([], [])  # gone: nobody to answer
+
+
+# --------------------------------------------------------------------------- time
+
+
+def test_the_dead_man_releases_a_late_repeat_once() -> None:
+    s = session(hold=0.3)
+    s.connect("a", 0.0)
+    s.receive("a", ClaimMessage(), 0.0)
+    s.receive("a", F, 1.0)
+    assert s.deadline == pytest.approx(1.3)
+    assert s.tick(1.2) == []
+    s.receive("a", F, 1.2)  # a repeat in time moves the deadline
+    assert s.tick(1.45) == []
+    assert s.tick(1.5) == [Release("hold timeout: drive repeat late")]
+    assert s.tick(2.0) == [] and s.deadline is None
+
+
+def test_a_flood_is_refused_with_a_notice_on_the_first_and_every_50th() -> None:
+    s = session(rate=10.0)
+    s.connect("a", 0.0)
+    s.connect("b", 0.0)
+    s.receive("a", ClaimMessage(), 0.0)  # one token
+    outcomes = [s.receive("a", F, 0.0) for _ in range(200)]
+    assert sum(len(o.events) for o in outcomes) == 9  # the burst of 10, less the claim
+    notices = [i for i, o in enumerate(outcomes) if o.replies]
+    assert notices == [9, 9 + 49, 9 + 99, 9 + 149]  # refusals 1, 50, 100, 150
+    assert outcomes[9].replies == [
+        Reply("a", ErrorReply(field="(rate)", message="over 10 messages a second; message dropped"))
+    ]
+    assert s.receive("a", StopMessage(), 0.0).events == [Stop("a")]  # never rate-limited
+    assert s.receive("b", PingMessage(id=2), 0.0).replies == [Reply("b", PongMessage(id=2))]  # own bucket
+    assert s.receive("a", F, 0.1).events == [Drive(Command.FORWARD, "a")]  # refilled
+
+
+def test_bad_messages_count_against_the_rate_too() -> None:
+    s = session(rate=2.0)
+    s.connect("a", 0.0)
+    bad = ErrorReply(field="(json)", message="not valid JSON")
+    replies = [s.receive("a", bad, 0.0).replies for _ in range(4)]
+    assert [r[0].message.field for r in replies if r] == ["(json)", "(json)", "(rate)"]  # type: ignore[union-attr]
+
+
+# --------------------------------------------------------------------------- the parts
+
+
+def test_arbiter_only_the_driver_drives() -> None:
+    arbiter = DriverArbiter(hold_timeout=0.3)
+    assert arbiter.drive("a", Command.FORWARD, 0.0) == []
+    _, changes = arbiter.claim("a")
+    assert [(c.client, c.role) for c in changes] == [("a", "driver")]
+    assert arbiter.drive("a", Command.FORWARD, 0.0) == [Drive(Command.FORWARD, "a")]
+    assert arbiter.release("b") == []
+    assert arbiter.disconnect("b") == []
+    assert arbiter.disconnect("a") == [Release("driver disconnected")]
+    assert arbiter.driver is None
+
+
+def test_rate_limiter_refuses_a_flood_and_refills() -> None:
+    limiter = RateLimiter(rate=10.0, burst=10.0)
+    allowed = [limiter.allow(0.0) for _ in range(30)]
+    assert allowed.count(True) == 10
+    assert not limiter.allow(0.05)
+    assert limiter.allow(0.11)
+    assert sum(limiter.allow(10.0) for _ in range(30)) == 10
