@@ -21,10 +21,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from roverd.app.daemon import translate
 from roverd.app.evolution_supervisor import EvolutionSupervisor
 from roverd.app.evolution_worker import CaseSnapshot, ChunkResult, run_chunk, snapshot_of
 from roverd.app.logs import EventLog
-from roverd.app.runtime import translate
 from roverd.core import modes
 from roverd.core import remote as remote_messages
 from roverd.core.commands import Command

@@ -260,15 +260,18 @@ def make_runtime(
     **kw: Any,
 ) -> Runtime:
     """A Runtime on fakes with its state in `tmp_path`."""
+    from roverd.adapters.web_remote import encode_jpeg
+    from roverd.app.daemon import Devices
     from roverd.app.logs import MemoryLog
     from roverd.app.persistence import StateStore
-    from roverd.app.runtime import Devices, Runtime
+    from roverd.app.runtime import Runtime
 
     log = kw.pop("log", None) or MemoryLog()
     devices = Devices(
         camera=camera or FakeCamera(),
         link=link or FakeLink(),
         remotes=remotes if remotes is not None else [FakeRemote()],
+        encode_video=encode_jpeg,
     )
     runtime = Runtime(config or small_config(), devices, StateStore(tmp_path, log), log=log, **kw)
     runtime.restore()

@@ -21,7 +21,7 @@ BUDGET = 40
 def _daemon(state: Path) -> Runtime:
     runtime = make_runtime(state, small_config(), executor_factory=InlineExecutor)
     cases, library = synthetic_training(seed=5, n_cases=30, n_samples=3)
-    runtime.session.cases, runtime.session.library = cases, library  # the same cases each start
+    runtime.state.cases, runtime.state.library = cases, library  # the same cases each start
     return runtime
 
 
@@ -56,7 +56,7 @@ async def test_a_restart_resumes_the_lineage_and_ends_as_an_unbroken_run(tmp_pat
     assert a.name == b.name and b.generation == a.generation == BUDGET
     assert np.array_equal(a.state.population, b.state.population)  # the same lineage, bit for bit
     assert a.state.rng_state == b.state.rng_state and a.state.history == b.state.history
-    ca, cb = unbroken.session.controller, second.session.controller
+    ca, cb = unbroken.state.controller, second.state.controller
     assert ca is not None and cb is not None
     assert np.array_equal(ca.weights, cb.weights) and np.array_equal(ca.coords, cb.coords)
     assert ca.fitness == cb.fitness

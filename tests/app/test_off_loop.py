@@ -57,14 +57,14 @@ async def test_deciding_and_road_sampling_run_in_threads(tmp_path: Path) -> None
     me = threading.current_thread()
     outputs = ThreadRecorder(controller.outputs, me)
     controller.outputs = outputs  # type: ignore[method-assign]
-    runtime.session.controller = controller
-    sampling = ThreadRecorder(runtime.session.library.sample_histogram, me)
-    runtime.session.library.sample_histogram = sampling  # type: ignore[method-assign]
+    runtime.state.controller = controller
+    sampling = ThreadRecorder(runtime.state.library.sample_histogram, me)
+    runtime.state.library.sample_histogram = sampling  # type: ignore[method-assign]
     async with Running(runtime), feeding(camera):
         await wait_until(lambda: camera.latest() is not None, 2, "first frame")
         remote.send(rm.SetMode("train_vision", "c1"))
         remote.send(rm.Drive(Command.FORWARD, "c1"))
-        await wait_until(lambda: len(runtime.session.library) >= 1, 3, "a road sample")
+        await wait_until(lambda: len(runtime.state.library) >= 1, 3, "a road sample")
         remote.send(rm.Release("up"))
         runtime.events.put_nowait(modes.ControllerChanged(True))
         remote.send(rm.SetMode("autonomous", "c1"))

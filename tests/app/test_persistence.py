@@ -200,17 +200,17 @@ async def test_restart_restores_counts_and_controller(tmp_path: Path, trained: T
     cases, library, controller = trained
     config = small_config()
     first = make_runtime(tmp_path, config, FakeCamera(), FakeLink(), [FakeRemote()])
-    first.session.cases = cases
-    first.session.library = library
-    first.session.controller = controller
+    first.state.cases = cases
+    first.state.library = library
+    first.state.controller = controller
     async with Running(first) as rt:
         for name in (LIBRARY_FILE, CASES_FILE, CONTROLLER_FILE, HISTORY_FILE):
-            rt._mark_dirty(name)
+            rt.saver.mark(name)
         await asyncio.sleep(0)  # the final save on stop writes whatever is still pending
     second = make_runtime(tmp_path, config, FakeCamera(), FakeLink(), [FakeRemote()])
-    assert second.session.cases.counts == cases.counts
-    assert len(second.session.library) == len(library)
-    restored = second.session.controller
+    assert second.state.cases.counts == cases.counts
+    assert len(second.state.library) == len(library)
+    restored = second.state.controller
     assert restored is not None and restored.fitness == controller.fitness
     frame = np.random.default_rng(8).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     np.testing.assert_allclose(restored.outputs(frame), controller.outputs(frame), rtol=1e-6)
@@ -224,8 +224,8 @@ async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path: Pat
 
     cases, _, _ = trained
     runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
-    runtime.session.cases = cases
-    runtime._mark_dirty(CASES_FILE)
+    runtime.state.cases = cases
+    runtime.saver.mark(CASES_FILE)
     entered, gate = threading.Event(), threading.Event()
     real_write = runtime.store.write
 
@@ -235,14 +235,14 @@ async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path: Pat
         real_write(name, data)
 
     runtime.store.write = slow_write  # type: ignore[method-assign]
-    saving = asyncio.create_task(runtime._save(runtime.dirty()))
+    saving = asyncio.create_task(runtime.saver.save(runtime.saver.dirty()))
     await asyncio.to_thread(entered.wait, 5.0)
-    runtime._mark_dirty(CASES_FILE)  # a case arrives while the older copy is being written
+    runtime.saver.mark(CASES_FILE)  # a case arrives while the older copy is being written
     gate.set()
     await saving
-    assert runtime.dirty() == {CASES_FILE}
-    await runtime._save(runtime.dirty())
-    assert runtime.dirty() == set()
+    assert runtime.saver.dirty() == {CASES_FILE}
+    await runtime.saver.save(runtime.saver.dirty())
+    assert runtime.saver.dirty() == set()
 
 
 async def test_the_daemon_never_builds_the_case_table_for_evolution(
@@ -254,15 +254,15 @@ async def test_the_daemon_never_builds_the_case_table_for_evolution(
 
     cases, library = synthetic_training(seed=7, n_cases=30, n_samples=3)
     runtime = make_runtime(tmp_path, small_config(), FakeCamera(), FakeLink(), [FakeRemote()])
-    runtime.session.cases, runtime.session.library = cases, library
+    runtime.state.cases, runtime.state.library = cases, library
 
     def no_table(*_args: object, **_kwargs: object) -> None:
         raise AssertionError("the daemon built a case table")
 
     monkeypatch.setattr(TrainingCases, "table", no_table)
-    data = runtime._snapshot(1)
+    data = runtime.learning.snapshot(1)
     assert isinstance(data.cases, PackedCases) and len(data.cases) == 30 and data.mirror
-    assert not runtime._cases_lock.locked()
+    assert not runtime.control.cases_lock.locked()
     monkeypatch.undo()
     values, _ = data.values(RegionLayout.parse("fixed3"))  # what the worker does
     assert len(values) == 60 and values.fingerprint == library.fingerprint()  # with mirrors

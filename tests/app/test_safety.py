@@ -156,7 +156,7 @@ class _BrokenController:
 async def test_a_decision_that_raises_skips_the_drive_and_the_daemon_goes_on(tmp_path: Path) -> None:
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, CONFIG, camera, link, [remote])
-    runtime.session.controller = _BrokenController()  # type: ignore[assignment]
+    runtime.state.controller = _BrokenController()  # type: ignore[assignment]
     async with Running(runtime), feeding(camera):
         await wait_until(lambda: camera.latest() is not None, 2, "first frame")
         runtime.events.put_nowait(modes.ControllerChanged(True))
@@ -187,7 +187,7 @@ async def test_a_failed_estop_is_a_link_fault_never_reported_as_done(tmp_path: P
         failed = memory_log(runtime).events("estop_failed")[0]
         assert "e-stop not sent" in failed["error"] and failed["reason"] == "stop from c1"
         assert not [e for e in memory_log(runtime).events("motor") if e.get("action") == "estop"]
-        assert ("estop_failed", 0, 0) in runtime.motor_log and ("estop", 0, 0) not in runtime.motor_log
+        assert ("estop_failed", 0, 0) in runtime.motors.log and ("estop", 0, 0) not in runtime.motors.log
         await wait_until(lambda: "link" in runtime.machine.faults, 2.0, "link fault")
         assert "e-stop failed" in runtime.machine.faults["link"]
         assert runtime.machine.estop  # the latch holds all the same

@@ -49,8 +49,8 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
         remote.send(rm.SetMode("train_vision", "phone"))
         await wait_until(lambda: rt.machine.mode.value == "train_vision", 2.0, "train vision")
         for i in range(30):
-            await command_step(rt, remote, Command.FORWARD, lambda i=i: len(rt.session.library) > i)
-        assert len(rt.session.library) == 30
+            await command_step(rt, remote, Command.FORWARD, lambda i=i: len(rt.state.library) > i)
+        assert len(rt.state.library) == 30
         assert remote.statuses[-1]["road_capacity"] == 30
 
         # Training: commands until 10/10/10; evolution starts by itself.
@@ -58,14 +58,14 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
         await wait_until(lambda: rt.machine.mode.value == "training", 2.0, "training")
         for _ in range(10):
             for command in COMMANDS:
-                count = rt.session.cases.counts[command]
+                count = rt.state.cases.counts[command]
                 await command_step(
-                    rt, remote, command, lambda c=command, n=count: rt.session.cases.counts[c] > n
+                    rt, remote, command, lambda c=command, n=count: rt.state.cases.counts[c] > n
                 )
-        assert min(rt.session.cases.counts) >= 10  # a slow release may add a second step
+        assert min(rt.state.cases.counts) >= 10  # a slow release may add a second step
         await wait_until(lambda: bool(log.events("evolution_started")), 5.0, "evolution start")
         await wait_until(lambda: bool(log.events("controller_swapped")), 30.0, "hot swap")
-        swapped = rt.session.controller
+        swapped = rt.state.controller
         assert swapped is not None and swapped.layout.name == "fixed3"
         await wait_until(lambda: remote.status["evolution"]["generation"] > 0, 5.0, "progress")  # type: ignore[index]
         assert len(remote.status["regions"]) == 3  # type: ignore[arg-type]
@@ -75,34 +75,34 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
         remote.send(rm.SetMode("autonomous", "phone"))
         await wait_until(lambda: rt.machine.mode.value == "autonomous", 2.0, "autonomous")
         assert not log.events("evolution_ended")
-        start = len(rt.motor_log)
+        start = len(rt.motors.log)
         mark = len(board.written)
         await wait_until(
-            lambda: sum(1 for a in rt.motor_log[start:] if a[0] == "drive") >= 4, 10.0, "decisions"
+            lambda: sum(1 for a in rt.motors.log[start:] if a[0] == "drive") >= 4, 10.0, "decisions"
         )
-        decided = [a for a in rt.motor_log[start:] if a[0] == "drive"]
+        decided = [a for a in rt.motors.log[start:] if a[0] == "drive"]
         speeds = {tuple(getattr(config.drive, c.name.lower())): c for c in COMMANDS}
         assert all((left, right) in speeds for _, left, right in decided)
         sent = board.written[mark:].decode()
         for _, left, right in decided:
             assert f"D{left},{right}\n" in sent
-        assert rt.session.decision is not None
+        assert rt.state.decision is not None
         assert len(remote.status["outputs"]) == 3  # type: ignore[arg-type]
 
         # Coaching: a press overrides the controller for that step and is stored as a
         # correction; the mode stays Autonomous and evolution carries on with the new case.
         await wait_until(lambda: not remote.status["evolution"]["running"], 30.0, "budget used")  # type: ignore[index]
         budget = rt.supervisor.generation
-        start = len(rt.motor_log)
+        start = len(rt.motors.log)
         remote.send(rm.Drive(Command.LEFT, "phone"))
-        await wait_until(lambda: rt.session.cases.corrections >= 1, 3.0, "correction stored")
+        await wait_until(lambda: rt.state.cases.corrections >= 1, 3.0, "correction stored")
         remote.send(rm.Release("released"))
         assert rt.machine.mode.value == "autonomous"
-        assert ("drive", *config.drive.left) in rt.motor_log[start:]
+        assert ("drive", *config.drive.left) in rt.motors.log[start:]
         assert log.events("intervention")[0]["command"] == "L"
-        assert "correction" in rt.session.cases.sources
+        assert "correction" in rt.state.cases.sources
         # the steps the controller drives next, with the operator watching, are approvals
-        await wait_until(lambda: "approval" in rt.session.cases.sources, 3.0, "approval stored")
+        await wait_until(lambda: "approval" in rt.state.cases.sources, 3.0, "approval stored")
         coaching = remote.status["coaching"]
         assert coaching["enabled"] and coaching["corrections"] >= 1  # type: ignore[index]
         assert coaching["interventions"] >= 1 and coaching["per_minute"] > 0  # type: ignore[index]
@@ -128,7 +128,7 @@ async def test_training_without_road_samples_reports_instead_of_crashing(tmp_pat
     cases, _ = synthetic_training(seed=2, n_cases=30, n_samples=1)
     camera, link, remote = FakeCamera(), FakeLink(), FakeRemote()
     runtime = make_runtime(tmp_path, small_config(), camera, link, [remote])
-    runtime.session.cases = cases
+    runtime.state.cases = cases
     runtime.machine.cases_ready = cases.ready
     async with Running(runtime) as rt:
         remote.send(rm.SetMode("training", "phone"))

@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from roverd.app.config import DEFAULT_CONFIG, RoverConfig, load_config
+from roverd.app.daemon import Devices
 from roverd.app.logs import EventLog, route_logging
 from roverd.app.persistence import StateStore, default_state_dir
-from roverd.app.runtime import Devices, Runtime
+from roverd.app.runtime import Runtime
 from roverd.app.sdnotify import Notifier
 from roverd.errors import ConfigError
 
@@ -109,6 +110,10 @@ def run_daemon(args: argparse.Namespace) -> int:
     token = load_or_create_token(state_dir)
     remotes = remotes_from_config(config.remote, token)
     devices.remotes = remotes
+    if remotes:
+        from roverd.adapters.web_remote import encode_jpeg
+
+        devices.encode_video = encode_jpeg
 
     async def announce() -> None:
         for remote in remotes:

@@ -1,0 +1,1 @@
+"""The daemon's loops and parts: control, motors, camera watch, safety, status, state saver."""

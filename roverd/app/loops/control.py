@@ -1,0 +1,171 @@
+"""The control loop: the only consumer of the event queue; feeds the mode machine and carries
+out its effects (drive steps, road samples, training cases, decisions, evolution)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections import deque
+
+from roverd.app.daemon import Beat, Daemon, QueueItem, translate
+from roverd.app.loops.camera_watch import CameraWatch
+from roverd.app.loops.learning import Learning
+from roverd.app.loops.motors import Motors
+from roverd.app.loops.saver import StateSaver
+from roverd.app.persistence import CASES_FILE, LIBRARY_FILE
+from roverd.core import modes
+from roverd.core.commands import Command
+from roverd.errors import RoverError
+from roverd.ports import Frame
+
+INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
+INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
+
+
+class ControlLoop:
+    """Events in, effects out; slow work (histograms, decisions) runs beside it, never in it."""
+
+    def __init__(
+        self, daemon: Daemon, motors: Motors, camera: CameraWatch, learning: Learning, saver: StateSaver
+    ) -> None:
+        self.daemon = daemon
+        self.motors = motors
+        self.camera = camera
+        self.learning = learning
+        self.saver = saver
+        self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
+        self.interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
+        self._last_decided_seq = -1
+
+    async def run(self) -> None:
+        """Serve the event queue and the machine's deadlines until cancelled."""
+        d = self.daemon
+        while True:
+            deadline = d.machine.next_deadline()
+            item: QueueItem | None = None
+            if deadline is None:
+                item = await d.events.get()
+            else:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout_at(self._loop_time_of(deadline)):
+                        item = await d.events.get()
+            now = d.clock.now()
+            if item is None:
+                await self.apply(d.machine.tick(now))
+                continue
+            event = translate(item)
+            if isinstance(event, Beat):
+                d.beat("control")
+                continue
+            await self.apply(d.machine.handle(event, now))
+            await self.apply(d.machine.tick(d.clock.now()))
+
+    def _loop_time_of(self, clock_time: float) -> float:
+        return asyncio.get_running_loop().time() + (clock_time - self.daemon.clock.now())
+
+    async def apply(self, effects: list[modes.Effect]) -> None:
+        """Carry out the mode machine's effects, in order."""
+        d = self.daemon
+        supervisor = self.learning.supervisor
+        for effect in effects:
+            if isinstance(effect, modes.Drive):
+                await self.motors.drive(effect.command)
+            elif isinstance(effect, modes.StopMotors):
+                await self.motors.stop(effect.reason)
+            elif isinstance(effect, modes.EmergencyStop):
+                self.motors.emergency(effect.reason)
+                await self.motors.stop(effect.reason)
+            elif isinstance(effect, modes.TakeRoadSample):
+                frame = self.camera.fresh_frame("road sample")
+                if frame is not None:
+                    d.spawn("sample", self._store_sample(frame))
+            elif isinstance(effect, modes.RecordCase):
+                frame = self.camera.fresh_frame("training case")
+                if frame is not None:
+                    # The frame is taken now; storing it runs beside this loop, which must never
+                    # wait for the cell histograms (a stop would wait too, and the step's drive
+                    # would follow the stop).
+                    d.spawn("record", self._store_case(frame, effect.command, effect.kind))
+            elif isinstance(effect, modes.Intervened):
+                self.interventions.append(d.clock.now())
+                d.log("intervention", command=effect.command.letter, total=d.machine.interventions)
+            elif isinstance(effect, modes.RequestDecision):
+                d.spawn("decision", self._decide())
+            elif isinstance(effect, modes.StartEvolution):
+                supervisor.start()
+            elif isinstance(effect, modes.StopEvolution):
+                supervisor.stop(effect.reason)
+            elif isinstance(effect, modes.ModeChanged):
+                d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
+                d.state.notice = f"mode {effect.new.value}: {effect.reason}"
+            elif isinstance(effect, modes.Rejected):
+                d.log("rejected", request=effect.request, reason=effect.reason)
+                d.state.notice = f"{effect.request}: {effect.reason}"
+
+    async def _store_sample(self, frame: Frame) -> None:
+        d = self.daemon
+        library = d.state.library
+        try:
+            # the histogram is computed off the loop; the library changes only on the loop
+            hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
+            d.state.library.add_histogram(hist)
+        except RoverError as error:
+            d.log("rejected", request="road sample", reason=str(error))
+            return
+        d.log("road_sample", road=len(d.state.library))
+        self.saver.mark(LIBRARY_FILE)
+        self.learning.supervisor.data_changed()
+
+    async def _store_case(self, frame: Frame, command: Command, kind: modes.CaseKind) -> None:
+        d = self.daemon
+        cases = d.state.cases
+        try:
+            async with self.cases_lock:
+                # Binning and compression run off the loop; the store changes only on the loop.
+                cells = await asyncio.to_thread(cases.pack, frame.image)
+                kept = cases.add_packed(cells, command, source=kind)
+        except RoverError as error:
+            d.log("rejected", request="training case", reason=str(error))
+            return
+        counts = cases.counts
+        d.log("case", command=command.letter, kind=kind, kept=kept, F=counts[0], L=counts[1],
+              R=counts[2], coached=sum(cases.coached_counts))
+        if not kept:
+            return
+        self.saver.mark(CASES_FILE)
+        self.learning.supervisor.data_changed()
+        d.events.put_nowait(modes.CasesChanged(counts, cases.ready))
+
+    async def _decide(self) -> None:
+        d = self.daemon
+        command: Command | None = None
+        try:
+            async with asyncio.timeout(d.config.camera.stale_after_s):
+                frame = await d.devices.camera.next_frame(self._last_decided_seq)
+            controller = d.state.controller
+            if controller is not None:
+                # Algorithm 1 and the net cost ~1 ms here, several on a Pi: off the loop.
+                outputs = await asyncio.to_thread(controller.outputs, frame.image)
+                decider = d.state.decider
+                if decider is None or decider.controller is not controller:
+                    decider = d.config.learning.decider(controller)
+                    d.state.decider = decider
+                command = decider.choose(outputs)
+                self._last_decided_seq = frame.seq
+                d.state.outputs = [float(x) for x in outputs]
+                d.state.decision = command
+        except (TimeoutError, RoverError) as error:
+            d.log("decision_skipped", reason=str(error) or "no fresh frame in time")
+        except Exception as error:  # an odd frame must not end the daemon: no decision, no drive
+            d.log("decision_failed", level="error", reason=f"{type(error).__name__}: {error}")
+            command = None
+        d.events.put_nowait(modes.Decided(command))
+
+    def interventions_per_minute(self) -> float:
+        """Coaching presses in the last minute (over the time since the first, if shorter)."""
+        now = self.daemon.clock.now()
+        recent = [t for t in self.interventions if now - t <= INTERVENTION_WINDOW_S]
+        if not recent:
+            return 0.0
+        span = min(max(now - self.interventions[0], 1.0), INTERVENTION_WINDOW_S)
+        return round(60.0 * len(recent) / span, 2)

@@ -1,0 +1,67 @@
+"""Learning: the evolution supervisor wired to the daemon's cases, controller and state files."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor
+
+from roverd.app.daemon import Daemon
+from roverd.app.evolution_supervisor import EvolutionSupervisor, Progress
+from roverd.app.evolution_worker import CaseSnapshot, ChunkResult, snapshot_of
+from roverd.app.loops.saver import StateSaver
+from roverd.app.persistence import CONTROLLER_FILE, HISTORY_FILE, LINEAGE_FILE
+from roverd.core import modes
+from roverd.core.controller import Controller
+
+SWAPS_KEPT = 200  # hot-swaps kept in the history file
+
+
+class Learning:
+    """Owns the `EvolutionSupervisor`: sends it the cases, swaps in what it improves, saves."""
+
+    def __init__(self, daemon: Daemon, saver: StateSaver, executor_factory: Callable[[], Executor]) -> None:
+        self.daemon = daemon
+        self.saver = saver
+        self.supervisor = EvolutionSupervisor(
+            daemon.config.evolution,
+            self.snapshot,
+            self.hot_swap,
+            on_progress=self._progress,
+            reference_fitness=self._reference_fitness,
+            log=daemon.log,
+            executor_factory=executor_factory,
+            resume=daemon.config.learning.coaching,
+        )
+
+    def snapshot(self, version: int) -> CaseSnapshot:
+        """The cases now: an instant on the loop, where alone cases are added (the packed
+        bytes are shared); the worker computes the box values, so recording never waits."""
+        s = self.daemon.state
+        return snapshot_of(version, s.cases, s.library, self.daemon.config.learning.mirror)
+
+    def _reference_fitness(self) -> float:
+        controller = self.daemon.state.controller
+        return controller.fitness if controller is not None else float("inf")
+
+    def hot_swap(self, controller: Controller, result: ChunkResult) -> None:
+        """Swap in an improved controller: one assignment on the loop, atomic for readers."""
+        d = self.daemon
+        previous = d.state.controller
+        d.state.controller = controller
+        d.events.put_nowait(modes.ControllerChanged(True))
+        swaps = d.state.history.setdefault("swaps", [])
+        swaps.append({"generation": result.generation, "fitness": result.best_fitness, "t": time.time()})
+        del swaps[:-SWAPS_KEPT]
+        d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
+              previous=previous.fitness if previous is not None else None)
+        d.state.notice = f"new controller: generation {result.generation}, fitness {result.best_fitness:.4f}"
+        self.saver.mark(CONTROLLER_FILE)
+
+    def _progress(self, progress: Progress) -> None:
+        if progress.history:
+            self.daemon.state.history["fitness"] = list(progress.history)
+            self.saver.mark(HISTORY_FILE)
+        lineage = self.supervisor.lineage
+        if lineage is not None and lineage.state is not None:
+            self.saver.mark(LINEAGE_FILE)

@@ -1,0 +1,110 @@
+"""The status loop: the status every remote shows, sd_notify STATUS and WATCHDOG, liveness beats."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+
+from roverd.app.daemon import Beat, Daemon
+from roverd.app.loops.camera_watch import CameraWatch
+from roverd.app.loops.control import ControlLoop
+from roverd.app.loops.safety import SafetyLoop
+from roverd.app.sdnotify import Notifier
+
+
+class StatusLoop:
+    """Every `runtime.status_interval_s`: publish the status, tell systemd, beat the control loop.
+
+    The WATCHDOG ping goes out only while `healthy()` says the loops are alive, so systemd
+    restarts a daemon whose control loop hangs.
+    """
+
+    def __init__(
+        self, daemon: Daemon, notifier: Notifier, control: ControlLoop, camera: CameraWatch,
+        safety: SafetyLoop, healthy: Callable[[], bool],
+    ) -> None:
+        self.daemon = daemon
+        self.notifier = notifier
+        self.control = control
+        self.camera = camera
+        self.safety = safety
+        self.healthy = healthy
+        self._last_text = ""
+        self._stops_reported = 0
+
+    def status(self) -> dict[str, object]:
+        """The status dict published to the remotes (docs/remote.md describes its keys)."""
+        from roverd.core.vision import sample_box
+
+        d = self.daemon
+        s, m = d.state, d.machine
+        supervisor = self.control.learning.supervisor
+        camera, health = d.devices.camera, d.devices.link.health
+        frame = camera.latest()
+        h, w = (frame.image.shape[:2]) if frame is not None else (480, 640)
+        counts, coached = s.cases.counts, s.cases.coached_counts
+        return {
+            "mode": m.mode.value,
+            "estop": m.estop,
+            "road": len(s.library),
+            "road_capacity": s.library.capacity,
+            "cases": {"F": counts[0], "L": counts[1], "R": counts[2]},
+            "cases_capacity": s.cases.per_command,
+            "coaching": {
+                "enabled": m.coaching,
+                "corrections": s.cases.corrections,
+                "coached": {"F": coached[0], "L": coached[1], "R": coached[2]},
+                "interventions": m.interventions,
+                "per_minute": self.control.interventions_per_minute(),
+            },
+            "evolution": {**supervisor.progress.as_status(), "error": supervisor.last_error},
+            "decision": s.decision.letter if s.decision is not None else None,
+            "outputs": list(s.outputs),
+            "link": {"connected": health.connected, "detail": health.detail},
+            "camera": {"fps": round(float(camera.fps), 1), "stale": self.camera.stale},
+            "regions": s.controller.boxes.tolist() if s.controller is not None else [],
+            "sample_box": list(sample_box(h, w, d.config.vision.patch)),
+            "faults": dict(m.faults),
+            "loop_lag_ms": self.safety.loop_lag_ms(),
+            "notice": s.notice,
+        }
+
+    def text(self) -> str:
+        """The one-line STATUS systemd shows."""
+        d = self.daemon
+        road = len(d.state.library)
+        f, left, right = d.state.cases.counts
+        progress = self.control.learning.supervisor.progress
+        text = f"mode={d.machine.mode.value} road={road}/{d.state.library.capacity} cases={f}/{left}/{right}"
+        if progress.running or progress.generation:
+            text += f" generation={progress.generation}"
+        if d.machine.faults:
+            text += " faults=" + ",".join(sorted(d.machine.faults))
+        return text
+
+    def _report_repeated_stops(self) -> None:
+        """One line per burst of STOPs that found the e-stop latched (they did nothing)."""
+        d = self.daemon
+        count = d.machine.repeated_stops
+        if count != self._stops_reported:
+            d.log("stop_repeated", count=count - self._stops_reported, total=count)
+            self._stops_reported = count
+
+    async def run(self) -> None:
+        """Publish until cancelled."""
+        d = self.daemon
+        interval = d.config.runtime.status_interval_s
+        d.beat("control")
+        while True:
+            self._report_repeated_stops()
+            d.events.put_nowait(Beat(d.clock.now()))
+            status = self.status()
+            for remote in d.devices.remotes:
+                remote.publish_status(status)
+            text = self.text()
+            if text != self._last_text:
+                self._last_text = text
+                self.notifier.status(text)
+            if self.healthy():
+                self.notifier.watchdog()
+            await asyncio.sleep(interval)
