@@ -1,4 +1,4 @@
-"""The `roverd` command line: one subcommand per module in roverd.app.commands."""
+"""The `roverd` command line: one subcommand per module in roverd.app.subcommands."""
 
 from __future__ import annotations
 
@@ -11,13 +11,13 @@ from roverd.errors import RoverError
 
 # Each module defines `add_parser(subparsers)`; the parser it adds sets `func(args) -> int`.
 COMMAND_MODULES: tuple[str, ...] = (
-    "roverd.app.commands.config_cmd",
-    "roverd.app.commands.bench_cmd",
-    "roverd.app.commands.token_cmd",
-    "roverd.app.commands.run_cmd",
-    "roverd.app.commands.sim_cmd",
-    "roverd.app.commands.experiment_cmd",
-    "roverd.app.commands.firmware_cmd",
+    "roverd.app.subcommands.config_cmd",
+    "roverd.app.subcommands.bench_cmd",
+    "roverd.app.subcommands.token_cmd",
+    "roverd.app.subcommands.run_cmd",
+    "roverd.app.subcommands.sim_cmd",
+    "roverd.app.subcommands.experiment_cmd",
+    "roverd.app.subcommands.firmware_cmd",
 )
 
 

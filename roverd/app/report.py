@@ -1,4 +1,4 @@
-"""The report of one simulated session: report.md plus PNGs drawn with cv2 (no plotting library)."""
+"""The report of one simulated training set: report.md plus PNGs drawn with cv2 (no plotting library)."""
 
 from __future__ import annotations
 
@@ -187,7 +187,7 @@ def _write_png(path: Path, image: Image) -> None:
 
 
 def render_markdown(result: TrainingSetResult) -> str:
-    """report.md for a session."""
+    """report.md for a training set."""
     r = result
     laps = "\n".join(
         f"| {lap.direction} | {len(lap.passed)} / {len(lap.passed) + len(lap.failed)} | "

@@ -27,9 +27,9 @@ import math
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -37,11 +37,13 @@ import numpy.typing as npt
 from roverd.app.config import RoverConfig, SimConfig
 from roverd.app.evolution_worker import ChunkResult, InlineExecutor
 from roverd.app.sim_daemon import AutonomousDriver, SimulatedDaemon
+from roverd.app.training_result import LapRecord as LapRecord
+from roverd.app.training_result import TrainingSetResult as TrainingSetResult
 from roverd.core.cases import TrainingCases
 from roverd.core.controller import Controller
 from roverd.core.regions import RegionLayout, coverage, middle_third_share
 from roverd.errors import InputError
-from roverd.sim.course import Course, Driver, LapResult, run_lap
+from roverd.sim.course import Course, Driver, run_lap
 from roverd.sim.render import Renderer
 from roverd.sim.rover import RoverParams, SimRover, rover_from_config
 from roverd.sim.teacher import Teacher
@@ -84,121 +86,6 @@ class TrainingSetSpec:
             raise InputError("generations_per_case >= 0 and road_samples >= 1 required")
         if self.seed < 0:
             raise InputError(f"seed {self.seed}: must be >= 0")
-
-
-@dataclass(frozen=True)
-class LapRecord:
-    """One test lap as the report needs it."""
-
-    direction: str
-    passed: tuple[int, ...]
-    failed: tuple[tuple[int, str], ...]  # (corner, reason) in the order they failed
-    failed_at: tuple[tuple[float, float], ...]
-    decisions: int
-    path: tuple[tuple[tuple[float, float], ...], ...] = field(repr=False)
-
-    @classmethod
-    def from_lap(cls, lap: LapResult) -> LapRecord:
-        return cls(
-            direction=lap.direction,
-            passed=lap.passed,
-            failed=tuple((f.corner, f.reason) for f in lap.failed),
-            failed_at=tuple((round(f.at.x, 4), round(f.at.y, 4)) for f in lap.failed),
-            decisions=lap.decisions,
-            path=tuple(tuple((round(x, 4), round(y, 4)) for x, y in seg) for seg in lap.path),
-        )
-
-
-@dataclass(frozen=True)
-class TrainingSetResult:
-    """Everything one training set gave; `to_dict()` is the JSON of `roverd sim --json`."""
-
-    track: str
-    regions: str
-    weights: str
-    generations: int
-    seed: int
-    corners_passed: int
-    corners_total: int
-    coverage: float
-    middle_third: float
-    best_fitness: float
-    boxes: tuple[tuple[int, int, int, int], ...]
-    fitness_curve: tuple[float, ...]
-    evolution_started_at: int
-    generations_while_training: int
-    road_samples: int
-    case_counts: tuple[int, int, int]
-    teacher_steps: int
-    laps: tuple[LapRecord, ...]
-    controller_json: str = field(repr=False)
-    profile: str = "thesis"
-    coaching_steps: int = 0  # steps the operator watched the rover drive the training track
-    interventions: tuple[int, ...] = ()  # operator presses per coaching pass
-    noise_presses: tuple[int, ...] = ()  # of those, the presses a perfect rover would get too
-    corrections_kept: int = 0
-    decision_interval_s: float = 0.5
-    seconds: float = 0.0  # wall time: the one number a seed does not fix
-    learning_seconds: float = 0.0  # wall time from the last case to the final controller
-
-    @property
-    def presses(self) -> int:
-        """Operator presses: every demonstration step plus every coaching intervention."""
-        return self.teacher_steps + sum(self.interventions)
-
-    @property
-    def teaching_minutes(self) -> float:
-        """The operator's time in simulated minutes: demonstration plus coaching, step by step."""
-        return (self.teacher_steps + self.coaching_steps) * self.decision_interval_s / 60.0
-
-    @property
-    def success(self) -> float:
-        """Share of corners passed, 0..1."""
-        return self.corners_passed / self.corners_total if self.corners_total else 0.0
-
-    def to_dict(self, full: bool = False) -> dict[str, Any]:
-        """The summary as plain JSON types; `full` adds the fitness curve and driven paths."""
-        out: dict[str, Any] = {
-            "track": self.track,
-            "regions": self.regions,
-            "weights": self.weights,
-            "generations": self.generations,
-            "seed": self.seed,
-            "corners_passed": self.corners_passed,
-            "corners_total": self.corners_total,
-            "success": self.success,
-            "coverage": self.coverage,
-            "middle_third": self.middle_third,
-            "best_fitness": self.best_fitness,
-            "boxes": [list(b) for b in self.boxes],
-            "evolution_started_at": self.evolution_started_at,
-            "generations_while_training": self.generations_while_training,
-            "road_samples": self.road_samples,
-            "case_counts": list(self.case_counts),
-            "teacher_steps": self.teacher_steps,
-            "profile": self.profile,
-            "presses": self.presses,
-            "coaching_steps": self.coaching_steps,
-            "interventions": list(self.interventions),
-            "noise_presses": list(self.noise_presses),
-            "corrections_kept": self.corrections_kept,
-            "teaching_minutes": round(self.teaching_minutes, 2),
-            "learning_seconds": round(self.learning_seconds, 3),
-            "laps": [
-                {
-                    "direction": lap.direction,
-                    "passed": list(lap.passed),
-                    "failed": [{"corner": c, "reason": why} for c, why in lap.failed],
-                    "decisions": lap.decisions,
-                }
-                for lap in self.laps
-            ],
-            "seconds": round(self.seconds, 3),
-        }
-        if full:
-            out["fitness_curve"] = list(self.fitness_curve)
-            out["paths"] = {lap.direction: [list(map(list, s)) for s in lap.path] for lap in self.laps}
-        return out
 
 
 def load_track(name_or_path: str) -> Track:
@@ -265,7 +152,7 @@ def run_training_set(
     daemon.rover = rover_from_config(training.track.point_at(0.0), sim, rover_rng)
     training_renderer = Renderer(training, sim)
     # The daemon's drive effect moves the rover (in daemon.press), so the teacher does not.
-    drive = teacher.drive_session(training, daemon.rover, training_renderer, drive_rng,
+    drive = teacher.demonstrate(training, daemon.rover, training_renderer, drive_rng,
                                   step=lambda _command: None)
 
     # 1. Train Vision: every press samples the road under the rover

@@ -24,239 +24,66 @@ The runtime feeds events with the current time to `handle`, calls `tick` at
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from enum import StrEnum
-from typing import Literal, TypeAlias
-
 from roverd.core.commands import Command
+from roverd.core.mode_events import (
+    CaseKind,
+    CasesChanged,
+    ControllerChanged,
+    Decided,
+    Drive,
+    DriveHeld,
+    DriveTiming,
+    Effect,
+    EmergencyStop,
+    Event,
+    FaultCleared,
+    FaultRaised,
+    Intervened,
+    Mode,
+    ModeChanged,
+    ModeRequested,
+    RecordCase,
+    Rejected,
+    Released,
+    RequestDecision,
+    ResetPressed,
+    StartEvolution,
+    StopEvolution,
+    StopMotors,
+    StopPressed,
+    TakeRoadSample,
+)
 from roverd.errors import InputError
 
-
-class Mode(StrEnum):
-    """An operating mode; the value is the name used on the remote channel."""
-
-    IDLE = "idle"
-    TRAIN_VISION = "train_vision"
-    TRAINING = "training"
-    AUTONOMOUS = "autonomous"
-    ESTOP = "estop"
-
-    @property
-    def manual(self) -> bool:
-        """True for the modes in which the operator drives."""
-        return self in (Mode.IDLE, Mode.TRAIN_VISION, Mode.TRAINING)
-
-
-@dataclass(frozen=True, slots=True)
-class DriveTiming:
-    """Step-wise driving: a forward step drives `step_s`, a turn step `turn_step_s`
-    (`step_s` when None); steps start `interval_s` apart."""
-
-    step_s: float
-    interval_s: float
-    turn_step_s: float | None = None
-
-    def __post_init__(self) -> None:
-        for name, value in (("step_s", self.step_s), ("turn_step_s", self.turn)):
-            if not 0.0 < value <= self.interval_s:
-                raise InputError(
-                    f"drive timing: need 0 < {name} <= interval_s, got {name}={value} "
-                    f"interval_s={self.interval_s}; set [drive] {name} and decision_interval_s"
-                )
-
-    @property
-    def turn(self) -> float:
-        """How long a left or right step drives."""
-        return self.step_s if self.turn_step_s is None else self.turn_step_s
-
-    def duration(self, command: Command) -> float:
-        """How long a step of `command` drives."""
-        return self.step_s if command is Command.FORWARD else self.turn
-
-
-# --------------------------------------------------------------------------- events
-
-
-@dataclass(frozen=True, slots=True)
-class DriveHeld:
-    """The operator holds `command` (repeats of the same command change nothing)."""
-
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class Released:
-    """Nothing is held any more (button let go, dead-man expiry, driver gone)."""
-
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class StopPressed:
-    """Emergency stop: latches EStop."""
-
-    source: str
-
-
-@dataclass(frozen=True, slots=True)
-class ResetPressed:
-    """Clear a latched EStop (back to Idle)."""
-
-    source: str
-
-
-@dataclass(frozen=True, slots=True)
-class ModeRequested:
-    """The operator asks for `mode`."""
-
-    mode: Mode
-
-
-@dataclass(frozen=True, slots=True)
-class Decided:
-    """The controller's choice on a fresh frame (None: no fresh frame, try next interval)."""
-
-    command: Command | None
-
-
-@dataclass(frozen=True, slots=True)
-class CasesChanged:
-    """The training-case library changed; `ready` when every command has enough cases."""
-
-    counts: tuple[int, int, int]
-    ready: bool
-
-
-@dataclass(frozen=True, slots=True)
-class ControllerChanged:
-    """Whether a controller is available for Autonomous."""
-
-    available: bool
-
-
-@dataclass(frozen=True, slots=True)
-class FaultRaised:
-    """A safety fault (`link`, `camera`, `watchdog`, ...) became active."""
-
-    kind: str
-    detail: str
-
-
-@dataclass(frozen=True, slots=True)
-class FaultCleared:
-    """A safety fault is over."""
-
-    kind: str
-
-
-Event: TypeAlias = (
-    DriveHeld
-    | Released
-    | StopPressed
-    | ResetPressed
-    | ModeRequested
-    | Decided
-    | CasesChanged
-    | ControllerChanged
-    | FaultRaised
-    | FaultCleared
-)
-
-
-# --------------------------------------------------------------------------- effects
-
-
-@dataclass(frozen=True, slots=True)
-class Drive:
-    """Drive the motors with `command` (wheel speeds come from the drive config)."""
-
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class StopMotors:
-    """Stop the motors."""
-
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class EmergencyStop:
-    """Stop the motors at once, out of band."""
-
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class TakeRoadSample:
-    """Add the bottom-centre patch of the newest frame to the road library."""
-
-
-CaseKind = Literal["demonstration", "correction", "approval"]
-
-
-@dataclass(frozen=True, slots=True)
-class RecordCase:
-    """Store (newest frame, `command`) as a training case of `kind`."""
-
-    command: Command
-    kind: CaseKind = "demonstration"
-
-
-@dataclass(frozen=True, slots=True)
-class Intervened:
-    """The operator overrode the controller in Autonomous with `command` (one press)."""
-
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class RequestDecision:
-    """Run the controller on the next fresh frame and answer with Decided."""
-
-
-@dataclass(frozen=True, slots=True)
-class StartEvolution:
-    """Start (or keep) the evolution supervisor running on the current cases."""
-
-
-@dataclass(frozen=True, slots=True)
-class StopEvolution:
-    """Cancel a running evolution."""
-
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class ModeChanged:
-    """The mode changed; announce it."""
-
-    old: Mode
-    new: Mode
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class Rejected:
-    """An operator request was refused; tell the operator why."""
-
-    request: str
-    reason: str
-
-
-Effect: TypeAlias = (
-    Drive
-    | StopMotors
-    | EmergencyStop
-    | TakeRoadSample
-    | RecordCase
-    | Intervened
-    | RequestDecision
-    | StartEvolution
-    | StopEvolution
-    | ModeChanged
-    | Rejected
-)
+__all__ = [
+    "CaseKind",
+    "CasesChanged",
+    "ControllerChanged",
+    "Decided",
+    "Drive",
+    "DriveHeld",
+    "DriveTiming",
+    "Effect",
+    "EmergencyStop",
+    "Event",
+    "FaultCleared",
+    "FaultRaised",
+    "Intervened",
+    "Mode",
+    "ModeChanged",
+    "ModeMachine",
+    "ModeRequested",
+    "RecordCase",
+    "Rejected",
+    "Released",
+    "RequestDecision",
+    "ResetPressed",
+    "StartEvolution",
+    "StopEvolution",
+    "StopMotors",
+    "StopPressed",
+    "TakeRoadSample",
+]
 
 
 # --------------------------------------------------------------------------- the machine

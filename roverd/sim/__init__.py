@@ -22,7 +22,7 @@ Public API of the world (docs/simulator.md explains every constant):
   commands -255..255; ``.step(command)`` one thesis-style drive step; ``.place(pose)``;
   ``.pose``, ``.speed``, ``.yaw_rate`` (pass it to ``render`` for motion blur).
 - ``roverd.sim.teacher``: ``Teacher(sim_config)``; ``.decide(track, pose, direction, rng)``;
-  ``.drive_session(world, rover, renderer, rng, max_steps=None)`` -> iterator of
+  ``.demonstrate(world, rover, renderer, rng, max_steps=None)`` -> iterator of
   ``(frame, Command)`` (the rover is stepped after each yield);
   ``collect_road_samples(...)``, ``collect_training_cases(...)`` and ``teach(...)`` fill a
   ``RoadLibrary`` (30 samples) and ``TrainingCases`` (15 per command).

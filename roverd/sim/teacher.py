@@ -51,7 +51,7 @@ class TeacherParams:
 
 @dataclass(frozen=True, slots=True)
 class TeachingResult:
-    """What a teaching session produced and how many drive commands it took."""
+    """What a demonstration produced and how many drive commands it took."""
 
     library: RoadLibrary
     cases: TrainingCases
@@ -202,7 +202,7 @@ class Teacher:
                 break
         return lap
 
-    def drive_session(
+    def demonstrate(
         self,
         world: World,
         rover: SimRover,
@@ -258,32 +258,32 @@ def _start_of(track: Track) -> float:
 
 def collect_road_samples(
     library: RoadLibrary,
-    session: Iterator[tuple[ImageU8, Command]],
+    drive: Iterator[tuple[ImageU8, Command]],
     samples: int = 30,
     patch: int = 50,
 ) -> int:
     """Train Vision: every drive command samples the bottom-centre patch; returns commands used."""
     steps = 0
-    for frame, _command in session:
+    for frame, _command in drive:
         library.add_sample(frame, patch)
         steps += 1
         if steps >= samples:
             return steps
     raise InputError(
-        f"the drive session ended after {steps} commands, before {samples} road samples; "
+        f"the demonstration ended after {steps} commands, before {samples} road samples; "
         "raise sim.teacher_max_steps"
     )
 
 
 def collect_training_cases(
-    cases: TrainingCases, session: Iterator[tuple[ImageU8, Command]], max_steps: int
+    cases: TrainingCases, drive: Iterator[tuple[ImageU8, Command]], max_steps: int
 ) -> int:
     """Training: store (frame, command) until every command has `per_command` cases.
 
     Returns the commands used; InputError when `max_steps` commands were not enough.
     """
     steps = 0
-    for frame, command in session:
+    for frame, command in drive:
         cases.add(frame, command)
         steps += 1
         if min(cases.counts) >= cases.per_command:
@@ -307,7 +307,7 @@ def teach(
     min_per_command: int = 10,
     capacity: int = 30,
 ) -> TeachingResult:
-    """One operator session on `world`: Train Vision (`samples` commands), then Training.
+    """One operator demonstration on `world`: Train Vision (`samples` commands), then Training.
 
     The same rover drives on from where Train Vision left it, as on the robot. Same seed,
     same library and cases.
@@ -319,10 +319,10 @@ def teach(
     teacher = Teacher(cfg)
     start = world.track.point_at(0.0)
     rover = rover_from_config(start, cfg, rover_rng)
-    session = teacher.drive_session(world, rover, renderer, drive_rng)
+    drive = teacher.demonstrate(world, rover, renderer, drive_rng)
     library = RoadLibrary(spec if spec is not None else HistogramSpec(), capacity)
-    vision_steps = collect_road_samples(library, session, samples)
+    vision_steps = collect_road_samples(library, drive, samples)
     cases = TrainingCases(per_command, min_per_command, spec=library.spec)
-    training_steps = collect_training_cases(cases, session, cfg.teacher_max_steps)
-    session.close()
+    training_steps = collect_training_cases(cases, drive, cfg.teacher_max_steps)
+    drive.close()
     return TeachingResult(library, cases, vision_steps, training_steps, teacher.placements)

@@ -84,7 +84,7 @@ def test_session_keeps_the_rover_on_the_felt(training_world: World) -> None:
     teacher = Teacher(config)
     renderer = Renderer(training_world, config)
     track = training_world.track
-    session = teacher.drive_session(training_world, rover, renderer, np.random.default_rng(2), 400)
+    session = teacher.demonstrate(training_world, rover, renderer, np.random.default_rng(2), 400)
     lateral = []
     commands = []
     for _frame, command in session:
@@ -102,7 +102,7 @@ def test_session_keeps_the_rover_on_the_felt(training_world: World) -> None:
 def test_too_few_steps_is_an_error(training_world: World) -> None:
     config = SimConfig()
     rover = rover_from_config(Pose(0, 0, 0), config, np.random.default_rng(1))
-    session = Teacher(config).drive_session(
+    session = Teacher(config).demonstrate(
         training_world, rover, Renderer(training_world, config), np.random.default_rng(2)
     )
     with pytest.raises(InputError, match=r"after 20 drive commands .* raise sim.teacher_max_steps"):
@@ -115,7 +115,7 @@ def test_session_on_a_loop_starts_mid_stretch_and_follows_it() -> None:
     track = world.track
     rover = rover_from_config(Pose(0, 0, 0), config, np.random.default_rng(1))
     teacher = Teacher(config)
-    session = teacher.drive_session(
+    session = teacher.demonstrate(
         world, rover, Renderer(world, config), np.random.default_rng(2), max_steps=150
     )
     next(session)

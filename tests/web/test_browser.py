@@ -104,10 +104,10 @@ def _daemon_argv(state_dir: Path) -> list[str]:
     if os.environ.get("ROVERD_BROWSER_TARGET") == "scripted":  # page work without the daemon
         script = Path(__file__).with_name("scripted_rover.py")
         return [sys.executable, str(script), "--port", "0", "--state-dir", str(state_dir)]
-    if importlib.util.find_spec("roverd.app.commands.run_cmd") is None:
+    if importlib.util.find_spec("roverd.app.subcommands.run_cmd") is None:
         if os.environ.get("CI") == "true":
-            pytest.fail("roverd.app.commands.run_cmd is missing: `roverd run` cannot start")
-        pytest.skip("`roverd run` is not available yet (roverd.app.commands.run_cmd missing)")
+            pytest.fail("roverd.app.subcommands.run_cmd is missing: `roverd run` cannot start")
+        pytest.skip("`roverd run` is not available yet (roverd.app.subcommands.run_cmd missing)")
     config = state_dir.parent / "browser-test.toml"
     config.write_text(TEST_CONFIG, encoding="utf-8")
     return [

@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from roverd.app.commands.arguments import whole_number
 from roverd.app.config import DEFAULT_CONFIG, PROFILE_NAMES, RoverConfig, load_config
+from roverd.app.subcommands.arguments import whole_number
 from roverd.core.controller import Controller
 from roverd.core.regions import RegionLayout
 from roverd.errors import InputError

@@ -1,4 +1,4 @@
-"""A whole session on the simulated camera, driving through the serial link over a fake board."""
+"""The daemon end to end on the simulated camera, driving through the serial link over a fake board."""
 
 from __future__ import annotations
 

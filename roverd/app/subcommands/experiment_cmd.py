@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from roverd.app.commands.arguments import whole_number
 from roverd.app.config import DEFAULT_CONFIG, PROFILE_NAMES, load_config
+from roverd.app.subcommands.arguments import whole_number
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -1,1 +1,0 @@
-"""Subcommands of the roverd command line, one module each."""

@@ -1,0 +1,1 @@
+"""The `roverd` subcommands: one module each (run, sim, experiment, bench, config, token, firmware)."""
