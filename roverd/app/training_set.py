@@ -25,7 +25,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,10 +108,11 @@ def world_for(track: Track, sim: SimConfig) -> World:
     return _world(track.model_dump_json(), sim.model_dump_json())
 
 
-def decision_cap(course: Course, params: RoverParams) -> int:
-    """Decisions allowed per lap: DECISION_CAP_FACTOR x the ideal forward and turn steps."""
-    turning = sum(abs(c.turn_deg) for c in course.corners)
-    ideal = course.track.length / params.forward_step_m + math.radians(turning) / params.turn_step
+def step_cap(length_m: float, turns_deg: Iterable[float], params: RoverParams) -> int:
+    """Steps allowed on a lap or a pass: DECISION_CAP_FACTOR x a perfect driver's forward
+    steps over `length_m` and turn steps through the corners' `turns_deg`."""
+    turning = sum(abs(turn) for turn in turns_deg)
+    ideal = length_m / params.forward_step_m + math.radians(turning) / params.turn_step
     return math.ceil(DECISION_CAP_FACTOR * ideal)
 
 
@@ -214,13 +215,15 @@ def run_training_set(
     coaching_steps = 0
     laps = learning.coaching_laps if learning.coaching else 0
     coach_rover = rover_from_config(training.track.point_at(0.0), sim, coach_rng)
+    turns = (corner.turn_deg for corner in training.track.corners)
+    pass_cap = step_cap(training.track.length, turns, RoverParams.from_config(sim))
     if laps:
         daemon.set_mode("autonomous")
     for lap_number in range(laps):
         daemon.rover = coach_rover
         coached = teacher.coach_pass(
             training, coach_rover, training_renderer, coach_rng, daemon.decide_or_hold,
-            direction=1 if lap_number % 2 == 0 else -1, max_steps=_step_cap(training.track, sim),
+            direction=1 if lap_number % 2 == 0 else -1, max_steps=pass_cap,
             on_reset=daemon.reset_decider, step=daemon.coach_step,
         )
         interventions.append(coached.interventions)
@@ -245,7 +248,7 @@ def run_training_set(
     renderer = Renderer(world_for(test_track, sim), sim)
     rover_params = RoverParams.from_config(sim)
     rover = SimRover(Pose(0.0, 0.0, 0.0), rover_params, test_rng)
-    cap = decision_cap(course, rover_params)
+    cap = step_cap(test_track.length, (corner.turn_deg for corner in course.corners), rover_params)
     laps_driven = []
     for direction in course.directions:
         driver = AutonomousDriver(daemon, renderer, rover, sim, place_rng)
@@ -284,14 +287,6 @@ def run_training_set(
         seconds=time.perf_counter() - t0,
         learning_seconds=learning_seconds,
     )
-
-
-def _step_cap(track: Track, sim: SimConfig) -> int:
-    """Steps a pass may take: DECISION_CAP_FACTOR x a perfect driver's steps."""
-    params = RoverParams.from_config(sim)
-    turning = sum(abs(c.turn_deg) for c in track.corners)
-    ideal = track.length / params.forward_step_m + math.radians(turning) / params.turn_step
-    return math.ceil(DECISION_CAP_FACTOR * ideal)
 
 
 def _counts(cases: TrainingCases) -> str:
