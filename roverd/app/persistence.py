@@ -9,19 +9,35 @@ and the daemon starts without it. Nothing is ever overwritten silently.
 
 from __future__ import annotations
 
-import io
-import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, StrictInt, ValidationError
+from pydantic import ValidationError
 
 from roverd.app.logs import EventLog
+from roverd.app.state_files import CASES_FILE as CASES_FILE
+from roverd.app.state_files import CASES_VERSION as CASES_VERSION
+from roverd.app.state_files import CONTROLLER_FILE as CONTROLLER_FILE
+from roverd.app.state_files import FORMAT_VERSION as FORMAT_VERSION
+from roverd.app.state_files import HISTORY_FILE as HISTORY_FILE
+from roverd.app.state_files import HISTORY_LIMIT as HISTORY_LIMIT
+from roverd.app.state_files import LIBRARY_FILE as LIBRARY_FILE
+from roverd.app.state_files import LINEAGE_FILE as LINEAGE_FILE
+from roverd.app.state_files import HistoryModel as HistoryModel
+from roverd.app.state_files import SwapModel as SwapModel
+from roverd.app.state_files import encode_cases as encode_cases
+from roverd.app.state_files import encode_history as encode_history
+from roverd.app.state_files import encode_library as encode_library
+from roverd.app.state_files import encode_training_cases as encode_training_cases
+from roverd.app.state_files import meta_array as meta_array
+from roverd.app.state_files import npz_bytes as npz_bytes
+from roverd.app.state_files import read_npz as read_npz
+from roverd.app.state_files import stored_spec as stored_spec
 from roverd.errors import RoverError, StateError, first_problem
 
 if TYPE_CHECKING:
@@ -29,18 +45,6 @@ if TYPE_CHECKING:
     from roverd.core.cases import Replacement, TrainingCases
     from roverd.core.controller import Controller
     from roverd.core.vision import HistogramSpec, RoadLibrary
-
-LIBRARY_FILE = "road_library.npz"
-CASES_FILE = "cases.npz"
-CONTROLLER_FILE = "controller.json"
-HISTORY_FILE = "history.json"
-LINEAGE_FILE = "lineage.npz"  # the evolution lineage: its GA state, seed and budget
-FORMAT_VERSION = 1
-# cases.npz: version 2 holds each case's packed cell histograms (roverd.core.cases) with the
-# histogram spec and each case's source; version 1 held PNG frames and is still read.
-CASES_VERSION = 2
-HISTORY_LIMIT = 5000  # best-fitness points kept; a long session is thinned, never unbounded
-
 
 def default_state_dir(environ: dict[str, str] | None = None) -> Path:
     """$STATE_DIRECTORY (set by systemd's StateDirectory=) or ~/.local/state/roverd."""
@@ -72,129 +76,6 @@ def atomic_write(path: Path, data: bytes, before_rename: Callable[[Path], None] 
         before_rename(tmp)
     os.replace(tmp, path)
     fsync_dir(path.parent)
-
-
-# --------------------------------------------------------------------------- encodings
-
-
-def _meta_array(meta: dict[str, Any]) -> np.ndarray[Any, np.dtype[np.uint8]]:
-    return np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
-
-
-def _npz_bytes(arrays: dict[str, np.ndarray[Any, Any]]) -> bytes:
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)  # type: ignore[arg-type]
-    return buffer.getvalue()
-
-
-def _read_npz(
-    path: Path, kind: str, versions: tuple[int, ...] = (FORMAT_VERSION,)
-) -> tuple[dict[str, Any], dict[str, np.ndarray[Any, Any]]]:
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            arrays = {name: archive[name] for name in archive.files}
-    except (OSError, ValueError, EOFError) as error:
-        raise StateError(f"not a readable npz archive ({error})") from None
-    if "meta" not in arrays:
-        raise StateError("no meta record; not written by roverd")
-    try:
-        meta = json.loads(arrays.pop("meta").tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as error:
-        raise StateError(f"meta record unreadable ({error})") from None
-    if not isinstance(meta, dict) or meta.get("format") != kind:
-        raise StateError(f"meta format is not {kind!r}")
-    if meta.get("version") not in versions:
-        raise StateError(
-            f"format version {meta.get('version')!r} is not {' or '.join(map(str, versions))} "
-            "(written by another roverd version)"
-        )
-    return meta, arrays
-
-
-def _stored_spec(meta: dict[str, Any], what: str) -> HistogramSpec:
-    """The histogram spec a state file was written with; StateError naming `what`."""
-    from roverd.core.vision import HistogramSpec
-
-    try:
-        return HistogramSpec.from_dict(meta["spec"])
-    except (KeyError, TypeError, ValueError, RoverError) as error:
-        raise StateError(f"{what} unreadable ({error})") from None
-
-
-def encode_library(library: RoadLibrary) -> bytes:
-    """The npz bytes of a road library."""
-    meta = {
-        "format": "roverd.road_library",
-        "version": FORMAT_VERSION,
-        "spec": library.spec.to_dict(),
-        "capacity": library.capacity,
-    }
-    return _npz_bytes({"meta": _meta_array(meta), "histograms": library.histograms})
-
-
-def encode_cases(
-    encoded: list[tuple[bytes, int]],
-    serials: list[int] | None = None,
-    sources: Sequence[str] | None = None,
-    spec: HistogramSpec | None = None,
-) -> bytes:
-    """The npz bytes of training cases given as (packed cell histograms, command), oldest
-    first; when each was stored (`serials`, so the "spread" replacement survives a restart),
-    where it came from (`sources`) and the histogram spec the cells were binned with."""
-    from roverd.core.vision import HistogramSpec
-
-    sizes = np.array([len(packed) for packed, _ in encoded], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    blob = np.frombuffer(b"".join(packed for packed, _ in encoded), dtype=np.uint8)
-    commands = np.array([int(command) for _, command in encoded], dtype=np.int8)
-    meta = {
-        "format": "roverd.cases",
-        "version": CASES_VERSION,
-        "count": len(encoded),
-        "spec": (spec if spec is not None else HistogramSpec()).to_dict(),
-        "sources": list(sources) if sources is not None else ["demonstration"] * len(encoded),
-    }
-    arrays: dict[str, np.ndarray[Any, Any]] = {
-        "meta": _meta_array(meta),
-        "cells": blob,
-        "offsets": offsets,
-        "commands": commands,
-    }
-    if serials is not None:
-        arrays["serials"] = np.array(serials, dtype=np.int64)
-    return _npz_bytes(arrays)
-
-
-class _SwapModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    generation: StrictInt = Field(ge=0)
-    fitness: FiniteFloat
-    t: FiniteFloat
-
-
-class _HistoryModel(BaseModel):
-    """history.json as restore accepts it: a bad field is quarantined, never a later crash."""
-
-    model_config = ConfigDict(extra="forbid")
-    format: Literal["roverd.history"]
-    version: Literal[1]
-    fitness: list[FiniteFloat] = []
-    swaps: list[_SwapModel] = []
-
-
-def encode_training_cases(cases: TrainingCases) -> bytes:
-    """The npz bytes of a whole case library: every case with its serial, source and spec."""
-    encoded = [(cells, int(command)) for cells, command in cases.encoded()]
-    return encode_cases(encoded, cases.serials, cases.sources, cases.spec)
-
-
-def encode_history(history: dict[str, Any]) -> bytes:
-    """The JSON bytes of the controller history."""
-    body = {"format": "roverd.history", "version": FORMAT_VERSION, **history}
-    fitness = body.get("fitness", [])
-    if isinstance(fitness, list) and len(fitness) > HISTORY_LIMIT:
-        body["fitness"] = fitness[:: max(2, len(fitness) // HISTORY_LIMIT + 1)]
-    return json.dumps(body, separators=(",", ":")).encode("utf-8")
 
 
 # --------------------------------------------------------------------------- the store
@@ -279,8 +160,8 @@ class StateStore:
         """The stored road library; StateError when unreadable or for another spec."""
         from roverd.core.vision import RoadLibrary
 
-        meta, arrays = _read_npz(self.path(LIBRARY_FILE), "roverd.road_library")
-        stored = _stored_spec(meta, "histogram spec")
+        meta, arrays = read_npz(self.path(LIBRARY_FILE), "roverd.road_library")
+        stored = stored_spec(meta, "histogram spec")
         if stored != spec:
             raise StateError(f"histogram spec {stored} differs from the configured [vision] {spec}")
         if "histograms" not in arrays:
@@ -306,7 +187,7 @@ class StateStore:
         from roverd.core.vision import HistogramSpec
 
         spec = spec if spec is not None else HistogramSpec()
-        meta, arrays = _read_npz(self.path(CASES_FILE), "roverd.cases", (1, CASES_VERSION))
+        meta, arrays = read_npz(self.path(CASES_FILE), "roverd.cases", (1, CASES_VERSION))
         version = meta["version"]
         try:
             blob = arrays["frames" if version == 1 else "cells"]
@@ -315,7 +196,7 @@ class StateStore:
             raise StateError(f"array {error} missing") from None
         sources = None
         if version == CASES_VERSION:
-            stored = _stored_spec(meta, "meta.spec: histogram spec")
+            stored = stored_spec(meta, "meta.spec: histogram spec")
             if stored != spec:
                 raise StateError(f"meta.spec: cases binned with {stored}, not the configured [vision] {spec}")
             sources = meta.get("sources")
@@ -362,7 +243,7 @@ class StateStore:
         except (OSError, UnicodeDecodeError) as error:
             raise StateError(f"unreadable ({error})") from None
         try:
-            model = _HistoryModel.model_validate_json(text)
+            model = HistoryModel.model_validate_json(text)
         except ValidationError as error:
             raise StateError(first_problem(error)) from None
         return {"fitness": list(model.fitness), "swaps": [s.model_dump() for s in model.swaps]}

@@ -1,0 +1,157 @@
+"""The state files' formats: names, versions, and the bytes of each (npz with a JSON meta
+record, or JSON), written by roverd.app.persistence's StateStore."""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, StrictInt
+
+from roverd.errors import RoverError, StateError
+
+if TYPE_CHECKING:
+    from roverd.core.cases import TrainingCases
+    from roverd.core.vision import HistogramSpec, RoadLibrary
+
+LIBRARY_FILE = "road_library.npz"
+CASES_FILE = "cases.npz"
+CONTROLLER_FILE = "controller.json"
+HISTORY_FILE = "history.json"
+LINEAGE_FILE = "lineage.npz"  # the evolution lineage: its GA state, seed and budget
+FORMAT_VERSION = 1
+# cases.npz: version 2 holds each case's packed cell histograms (roverd.core.cases) with the
+# histogram spec and each case's source; version 1 held PNG frames and is still read.
+CASES_VERSION = 2
+HISTORY_LIMIT = 5000  # best-fitness points kept; a long session is thinned, never unbounded
+
+
+
+def meta_array(meta: dict[str, Any]) -> np.ndarray[Any, np.dtype[np.uint8]]:
+    """The JSON meta record of a state file as a uint8 array."""
+    return np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+
+
+def npz_bytes(arrays: dict[str, np.ndarray[Any, Any]]) -> bytes:
+    """The npz archive of `arrays` as bytes."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)  # type: ignore[arg-type]
+    return buffer.getvalue()
+
+
+def read_npz(
+    path: Path, kind: str, versions: tuple[int, ...] = (FORMAT_VERSION,)
+) -> tuple[dict[str, Any], dict[str, np.ndarray[Any, Any]]]:
+    """The meta record and arrays of a state file of `kind`; StateError naming what is wrong."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, EOFError) as error:
+        raise StateError(f"not a readable npz archive ({error})") from None
+    if "meta" not in arrays:
+        raise StateError("no meta record; not written by roverd")
+    try:
+        meta = json.loads(arrays.pop("meta").tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as error:
+        raise StateError(f"meta record unreadable ({error})") from None
+    if not isinstance(meta, dict) or meta.get("format") != kind:
+        raise StateError(f"meta format is not {kind!r}")
+    if meta.get("version") not in versions:
+        raise StateError(
+            f"format version {meta.get('version')!r} is not {' or '.join(map(str, versions))} "
+            "(written by another roverd version)"
+        )
+    return meta, arrays
+
+
+def stored_spec(meta: dict[str, Any], what: str) -> HistogramSpec:
+    """The histogram spec a state file was written with; StateError naming `what`."""
+    from roverd.core.vision import HistogramSpec
+
+    try:
+        return HistogramSpec.from_dict(meta["spec"])
+    except (KeyError, TypeError, ValueError, RoverError) as error:
+        raise StateError(f"{what} unreadable ({error})") from None
+
+
+def encode_library(library: RoadLibrary) -> bytes:
+    """The npz bytes of a road library."""
+    meta = {
+        "format": "roverd.road_library",
+        "version": FORMAT_VERSION,
+        "spec": library.spec.to_dict(),
+        "capacity": library.capacity,
+    }
+    return npz_bytes({"meta": meta_array(meta), "histograms": library.histograms})
+
+
+def encode_cases(
+    encoded: list[tuple[bytes, int]],
+    serials: list[int] | None = None,
+    sources: Sequence[str] | None = None,
+    spec: HistogramSpec | None = None,
+) -> bytes:
+    """The npz bytes of training cases given as (packed cell histograms, command), oldest
+    first; when each was stored (`serials`, so the "spread" replacement survives a restart),
+    where it came from (`sources`) and the histogram spec the cells were binned with."""
+    from roverd.core.vision import HistogramSpec
+
+    sizes = np.array([len(packed) for packed, _ in encoded], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    blob = np.frombuffer(b"".join(packed for packed, _ in encoded), dtype=np.uint8)
+    commands = np.array([int(command) for _, command in encoded], dtype=np.int8)
+    meta = {
+        "format": "roverd.cases",
+        "version": CASES_VERSION,
+        "count": len(encoded),
+        "spec": (spec if spec is not None else HistogramSpec()).to_dict(),
+        "sources": list(sources) if sources is not None else ["demonstration"] * len(encoded),
+    }
+    arrays: dict[str, np.ndarray[Any, Any]] = {
+        "meta": meta_array(meta),
+        "cells": blob,
+        "offsets": offsets,
+        "commands": commands,
+    }
+    if serials is not None:
+        arrays["serials"] = np.array(serials, dtype=np.int64)
+    return npz_bytes(arrays)
+
+
+class SwapModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    generation: StrictInt = Field(ge=0)
+    fitness: FiniteFloat
+    t: FiniteFloat
+
+
+class HistoryModel(BaseModel):
+    """history.json as restore accepts it: a bad field is quarantined, never a later crash."""
+
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["roverd.history"]
+    version: Literal[1]
+    fitness: list[FiniteFloat] = []
+    swaps: list[SwapModel] = []
+
+
+def encode_training_cases(cases: TrainingCases) -> bytes:
+    """The npz bytes of a whole case library: every case with its serial, source and spec."""
+    encoded = [(cells, int(command)) for cells, command in cases.encoded()]
+    return encode_cases(encoded, cases.serials, cases.sources, cases.spec)
+
+
+def encode_history(history: dict[str, Any]) -> bytes:
+    """The JSON bytes of the controller history."""
+    body = {"format": "roverd.history", "version": FORMAT_VERSION, **history}
+    fitness = body.get("fitness", [])
+    if isinstance(fitness, list) and len(fitness) > HISTORY_LIMIT:
+        body["fitness"] = fitness[:: max(2, len(fitness) // HISTORY_LIMIT + 1)]
+    return json.dumps(body, separators=(",", ":")).encode("utf-8")
+
+
+# --------------------------------------------------------------------------- the store
