@@ -180,6 +180,11 @@ class EvolutionSupervisor:
         self._wake.set()
 
     @property
+    def active(self) -> bool:
+        """Whether evolution was asked to run (start) and not to stop since."""
+        return self._active
+
+    @property
     def generation(self) -> int:
         """The current lineage's generation (0 before any)."""
         return self.lineage.generation if self.lineage is not None else 0

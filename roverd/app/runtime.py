@@ -79,11 +79,11 @@ class Runtime:
         self.remote_hub = RemoteHub.from_config(config.remote, self.events, self.clock)
         self.motors = Motors(self.daemon)
         self.saver = StateSaver(self.daemon, store, lambda: self.supervisor.lineage)
-        self.learning = Learning(self.daemon, self.saver, executor_factory)
+        self.learning = Learning(self.daemon, self.saver.mark, executor_factory)
         self.supervisor = self.learning.supervisor
         self.camera = CameraWatch(self.daemon)
         self.safety = SafetyLoop(self.daemon)
-        self.control = ControlLoop(self.daemon, self.motors, self.camera, self.learning, self.saver)
+        self.control = ControlLoop(self.daemon, self.motors, self.camera, self.learning, self.saver.mark)
         self.status_loop = StatusLoop(self.daemon, self.notifier, self.control, self.camera,
                                       self.safety, self.healthy)
         self.stop_event = asyncio.Event()

@@ -22,6 +22,7 @@ numbers whether evolution runs inline or in a process pool.
 
 from __future__ import annotations
 
+import asyncio
 import functools
 import math
 import time
@@ -40,6 +41,7 @@ from roverd.app.sim_daemon import AutonomousDriver, SimulatedDaemon
 from roverd.app.training_result import LapRecord as LapRecord
 from roverd.app.training_result import TrainingSetResult as TrainingSetResult
 from roverd.core.cases import TrainingCases
+from roverd.core.commands import Command
 from roverd.core.controller import Controller
 from roverd.core.regions import RegionLayout, coverage, middle_third_share
 from roverd.errors import InputError
@@ -134,10 +136,7 @@ def run_training_set(
     config = config.model_copy(update={"evolution": config.evolution.model_copy(
         update={"regions": spec.regions, "weights": spec.weights, "seed": spec.seed})})
     say = progress if progress is not None else (lambda _line: None)
-    learning, sim = config.learning, config.sim
     t0 = time.perf_counter()
-    seeds = np.random.SeedSequence([spec.seed, 0x0A0E]).spawn(4)
-    _unused, test_rng, place_rng, coach_rng = (np.random.default_rng(s) for s in seeds)
 
     def swapped(controller: Controller, result: ChunkResult) -> None:
         say(f"evolution: generation {result.generation}: controller hot-swapped, best fitness "
@@ -145,41 +144,61 @@ def run_training_set(
         if on_controller is not None:
             on_controller(controller)
 
+    loop = asyncio.new_event_loop()  # the daemon's parts run on it, one moment at a time
     daemon = SimulatedDaemon(config, executor or InlineExecutor(), on_swap=swapped)
+    try:
+        return _story(spec, config, daemon, loop, say, t0)
+    finally:
+        daemon.close()
+        loop.close()
+
+
+def _story(
+    spec: TrainingSetSpec, config: RoverConfig, daemon: SimulatedDaemon,
+    loop: asyncio.AbstractEventLoop, say: Progress, t0: float,
+) -> TrainingSetResult:
+    """The story of `run_training_set`, one daemon moment at a time on `loop`."""
+    run = loop.run_until_complete
+    learning, sim = config.learning, config.sim
+    seeds = np.random.SeedSequence([spec.seed, 0x0A0E]).spawn(4)
+    _unused, test_rng, place_rng, coach_rng = (np.random.default_rng(s) for s in seeds)
+    run(daemon.connect())
     interval = config.drive.decision_interval_s
     training = world_for(builtin_track("training"), sim)
     rover_rng, drive_rng = np.random.default_rng(spec.seed).spawn(2)  # as teacher.teach does
     teacher = Teacher(sim)
-    daemon.rover = rover_from_config(training.track.point_at(0.0), sim, rover_rng)
+    daemon.link.rover = rover = rover_from_config(training.track.point_at(0.0), sim, rover_rng)
     training_renderer = Renderer(training, sim)
     # The daemon's drive effect moves the rover (in daemon.press), so the teacher does not.
-    drive = teacher.demonstrate(training, daemon.rover, training_renderer, drive_rng,
-                                  step=lambda _command: None)
+    drive = teacher.demonstrate(training, rover, training_renderer, drive_rng,
+                                step=lambda _command: None)
+
+    async def press(frame: ImageU8, command: Command) -> None:
+        await daemon.press(frame, command)
+        await daemon.advance(interval)
 
     # 1. Train Vision: every press samples the road under the rover
-    daemon.set_mode("train_vision")
+    run(daemon.set_mode("train_vision"))
     vision_steps = 0
     for frame, command in drive:
-        daemon.press(frame, command)
-        daemon.advance(interval)
+        run(press(frame, command))
         vision_steps += 1
         if vision_steps >= spec.road_samples:
             break
-    say(f"train vision: {len(daemon.library)} road samples in {vision_steps} drive commands")
+    say(f"train vision: {len(daemon.state.library)} road samples in {vision_steps} drive commands")
 
     # 2. Training: every press stores a case; evolution starts when every command has enough
     # and gets `generations_per_case` generations per case from then on (one chunk at a time,
     # running in the pool while the rover drives the next step)
-    daemon.set_mode("training")
-    cases, per_command = daemon.cases, config.cases.per_command
+    run(daemon.set_mode("training"))
+    cases, per_command = daemon.state.cases, config.cases.per_command
     started_at, owed, training_steps = 0, 0.0, 0
     for frame, command in drive:
-        daemon.finish_generations()
-        evolving = daemon.machine.evolving
-        daemon.press(frame, command)
-        daemon.advance(interval)
+        run(daemon.finish_generations())
+        evolving = daemon.evolving
+        run(press(frame, command))
         training_steps += 1
-        if not started_at and daemon.machine.evolving:
+        if not started_at and daemon.evolving:
             started_at = len(cases)
             say(f"training: every command has {config.cases.min_per_command} cases "
                 f"({_counts(cases)}): evolution starts")
@@ -192,13 +211,13 @@ def run_training_set(
                 f"after {training_steps} drive commands the cases are {_counts(cases)}, not "
                 f"{per_command} of each; raise sim.teacher_max_steps"
             )
-        if daemon.machine.evolving and owed >= 1 and daemon.generation < spec.generations:
+        if daemon.evolving and owed >= 1 and daemon.generation < spec.generations:
             chunk = min(int(owed), spec.generations - daemon.generation)
             owed -= chunk
             daemon.start_generations(chunk)
     drive.close()
-    daemon.finish_generations()
-    if not daemon.machine.evolving:
+    run(daemon.finish_generations())
+    if not daemon.evolving:
         raise InputError(
             f"the teacher gave cases {_counts(cases)}: fewer than "
             f"{config.cases.min_per_command} of some command, so evolution never started"
@@ -207,7 +226,7 @@ def run_training_set(
     while_training = daemon.generation
     say(f"training: library complete ({_counts(cases)}) after {training_steps} drive commands; "
         f"{while_training} generations ran while cases arrived")
-    daemon.evolve(spec.generations - daemon.generation)
+    run(daemon.evolve(spec.generations - daemon.generation))
 
     # 3. Coaching: in Autonomous the operator follows the rover and overrides it
     interventions: list[int] = []
@@ -218,19 +237,27 @@ def run_training_set(
     turns = (corner.turn_deg for corner in training.track.corners)
     pass_cap = step_cap(training.track.length, turns, RoverParams.from_config(sim))
     if laps:
-        daemon.set_mode("autonomous")
+        run(daemon.set_mode("autonomous"))
+
+    def own(frame: ImageU8) -> Command:
+        command = run(daemon.decision(frame))
+        if command is None:
+            raise InputError("simulated daemon: Autonomous asked for no decision at a step")
+        return command
+
     for lap_number in range(laps):
-        daemon.rover = coach_rover
+        daemon.link.rover = coach_rover
         coached = teacher.coach_pass(
-            training, coach_rover, training_renderer, coach_rng, daemon.decide_or_hold,
+            training, coach_rover, training_renderer, coach_rng, own,
             direction=1 if lap_number % 2 == 0 else -1, max_steps=pass_cap,
-            on_reset=daemon.reset_decider, step=daemon.coach_step,
+            on_reset=daemon.reset_decider,
+            step=lambda frame, rover_said, judged: run(daemon.coach_step(frame, rover_said, judged)),
         )
         interventions.append(coached.interventions)
         noise_presses.append(coached.noise_presses)
         coaching_steps += coached.steps
         learning_started = time.perf_counter()
-        daemon.evolve(learning.coaching_generations)
+        run(daemon.evolve(learning.coaching_generations))
         say(f"coaching pass {lap_number + 1} of {laps}: {coached.interventions} interventions in "
             f"{coached.steps} steps (a perfect rover would get {coached.noise_presses}), "
             f"{coached.placements} put back; corrections kept {cases.corrections}")
@@ -241,17 +268,17 @@ def run_training_set(
     boxes = controller.boxes
 
     # 4. Test laps in Autonomous, unaided
-    daemon.set_mode("idle")
-    daemon.set_mode("autonomous")
+    run(daemon.set_mode("idle"))
+    run(daemon.set_mode("autonomous"))
     test_track = load_track(spec.track)
     course = Course(test_track)
     renderer = Renderer(world_for(test_track, sim), sim)
     rover_params = RoverParams.from_config(sim)
-    rover = SimRover(Pose(0.0, 0.0, 0.0), rover_params, test_rng)
+    test_rover = SimRover(Pose(0.0, 0.0, 0.0), rover_params, test_rng)
     cap = step_cap(test_track.length, (corner.turn_deg for corner in course.corners), rover_params)
     laps_driven = []
     for direction in course.directions:
-        driver = AutonomousDriver(daemon, renderer, rover, sim, place_rng)
+        driver = AutonomousDriver(daemon, renderer, test_rover, sim, place_rng, loop)
         lap = run_lap(course, direction, driver, max_decisions=cap)
         say(f"test {direction}: passed {len(lap.passed)} of {len(course.corners)} corners; "
             f"failed {', '.join(f'{f.corner} ({f.reason})' for f in lap.failed) or 'none'}; "
@@ -273,7 +300,7 @@ def run_training_set(
         fitness_curve=tuple(float(f) for f in (lineage.history if lineage is not None else [])),
         evolution_started_at=started_at,
         generations_while_training=while_training,
-        road_samples=len(daemon.library),
+        road_samples=len(daemon.state.library),
         case_counts=cases.counts,
         teacher_steps=vision_steps + training_steps,
         laps=tuple(laps_driven),

@@ -6,12 +6,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections import deque
+from collections.abc import Callable
 
 from roverd.app.daemon import Beat, Daemon, QueueItem, translate
 from roverd.app.loops.camera_watch import CameraWatch
 from roverd.app.loops.learning import Learning
 from roverd.app.loops.motors import Motors
-from roverd.app.loops.saver import StateSaver
 from roverd.app.persistence import CASES_FILE, LIBRARY_FILE
 from roverd.core import modes
 from roverd.core.commands import Command
@@ -26,13 +26,15 @@ class ControlLoop:
     """Events in, effects out; slow work (histograms, decisions) runs beside it, never in it."""
 
     def __init__(
-        self, daemon: Daemon, motors: Motors, camera: CameraWatch, learning: Learning, saver: StateSaver
+        self, daemon: Daemon, motors: Motors, camera: CameraWatch, learning: Learning,
+        mark: Callable[[str], None],
     ) -> None:
+        """`mark(name)`: the state behind state file `name` changed (the saver's)."""
         self.daemon = daemon
         self.motors = motors
         self.camera = camera
         self.learning = learning
-        self.saver = saver
+        self.mark = mark
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
         self.interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
         self._last_decided_seq = -1
@@ -113,7 +115,7 @@ class ControlLoop:
             d.log("rejected", request="road sample", reason=str(error))
             return
         d.log("road_sample", road=len(d.state.library))
-        self.saver.mark(LIBRARY_FILE)
+        self.mark(LIBRARY_FILE)
         self.learning.supervisor.data_changed()
 
     async def _store_case(self, frame: Frame, command: Command, kind: modes.CaseKind) -> None:
@@ -132,7 +134,7 @@ class ControlLoop:
               R=counts[2], coached=sum(cases.coached_counts))
         if not kept:
             return
-        self.saver.mark(CASES_FILE)
+        self.mark(CASES_FILE)
         self.learning.supervisor.data_changed()
         d.events.put_nowait(modes.CasesChanged(counts, cases.ready))
 

@@ -9,7 +9,6 @@ from concurrent.futures import Executor
 from roverd.app.daemon import Daemon
 from roverd.app.evolution_supervisor import EvolutionSupervisor, Progress
 from roverd.app.evolution_worker import CaseSnapshot, ChunkResult, snapshot_of
-from roverd.app.loops.saver import StateSaver
 from roverd.app.persistence import CONTROLLER_FILE, HISTORY_FILE, LINEAGE_FILE
 from roverd.core import modes
 from roverd.core.controller import Controller
@@ -20,9 +19,12 @@ SWAPS_KEPT = 200  # hot-swaps kept in the history file
 class Learning:
     """Owns the `EvolutionSupervisor`: sends it the cases, swaps in what it improves, saves."""
 
-    def __init__(self, daemon: Daemon, saver: StateSaver, executor_factory: Callable[[], Executor]) -> None:
+    def __init__(
+        self, daemon: Daemon, mark: Callable[[str], None], executor_factory: Callable[[], Executor]
+    ) -> None:
+        """`mark(name)`: the state behind state file `name` changed (the saver's)."""
         self.daemon = daemon
-        self.saver = saver
+        self.mark = mark
         self.supervisor = EvolutionSupervisor(
             daemon.config.evolution,
             self.snapshot,
@@ -56,12 +58,12 @@ class Learning:
         d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
               previous=previous.fitness if previous is not None else None)
         d.state.notice = f"new controller: generation {result.generation}, fitness {result.best_fitness:.4f}"
-        self.saver.mark(CONTROLLER_FILE)
+        self.mark(CONTROLLER_FILE)
 
     def _progress(self, progress: Progress) -> None:
         if progress.history:
             self.daemon.state.history["fitness"] = list(progress.history)
-            self.saver.mark(HISTORY_FILE)
+            self.mark(HISTORY_FILE)
         lineage = self.supervisor.lineage
         if lineage is not None and lineage.state is not None:
-            self.saver.mark(LINEAGE_FILE)
+            self.mark(LINEAGE_FILE)
