@@ -23,7 +23,7 @@ import math
 from collections.abc import Callable
 from concurrent.futures import Executor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -52,20 +52,30 @@ class Lineage:
     layout: str
     budget: int
     state: EvolutionState | None = None
-    best_fitness: float | None = None
-    history: list[float] = field(default_factory=list)
 
     @property
     def generation(self) -> int:
         """Generations run so far."""
         return self.state.generation if self.state is not None else 0
 
+    @property
+    def best_fitness(self) -> float | None:
+        """The current generation's best fitness (None before the first generation)."""
+        if self.state is None or not self.state.evaluated:
+            return None
+        return float(self.state.fitness.min())
+
+    @property
+    def history(self) -> list[float]:
+        """The best fitness of every generation so far."""
+        return list(self.state.history) if self.state is not None else []
+
     def to_npz(self) -> bytes:
         """The lineage as npz bytes (no pickle): its state and a JSON header."""
         from roverd.core.evolve import state_to_npz
 
         header = {"format": LINEAGE_FORMAT, "name": self.name, "seed": self.seed,
-                  "layout": self.layout, "budget": self.budget, "best_fitness": self.best_fitness}
+                  "layout": self.layout, "budget": self.budget}
         state = state_to_npz(self.state) if self.state is not None else b""
         buffer = io.BytesIO()
         np.savez(buffer, header=np.array(json.dumps(header)), state=np.frombuffer(state, np.uint8))
@@ -86,10 +96,8 @@ class Lineage:
             raise InputError(f"{source}: lineage format {header!r} is not {LINEAGE_FORMAT}")
         try:
             state = state_from_npz(state_bytes) if state_bytes else None
-            best = header["best_fitness"]
             return cls(str(header["name"]), int(header["seed"]), str(header["layout"]),
-                       int(header["budget"]), state, None if best is None else float(best),
-                       list(state.history) if state is not None else [])
+                       int(header["budget"]), state)
         except (KeyError, TypeError, ValueError) as error:
             raise InputError(f"{source}: bad lineage header ({error})") from None
 
@@ -255,8 +263,6 @@ class EvolutionSupervisor:
             return False
         self._scored_version = self._sent_version
         lineage.state = result.state
-        lineage.history.extend(result.bests)
-        lineage.best_fitness = result.best_fitness
         self.chunks += 1
         if result.controller is not None:
             self._reference_now = result.best_fitness

@@ -12,7 +12,7 @@ from __future__ import annotations
 import threading
 import time
 from concurrent.futures import Executor, Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -103,7 +103,6 @@ class ChunkResult:
     needs_data: bool = False
     state: EvolutionState | None = None
     best_fitness: float = 1.0
-    bests: list[float] = field(default_factory=list)
     controller: Controller | None = None
     seconds: float = 0.0
 
@@ -158,7 +157,7 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         evolution = Evolution.resume(layout, job.params, prepared.values, job.state)
         if job.rescore:
             evolution.set_table(prepared.values)
-    reports = evolution.run(job.generations)
+    evolution.run(job.generations)
     _, best = evolution.best
     controller = None
     if best < job.reference_fitness:
@@ -167,7 +166,6 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         lineage=job.lineage,
         state=evolution.state,
         best_fitness=best,
-        bests=[report.best_fitness for report in reports],
         controller=controller,
         seconds=time.perf_counter() - started,
     )

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from roverd.app.daemon import Beat, Daemon, DaemonState, Devices, QueueItem, translate
+from roverd.app.daemon import Daemon, DaemonState, Devices, QueueItem
 from roverd.app.evolution_worker import ChunkResult, run_chunk
 from roverd.app.logs import EventLog
 from roverd.app.loops.camera_watch import CameraWatch
@@ -148,7 +148,6 @@ class SimulatedDaemon:
                                    self.learning, lambda _name: None)
         remote = config.remote
         self.remote = RemoteSession(remote.hold_timeout_s, remote.max_messages_per_s)
-        self.rejected: list[str] = []
         self._pending: tuple[Future[ChunkResult], int] | None = None
         self._begun = False
         self._decisions: list[Coroutine[Any, Any, None]] = []  # asked, waiting for a frame
@@ -194,14 +193,11 @@ class SimulatedDaemon:
                 await self._tasks.pop(0)
             if self.events.empty():
                 return kept
-            event = translate(self.events.get_nowait())
-            if isinstance(event, Beat):
+            item = self.events.get_nowait()
+            if keep_decision and isinstance(item, modes.Decided):
+                kept = item
                 continue
-            if keep_decision and isinstance(event, modes.Decided):
-                kept = event
-                continue
-            await self.control.apply(self.machine.handle(event, self.clock.now()))
-            await self.control.apply(self.machine.tick(self.clock.now()))
+            await self.control.serve(item)
 
     async def connect(self) -> None:
         """The operator's phone connects and claims the wheel."""
@@ -226,7 +222,7 @@ class SimulatedDaemon:
         self.clock.t += seconds
         for event in self.remote.tick(self.clock.now()):
             self.events.put_nowait(event)
-        await self.control.apply(self.machine.tick(self.clock.now()))
+        await self.control.serve(None)
         await self._settle()
 
     async def press(self, frame: ImageU8, command: Command) -> None:
@@ -241,7 +237,7 @@ class SimulatedDaemon:
         """The camera shows `frame`; the machine asks, the controller in use decides. The
         decision is returned, not yet driven (`drive_decision` drives it)."""
         self.camera.show(frame, self.clock.now())
-        await self.control.apply(self.machine.tick(self.clock.now()))
+        await self.control.serve(None)
         await self._settle()
         loop = asyncio.get_running_loop()
         self._tasks += [loop.create_task(coro, name="decision") for coro in self._decisions]

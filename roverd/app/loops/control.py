@@ -51,16 +51,21 @@ class ControlLoop:
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout_at(self._loop_time_of(deadline)):
                         item = await d.events.get()
-            now = d.clock.now()
-            if item is None:
-                await self.apply(d.machine.tick(now))
-                continue
-            event = translate(item)
-            if isinstance(event, Beat):
-                d.beat("control")
-                continue
-            await self.apply(d.machine.handle(event, now))
+            await self.serve(item)
+
+    async def serve(self, item: QueueItem | None) -> None:
+        """One item of the queue (None: a deadline of the machine passed) into the mode
+        machine, and its effects carried out; a beat only says the loop is alive."""
+        d = self.daemon
+        if item is None:
             await self.apply(d.machine.tick(d.clock.now()))
+            return
+        event = translate(item)
+        if isinstance(event, Beat):
+            d.beat("control")
+            return
+        await self.apply(d.machine.handle(event, d.clock.now()))
+        await self.apply(d.machine.tick(d.clock.now()))
 
     def _loop_time_of(self, clock_time: float) -> float:
         return asyncio.get_running_loop().time() + (clock_time - self.daemon.clock.now())

@@ -90,7 +90,7 @@ class StateSaver:
             add(CONTROLLER_FILE, lambda: text.encode("utf-8"))
         lineage = self._lineage()
         if LINEAGE_FILE in names and lineage is not None:
-            add(LINEAGE_FILE, replace(lineage, history=[]).to_npz)  # the state is a value
+            add(LINEAGE_FILE, replace(lineage).to_npz)  # a copy: the state itself is a value
         if HISTORY_FILE in names:
             history = {key: list(s.history.get(key, [])) for key in ("fitness", "swaps")}
             add(HISTORY_FILE, lambda: encode_history(history))
