@@ -72,6 +72,9 @@ class TrainingSetResult:
     chunks_sent: int = 0
     virtual_seconds: float = 0.0  # the story's length in simulated time
     frames_rendered: int = 0  # camera frames whose image was made (read by the daemon)
+    # The label audit: per case kind, (labels the noise-free rule agrees with at the case's
+    # frame, labels given); every case the daemon recorded, kept or not.
+    label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
 
     @property
     def presses(self) -> int:
@@ -125,6 +128,7 @@ class TrainingSetResult:
             "chunks_sent": self.chunks_sent,
             "virtual_seconds": round(self.virtual_seconds, 3),
             "frames_rendered": self.frames_rendered,
+            "label_agreement": {kind: list(pair) for kind, pair in self.label_agreement.items()},
             "laps": [
                 {
                     "direction": lap.direction,

@@ -212,13 +212,22 @@ class _Story:
         self.chunks = _ModeledChunks(executor, config.sim.evolution_generations_per_s)
         self.started_at = 0  # cases when evolution started
         self.runtime: Runtime | None = None
+        self.person: Person | None = None
+        # the label audit: per case kind, [labels the noise-free rule agrees with, labels]
+        self.labels: dict[str, list[int]] = {}
         self.log = _StoryLog(self._heard)
 
     def _heard(self, event: str, fields: dict[str, object]) -> None:
         runtime = self.runtime
         if runtime is None:
             return
-        if event == "evolution_started" and not self.started_at:
+        if event == "case" and self.person is not None:
+            truth = self.person.frame_truth.get(int(str(fields.get("frame"))))
+            if truth is not None:
+                tally = self.labels.setdefault(str(fields.get("kind")), [0, 0])
+                tally[0] += int(truth.letter == fields.get("command"))
+                tally[1] += 1
+        elif event == "evolution_started" and not self.started_at:
             self.started_at = len(runtime.state.cases)
         elif event == "controller_swapped":
             fitness = fields.get("fitness")
@@ -237,6 +246,7 @@ class _Story:
         wheels = {config.drive.wheels(command): command for command in COMMANDS}
         person = Person(sim, body, camera, wheels, np.random.SeedSequence([spec.seed, 0x9E]),
                         params=None)
+        self.person = person
         runtime = Runtime(config, Devices(camera=camera, link=link, remotes=[person]),
                           StateStore(state_dir, self.log), log=self.log,
                           executor_factory=lambda: self.chunks, clock=LoopClock())
@@ -379,6 +389,7 @@ class _Story:
             chunks_sent=len(self.chunks.sent),
             virtual_seconds=loop.time(),
             frames_rendered=camera.rendered,
+            label_agreement={kind: (agree, total) for kind, (agree, total) in sorted(self.labels.items())},
         )
 
     async def _switch(self, person: Person, runtime: Runtime, mode: ModeName) -> None:

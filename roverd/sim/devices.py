@@ -162,6 +162,8 @@ class SimCamera:
         self._seq = -1
         self._task: asyncio.Task[None] | None = None
         self._placements_seen = body.placements
+        # called with (seq, pose) of every frame captured: the label audit's ground truth
+        self.on_capture: list[Callable[[int, Pose], None]] = []
 
     def _settle_after_placement(self) -> None:
         """A rover put down elsewhere sees a new scene: exposure and white balance start afresh
@@ -188,6 +190,8 @@ class SimCamera:
         self._settle_after_placement()
         yaw_rate = self.body.rover.yaw_rate
         self._seq += 1
+        for listener in self.on_capture:
+            listener(self._seq, pose)
         if self.on_demand:
             renderer = self.renderer
 

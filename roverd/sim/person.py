@@ -67,6 +67,7 @@ REACTION_MU_S = 0.40
 REACTION_SIGMA_S = 0.05
 REACTION_TAU_S = 0.15
 REACTION_MEAN_S = REACTION_MU_S + REACTION_TAU_S
+FRAME_TRUTH_KEPT = 256  # frames the label audit remembers (a case refers to one seconds old)
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,12 @@ class Person:
         self._stepped = asyncio.Event()
         self._repeat: asyncio.Task[None] | None = None
         self._demo: tuple[Track, int, float] | None = None  # track, direction, pass start odometer
+        # The label audit: what the noise-free rule says at each frame captured while the
+        # person teaches (the track and direction it teaches on), by frame sequence number.
+        self._teaching: tuple[Track, int] | None = None
+        self.frame_truth: dict[int, Command] = {}
         body.on_command.append(self._seen)
+        camera.on_capture.append(self._framed)
 
     # ------------------------------------------------------------------ the phone
 
@@ -257,6 +263,14 @@ class Person:
 
     # ------------------------------------------------------------------ eyes and hands
 
+    def _framed(self, seq: int, pose: Pose) -> None:
+        if self._teaching is None:
+            return
+        track, direction = self._teaching
+        self.frame_truth[seq] = self.teacher.intended(track, pose, direction)
+        if len(self.frame_truth) > FRAME_TRUTH_KEPT:
+            del self.frame_truth[next(iter(self.frame_truth))]
+
     def _seen(self, before: Pose, left: float, right: float) -> None:
         self.steps += 1
         self.doing = self.commands.get((int(left), int(right)))
@@ -318,6 +332,7 @@ class Person:
         if self._demo is None or self._demo[0] is not track:
             self._put_on_centreline(track, start_of(track), 1)
             self._demo = (track, 1, self.body.rover.odometer)
+        self._teaching = (track, self._demo[1])
         first = self.steps
         while not until():
             if self.steps - first >= max_steps:
@@ -343,6 +358,7 @@ class Person:
                 direction = -direction
                 self._put_on_centreline(track, start_of(track), direction)
                 self._demo = (track, direction, self.body.rover.odometer)
+                self._teaching = (track, direction)
                 continue
             judged = teacher.decide(track, pose, direction, self.judge_rng)
             if judged != self.held:
@@ -353,6 +369,7 @@ class Person:
                 record.presses += 1
         self.release()
         record.steps += self.steps - first
+        self._teaching = None
 
     # ------------------------------------------------------------------ coaching
 
@@ -362,6 +379,7 @@ class Person:
         teacher = self.teacher
         self.release()
         self._put_on_centreline(track, start_of(track), direction)
+        self._teaching = (track, direction)
         record = CoachedPass(direction)
         first, odometer = self.steps, self.body.rover.odometer
         while self.steps - first < max_steps:
@@ -395,6 +413,7 @@ class Person:
                     record.presses += 1
         self.release()
         record.steps = self.steps - first
+        self._teaching = None
         return record
 
     # ------------------------------------------------------------------ the test protocol
