@@ -16,7 +16,7 @@ import re
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 from roverd.app.config import RoverConfig
@@ -123,6 +123,9 @@ class SetResult:
     interventions: tuple[int, ...] = ()
     noise_presses: tuple[int, ...] = ()
     learning_seconds: float = 0.0
+    # per case kind, (labels the noise-free rule agrees with, labels): the label audit
+    label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
+    demonstration_presses: int = 0
 
     @property
     def success(self) -> float:
@@ -151,6 +154,7 @@ def run_set(task: RunTask) -> SetResult:
 _FROM_SESSION = (
     "corners_passed", "corners_total", "coverage", "middle_third", "best_fitness", "seconds",
     "profile", "presses", "teaching_minutes", "interventions", "noise_presses", "learning_seconds",
+    "label_agreement", "demonstration_presses",
 )
 
 

@@ -185,13 +185,22 @@ CaseKind = Literal["demonstration", "correction", "approval"]
 
 
 @dataclass(frozen=True, slots=True)
+class KeepFrame:
+    """Keep the newest fresh frame under `tag`: a case recorded later refers to it (the frame
+    of a step whose label waits for a person's reaction time)."""
+
+    tag: int
+
+
+@dataclass(frozen=True, slots=True)
 class RecordCase:
-    """Store (frame, `command`) as a training case of `kind`: the frame `frame_seq` (the one
-    the label refers to: a decision's), or the newest fresh frame when None."""
+    """Store (frame, `command`) as a training case of `kind`: the frame the label refers to is
+    decision `frame_seq`'s, or the one kept as `frame_tag`, or else the newest fresh frame."""
 
     command: Command
     kind: CaseKind = "demonstration"
     frame_seq: int | None = None
+    frame_tag: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,6 +249,7 @@ Effect: TypeAlias = (
     | StopMotors
     | EmergencyStop
     | TakeRoadSample
+    | KeepFrame
     | RecordCase
     | Intervened
     | RequestDecision

@@ -12,12 +12,19 @@ mode stays Autonomous and evolution keeps running on the new cases. With an
 last correction is an approval: the operator is watching and let it stand. An approval is
 honest only once a person could have objected: it stays pending until the next decision
 plus `approval_margin_s` (a person's reaction time) and is recorded only if no press came
-in that time; a press drops every pending approval. Each is labelled on its decision's
-frame. A correction pressed while a decision's approval is pending is labelled on that
-decision's frame (`correction_frame="decision"`: the operator objects to what the rover did
-there), or on the frame at the press (`"press"`); the further steps of a held press are
-labelled on their own frames. Without coaching (the thesis), a press in Autonomous takes
-over to Idle.
+in that time. Each is labelled on its decision's frame.
+
+Press lag (`press_lag_s`, Training and coaching): a press, or a change of the command held,
+reacts to what the person saw a reaction time before it. So the case of every step begun
+within `press_lag_s` before a press takes the press's command (a step the rover decided
+becomes a correction, labelled on its decision's frame, whether or not it was an approval),
+and letting go drops the cases of the steps the hold repeated within it (the person no
+longer wanted them; the press's own first step, a tap, stays). A held step's frame is
+kept when the step begins (KeepFrame) and its case is recorded once the lag passed with no
+change; a press that labelled a decision's frame stores no other case for its first step.
+With no lag (the thesis) a case is recorded as its step begins.
+
+Without coaching (the thesis), a press in Autonomous takes over to Idle.
 
 Supervised autonomy (`needs_watcher=True`, the daemon): Autonomous needs a person watching,
 as the remote policy reports it (SupervisionChanged: some paired client connected and
@@ -41,7 +48,7 @@ The runtime feeds events with the current time to `handle`, calls `tick` at
 
 from __future__ import annotations
 
-from typing import Literal
+from dataclasses import dataclass
 
 from roverd.core.commands import Command
 from roverd.core.mode_events import (
@@ -58,6 +65,7 @@ from roverd.core.mode_events import (
     FaultCleared,
     FaultRaised,
     Intervened,
+    KeepFrame,
     Mode,
     ModeChanged,
     ModeRequested,
@@ -89,6 +97,7 @@ __all__ = [
     "FaultCleared",
     "FaultRaised",
     "Intervened",
+    "KeepFrame",
     "Mode",
     "ModeChanged",
     "ModeMachine",
@@ -110,6 +119,23 @@ __all__ = [
 # --------------------------------------------------------------------------- the machine
 
 
+@dataclass(slots=True)
+class _Waiting:
+    """A step's case waiting for a person's chance to object (module docstring, "press lag")."""
+
+    at: float  # when the step began: its frame was taken then
+    commit_at: float | None  # recorded then if nobody objects; None: only a press makes it a case
+    command: Command
+    kind: CaseKind
+    frame_seq: int | None = None  # a decision's frame
+    frame_tag: int | None = None  # a frame kept for it (KeepFrame)
+    repeat: bool = False  # a step the hold repeated (not the press's first)
+
+    def case(self, command: Command, kind: CaseKind) -> RecordCase:
+        return RecordCase(command, kind, self.frame_seq, self.frame_tag)
+
+
+
 class ModeMachine:
     """The mode state; `handle(event, now)` and `tick(now)` return the effects to carry out."""
 
@@ -123,20 +149,21 @@ class ModeMachine:
         approval_window_s: float = 0.0,
         needs_watcher: bool = False,
         approval_margin_s: float = 0.7,
-        correction_frame: Literal["decision", "press"] = "decision",
+        press_lag_s: float = 0.0,
     ) -> None:
-        if approval_window_s < 0:
-            raise InputError(f"approval_window_s {approval_window_s}: must be >= 0")
+        for name, value in (("approval_window_s", approval_window_s),
+                            ("approval_margin_s", approval_margin_s), ("press_lag_s", press_lag_s)):
+            if value < 0:
+                raise InputError(f"{name} {value}: must be >= 0")
         self.timing = timing
         self.coaching = coaching
         self.approval_window_s = approval_window_s
         self.approval_margin_s = approval_margin_s
-        self.correction_frame = correction_frame
-        # approvals waiting for a person's chance to object: (commit at, command, frame seq)
-        self._pending: list[tuple[float, Command, int | None]] = []
-        self._decision_seq: int | None = None  # the frame of the last decision driven
-        self._decision_at = 0.0
-        self._objected: int | None = None  # the decision frame a press objects to
+        self.press_lag_s = press_lag_s
+        # the cases of recent steps waiting for a person's chance to object, oldest first
+        self._pending: list[_Waiting] = []
+        self._tags = 0  # frames kept so far (KeepFrame tags)
+        self._press_steps = 0  # steps begun since the command held was pressed
         self.needs_watcher = needs_watcher
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
         self.interventions = 0
@@ -168,8 +195,7 @@ class ModeMachine:
             deadlines.append(self._step_ends_at)
         if self._wants_step() and self._next_step_at is not None:
             deadlines.append(self._next_step_at)
-        if self._pending:
-            deadlines.append(self._pending[0][0])
+        deadlines.extend(w.commit_at for w in self._pending if w.commit_at is not None)
         return min(deadlines) if deadlines else None
 
     # ------------------------------------------------------------------ inputs
@@ -179,7 +205,7 @@ class ModeMachine:
         if isinstance(event, DriveHeld):
             return self._drive_held(event.command, now)
         if isinstance(event, Released):
-            return self._released(event.reason)
+            return self._released(event.reason, now)
         if isinstance(event, StopPressed):
             if self.mode is Mode.ESTOP:
                 # Already latched, motors stopped, nothing can drive: a repeat costs nothing.
@@ -210,9 +236,13 @@ class ModeMachine:
         """Advance time to `now`: end a drive step, start the next one, ask for a decision,
         record the approvals nobody objected to."""
         effects: list[Effect] = []
-        while self._pending and now >= self._pending[0][0]:
-            _, command, seq = self._pending.pop(0)
-            effects.append(RecordCase(command, "approval", seq))
+        waiting = []
+        for w in self._pending:
+            if w.commit_at is not None and now >= w.commit_at:
+                effects.append(w.case(w.command, w.kind))
+            elif w.commit_at is not None or now - w.at <= self.press_lag_s:
+                waiting.append(w)  # (a decision nobody approves counts only within the lag)
+        self._pending = waiting
         if self._step_ends_at is not None and now >= self._step_ends_at:
             self._step_ends_at = None
             ending = self.motion
@@ -241,6 +271,11 @@ class ModeMachine:
     def _coached(self) -> bool:
         return self.coaching and self.mode is Mode.AUTONOMOUS
 
+    @property
+    def _labels_presses(self) -> bool:
+        """Whether a press's command labels training cases in this mode."""
+        return self.mode is Mode.TRAINING or self._coached
+
     def _wants_step(self) -> bool:
         if self.faults or self._step_ends_at is not None:
             return False
@@ -249,24 +284,23 @@ class ModeMachine:
         return self.mode is Mode.AUTONOMOUS and not self.awaiting_decision
 
     def _begin_step(
-        self, command: Command, now: float, decided: bool = False, frame_seq: int | None = None
+        self, command: Command, now: float, decided: bool = False, frame_seq: int | None = None,
+        labelled: bool = False,
     ) -> list[Effect]:
         effects: list[Effect] = []
         if self.mode is Mode.TRAIN_VISION:
             effects.append(TakeRoadSample())
         elif self.mode is Mode.TRAINING:
-            effects.append(RecordCase(command))
+            effects.extend(self._wait_or_record(command, "demonstration", now))
         elif self._coached and not decided:
             self._last_correction_at = now
-            seq = frame_seq if frame_seq is not None else self._objected
-            self._objected = None  # a press's first step only: held steps have their own frames
-            effects.append(RecordCase(command, "correction", seq))
-        elif self._coached and self._watching(now):
-            # pending until a person could have objected: the next decision plus a reaction
-            commit_at = now + self.timing.interval_s + self.approval_margin_s
-            self._pending.append((commit_at, command, frame_seq))
-        self._decision_seq = frame_seq if decided else None
-        self._decision_at = now
+            if not labelled:  # (a press that labelled a decision's frame stores no other)
+                effects.extend(self._wait_or_record(command, "correction", now))
+        elif self._coached:
+            # An approval only once a person could have objected: the next decision plus a
+            # reaction; unwatched, the decision still waits a press lag in case a press relabels it.
+            commit_at = now + self.timing.interval_s + self.approval_margin_s if self._watching(now) else None
+            self._pending.append(_Waiting(now, commit_at, command, "approval", frame_seq))
         self._decided_step = decided
         effects.append(Drive(command))
         self.motion = command
@@ -283,23 +317,49 @@ class ModeMachine:
         if self.held == command:
             return effects  # a repeat: the step schedule carries on in tick()
         self.held = command
+        self._press_steps = 0
         if self.faults:
             effects.append(Rejected(f"drive {command.letter}", self._fault_text()))
             return effects
+        labelled = self._relabel(command, now, effects) if self._labels_presses else False
         if self._coached:
             self.interventions += 1
             effects.append(Intervened(command))
             self.awaiting_decision = False  # a decision still on its way is not driven
-            recent = now - self._decision_at <= self.timing.interval_s + self.approval_margin_s
-            # the decision the press objects to labels its first step, now or at the next slot
-            self._objected = self._decision_seq if self.correction_frame == "decision" and recent else None
-            self._pending.clear()  # the person objected: nothing it saw is approved
+            self._last_correction_at = now
         override = self._coached and self.motion is not None and self._decided_step
         if override or (self._step_ends_at is None and self._due(now)):
             # a step starts now; a change in the middle of a step waits for the next one
             self._step_ends_at = None
-            effects.extend(self._begin_step(command, now))
+            effects.extend(self._begin_step(command, now, labelled=labelled))
         return effects
+
+    def _wait_or_record(self, command: Command, kind: CaseKind, now: float) -> list[Effect]:
+        """A held step's case: recorded now, or (with a press lag) its frame kept and the case
+        recorded once the lag passed with no change of the press."""
+        repeat = self._press_steps > 0
+        self._press_steps += 1
+        if self.press_lag_s <= 0:
+            return [RecordCase(command, kind)]
+        self._tags += 1
+        self._pending.append(
+            _Waiting(now, now + self.press_lag_s, command, kind, frame_tag=self._tags, repeat=repeat))
+        return [KeepFrame(self._tags)]
+
+    def _relabel(self, command: Command, now: float, effects: list[Effect]) -> bool:
+        """A press (or a change of the held command) reacts to what the person saw a press lag
+        ago: the steps begun since take its command, a decision of the rover's becomes a
+        correction; an approval older than that is dropped (the person objected before it
+        counted). True if a case was labelled with the press."""
+        labelled = False
+        for w in self._pending:
+            if now - w.at <= self.press_lag_s:
+                kind: CaseKind = "correction" if self._coached else "demonstration"
+                effects.append(w.case(command, kind))
+                labelled = True
+        self._pending.clear()
+        return labelled
+
 
     def _watching(self, now: float) -> bool:
         last = self._last_correction_at
@@ -318,7 +378,11 @@ class ModeMachine:
     def _due(self, now: float) -> bool:
         return self._next_step_at is None or now >= self._next_step_at
 
-    def _released(self, reason: str) -> list[Effect]:
+    def _released(self, reason: str, now: float) -> list[Effect]:
+        # letting go reacts to what the person saw a press lag ago: the steps the hold repeated
+        # since were no longer wanted (their cases are dropped); the press's own first step
+        # (a tap) stays, and approvals wait on
+        self._pending = [w for w in self._pending if not w.repeat or now - w.at > self.press_lag_s]
         self.held = None
         if not self.mode.manual:
             return []  # an override step in Autonomous runs to its end; the controller resumes
@@ -379,9 +443,7 @@ class ModeMachine:
 
     def _halt(self) -> None:
         self._last_correction_at = None
-        self._pending.clear()  # never approved: the mode changed, a stop or a fault came first
-        self._decision_seq = None
-        self._objected = None
+        self._pending.clear()  # never recorded: the mode changed, a stop or a fault came first
         self.held = None
         self.motion = None
         self.awaiting_decision = False

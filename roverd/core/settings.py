@@ -150,7 +150,9 @@ class LearningConfig(Section):
     coaching: bool = True
     approval_window_s: float = Field(30.0, ge=0.0, le=3600.0)
     approval_margin_s: float = Field(0.7, ge=0.0, le=10.0)
-    correction_frame: Literal["decision", "press"] = "decision"
+    # A press reacts to what the person saw this long before it: the cases of the steps begun
+    # since take the press's command, and a release drops them (docs/experiment.md).
+    press_lag_s: float = Field(0.6, ge=0.0, le=5.0)
     coaching_laps: int = Field(3, ge=0, le=1000)
     hysteresis: float = Field(0.0, ge=0.0, le=1.0)
     reversal_forward: bool = True
@@ -204,7 +206,7 @@ def mode_machine(drive: DriveConfig, learning: LearningConfig, *, needs_watcher:
     return ModeMachine(
         drive.timing(), coaching=learning.coaching, approval_window_s=learning.approval_window_s,
         needs_watcher=needs_watcher, approval_margin_s=learning.approval_margin_s,
-        correction_frame=learning.correction_frame,
+        press_lag_s=learning.press_lag_s,
     )
 
 

@@ -307,35 +307,85 @@ def test_supervision_changes_nothing_in_manual_modes() -> None:
 # --------------------------------------------------------------------------- honest coaching labels
 
 
+def lagged(mode: Mode, lag: float = 0.6, window: float = 30.0) -> ModeMachine:
+    m = ModeMachine(TIMING, has_controller=True, coaching=True, approval_window_s=window,
+                    press_lag_s=lag)
+    m.handle(modes.ModeRequested(mode), 0.0)
+    return m
+
+
+def recorded(effects: list[modes.Effect]) -> list[modes.RecordCase]:
+    return [e for e in effects if isinstance(e, modes.RecordCase)]
+
+
 def test_a_press_before_the_margin_drops_the_pending_approval_and_labels_the_decision_frame() -> None:
-    m = coached(window=30.0)
+    m = lagged(Mode.AUTONOMOUS)
     m.handle(modes.DriveHeld(L), 0.0)  # a first correction opens the approval window
     m.handle(modes.Released("up"), 0.1)
     m.tick(0.5)
     m.handle(modes.Decided(F, 11), 0.5)  # approval pending until 0.5 + 0.5 + 0.7
-    # 0.6 s later (a reaction time) the person objects, in the middle of the next step
     m.tick(0.8)
     m.tick(1.0)
     m.handle(modes.Decided(F, 12), 1.0)
+    # 0.6 s after decision 11 (a reaction time) the person objects, in the middle of a step:
+    # decision 12 began within the press lag and takes the press; decision 11 is not approved
     effects = m.handle(modes.DriveHeld(R), 1.1)
-    assert modes.RecordCase(R, "correction", 12) in effects  # labelled on the frame decided on
-    assert not [e for e in m.tick(10.0) if isinstance(e, modes.RecordCase) and e.kind == "approval"]
+    assert recorded(effects) == [modes.RecordCase(R, "correction", 12)]
+    assert not [e for e in recorded(m.tick(10.0)) if e.kind == "approval"]
 
 
-def test_the_held_steps_of_a_correction_and_a_late_press_use_fresh_frames() -> None:
-    m = coached(window=30.0)
+def test_a_press_relabels_every_decision_within_the_lag_even_unwatched() -> None:
+    m = lagged(Mode.AUTONOMOUS, lag=0.6, window=0.0)  # no approvals at all
+    m.handle(modes.Decided(F, 1), 0.0)
+    m.tick(0.5)
+    assert recorded(m.handle(modes.Decided(F, 2), 0.5)) == []
+    effects = m.handle(modes.DriveHeld(L), 0.55)  # a reaction to decision 1's scene
+    assert recorded(effects) == [modes.RecordCase(L, "correction", 1), modes.RecordCase(L, "correction", 2)]
+    assert modes.Drive(L) in effects  # the override drives at once
+
+
+def test_the_held_steps_of_a_correction_wait_the_lag_and_a_release_drops_them() -> None:
+    m = lagged(Mode.AUTONOMOUS, lag=0.6)
     m.handle(modes.Decided(F, 5), 0.0)
     m.tick(0.3)
-    effects = m.handle(modes.DriveHeld(L), 2.0)  # long after the last decision: nothing to object to
-    assert modes.RecordCase(L, "correction", None) in effects
-    m.tick(2.3)
-    assert modes.RecordCase(L, "correction", None) in m.tick(2.5)  # held on: its own frame
+    effects = m.handle(modes.DriveHeld(L), 2.0)  # long after the last decision: its own frame
+    assert kinds(effects) == ["Intervened", "KeepFrame", "Drive"]
+    assert recorded(m.tick(2.3)) == []
+    assert recorded(m.tick(2.5)) == []  # held on: a second step, its frame kept too
+    assert recorded(m.tick(2.6)) == [modes.RecordCase(L, "correction", None, 1)]  # the lag passed
+    m.tick(2.8)
+    m.handle(modes.Released("up"), 2.9)  # the release reacts to the step of 2.5: dropped
+    assert recorded(m.tick(10.0)) == []
 
 
-def test_correction_frame_press_labels_on_the_newest_frame() -> None:
-    m = ModeMachine(
-        TIMING, has_controller=True, coaching=True, approval_window_s=30.0, correction_frame="press"
-    )
-    m.handle(modes.ModeRequested(Mode.AUTONOMOUS), 0.0)
+def test_training_cases_wait_the_lag_and_a_change_of_command_relabels_them() -> None:
+    m = lagged(Mode.TRAINING, lag=0.6)
+    assert kinds(m.handle(modes.DriveHeld(L), 0.0)) == ["KeepFrame", "Drive"]
+    assert kinds(m.tick(0.3)) == ["StopMotors"]  # the step ends; held, the next begins at 0.5
+    assert kinds(m.tick(0.5)) == ["KeepFrame", "Drive"]
+    assert recorded(m.tick(0.6)) == [modes.RecordCase(L, "demonstration", None, 1)]
+    # the person saw the step of 0.5 go too far: its case takes the new command
+    effects = m.handle(modes.DriveHeld(F), 0.9)
+    assert recorded(effects) == [modes.RecordCase(F, "demonstration", None, 2)]
+    assert "Drive" not in kinds(effects)  # paced: the new command drives at the next slot
+    assert kinds(m.tick(1.0)) == ["StopMotors", "KeepFrame", "Drive"]
+
+
+def test_without_a_press_lag_cases_are_recorded_at_once_as_in_the_thesis() -> None:
+    m = lagged(Mode.TRAINING, lag=0.0)
+    assert m.handle(modes.DriveHeld(L), 0.0) == [modes.RecordCase(L), modes.Drive(L)]
+    m = lagged(Mode.AUTONOMOUS, lag=0.0)
     m.handle(modes.Decided(F, 9), 0.0)
-    assert modes.RecordCase(R, "correction", None) in m.handle(modes.DriveHeld(R), 0.2)
+    assert recorded(m.handle(modes.DriveHeld(R), 0.2)) == [modes.RecordCase(R, "correction", None)]
+
+
+def test_a_tap_keeps_its_case_but_a_release_drops_the_steps_the_hold_repeated() -> None:
+    m = lagged(Mode.TRAINING, lag=0.6)
+    m.handle(modes.DriveHeld(L), 0.0)
+    m.handle(modes.Released("up"), 0.2)  # a tap: the press's own step is what was asked for
+    assert recorded(m.tick(0.6)) == [modes.RecordCase(L, "demonstration", None, 1)]
+    m.handle(modes.DriveHeld(F), 1.0)
+    m.tick(1.3)
+    m.tick(1.5)  # the hold repeats the step
+    m.handle(modes.Released("up"), 1.7)  # reacting to the scene of 1.5: not wanted
+    assert recorded(m.tick(5.0)) == [modes.RecordCase(F, "demonstration", None, 2)]

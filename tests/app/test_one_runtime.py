@@ -104,8 +104,11 @@ class Phone:
 
 
 def config_of() -> RoverConfig:
-    # `roverd run --sim`: the simulated camera and link; the shipped defaults otherwise
-    return parse_config({"camera": {"source": "sim"}, "link": {"kind": "sim"}}, "<one runtime test>")
+    # `roverd run --sim`: the simulated camera and link; the shipped defaults otherwise, but
+    # for a press lag of two quarters of an interval, so the script's releases (a quarter
+    # interval after a step began) keep their 0.25 s to spare either way on the wall clock
+    return parse_config({"camera": {"source": "sim"}, "link": {"kind": "sim"},
+                         "learning": {"press_lag_s": 0.5}}, "<one runtime test>")
 
 
 def story(directory: Path) -> Coroutine[Any, Any, Stored]:
@@ -143,9 +146,10 @@ def test_the_same_presses_store_the_same_cases_under_virtual_and_wall_time(tmp_p
     wall = asyncio.run(story(tmp_path / "wall"))
 
     assert virtual.errors == [] and wall.errors == []
-    # Train Vision: 3 + 1 + 2 steps sample the road; Training: 2 + 2 + 1 + 3 + 2 + 1 cases
+    # Train Vision: 3 + 1 + 2 steps sample the road. Training: 2 + 2 + 1 + 3 + 2 + 1 steps,
+    # and a release drops the step its hold repeated a quarter interval before (press lag)
     assert virtual.road == 6
-    assert [label for label, _kind in virtual.cases] == [0, 0, 1, 1, 2, 0, 0, 0, 2, 2, 1]
+    assert [label for label, _kind in virtual.cases] == [0, 1, 2, 0, 0, 2, 1]
     assert {kind for _label, kind in virtual.cases} == {"demonstration"}
     assert len(virtual.drives) == 6 + 11
     # the wall clock: the same samples, the same cases in the same order, the same drives

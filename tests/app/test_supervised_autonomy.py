@@ -290,7 +290,9 @@ async def test_over_the_websocket_a_page_that_leaves_stops_autonomy(tmp_path: Pa
 async def test_coaching_labels_wait_for_the_person_and_store_the_frame_decided_on(tmp_path: Path) -> None:
     config = small_config(
         remote={"autonomy_timeout_s": 5.0},
-        learning={"coaching": True, "approval_window_s": 30.0, "approval_margin_s": 0.3},
+        # a press lag of one decision interval and a bit: a press relabels one or two decisions
+        learning={"coaching": True, "approval_window_s": 30.0, "approval_margin_s": 0.3,
+                  "press_lag_s": 0.1},
     )
     camera, link, remote = FakeCamera(), FakeLink(), HubRemote()
     runtime = make_runtime(tmp_path, config, camera, link, [remote])
@@ -314,7 +316,9 @@ async def test_coaching_labels_wait_for_the_person_and_store_the_frame_decided_o
         remote.drive_autonomously("web-1")
         remote.send("web-1", DriveMessage(command="L"))  # a correction opens the approval window
         remote.send("web-1", ReleaseMessage())
-        await wait_until(lambda: len(cases("approval")) >= 2, 5.0, "approvals")
+        # (the correction's own case waits the press lag: it may come after the approvals)
+        await wait_until(lambda: len(cases("approval")) >= 2 and len(cases("correction")) == 1, 5.0,
+                         "approvals and the first correction")
         interval, margin = config.drive.decision_interval_s, 0.3
         for approval in cases("approval"):
             seq = int(approval["frame"])
@@ -326,9 +330,14 @@ async def test_coaching_labels_wait_for_the_person_and_store_the_frame_decided_o
         await wait_until(lambda: runtime.machine.motion is not None, 5.0, "a controller step")
         objected = decided[-1][1]
         approvals_before = len(cases("approval"))
+        corrections_before = len(cases("correction"))
         remote.send("web-1", DriveMessage(command="R"))  # held until its first step is stored
-        await wait_until(lambda: len(cases("correction")) >= 2, 5.0, "the second correction")
+        await wait_until(lambda: str(objected) in [e["frame"] for e in cases("correction")], 5.0,
+                         "the correction of the decision under way")
         remote.send("web-1", ReleaseMessage())
-        assert cases("correction")[-1]["frame"] == str(objected)
+        # the decision under way began within the press lag: relabelled with the press, as
+        # is the one before if it began within it
+        relabelled = cases("correction")[corrections_before:]
+        assert {e["command"] for e in relabelled} == {"R"}
         await asyncio.sleep(3 * (interval + margin))
         assert str(objected) not in [e["frame"] for e in cases("approval")[approvals_before:]]

@@ -55,8 +55,12 @@ class ControlLoop:
         self.cases_refused = 0
         self._refusal_logged_at = -math.inf
         # as many as a pending approval can still refer to (4 at the shipped 0.5 s and 0.7 s)
-        timing = daemon.machine
-        self._frames_kept = 2 + math.ceil(timing.approval_margin_s / timing.timing.interval_s)
+        machine = daemon.machine
+        interval = machine.timing.interval_s
+        self._frames_kept = 2 + math.ceil(max(machine.approval_margin_s, machine.press_lag_s) / interval)
+        # the frames of held steps whose cases wait for a press lag (KeepFrame), by tag
+        self._kept_frames: dict[int, Frame] = {}
+        self._kept_bound = 2 + math.ceil(machine.press_lag_s / interval)
         self._interruptions = 0  # mode changes, faults and stops so far (see `_interrupted`)
         # the refusal last logged (request, reason), when, and its repeats not logged since
         self._rejected_logged: tuple[str, str, float] | None = None
@@ -116,6 +120,12 @@ class ControlLoop:
                 frame = self.camera.fresh_frame("road sample")
                 if frame is not None:
                     d.spawn("sample", self._store_sample(frame))
+            elif isinstance(effect, modes.KeepFrame):
+                frame = self.camera.fresh_frame("training case")
+                if frame is not None:
+                    self._kept_frames[effect.tag] = frame
+                    for old in sorted(self._kept_frames)[: -self._kept_bound]:
+                        del self._kept_frames[old]
             elif isinstance(effect, modes.RecordCase):
                 frame = self._frame_for(effect)
                 if frame is not None and self._may_store(frame, effect):
@@ -159,7 +169,13 @@ class ControlLoop:
         self._rejected_repeats = 0
 
     def _frame_for(self, effect: modes.RecordCase) -> Frame | None:
-        """The frame a case's label refers to: its decision's, else the newest fresh one."""
+        """The frame a case's label refers to: its decision's or the one kept for it, else the
+        newest fresh one (a kept frame that is gone: none, the case is not stored)."""
+        if effect.frame_tag is not None:
+            kept = self._kept_frames.pop(effect.frame_tag, None)
+            if kept is None:
+                self.daemon.log("case_frame_missing", tag=effect.frame_tag, kind=effect.kind)
+            return kept
         if effect.frame_seq is not None:
             frame = self._decision_frames.get(effect.frame_seq)
             if frame is not None:
