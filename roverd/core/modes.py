@@ -22,7 +22,8 @@ and letting go drops the cases of the steps the hold repeated within it (the per
 longer wanted them; the press's own first step, a tap, stays). A held step's frame is
 kept when the step begins (KeepFrame) and its case is recorded once the lag passed with no
 change; a press that labelled a decision's frame stores no other case for its first step.
-With no lag (the thesis) a case is recorded as its step begins.
+A stop, a fault or a mode change records what waits of a press's own first step and drops
+the rest. With no lag (the thesis) a case is recorded as its step begins.
 
 Without coaching (the thesis), a press in Autonomous takes over to Idle.
 
@@ -370,10 +371,10 @@ class ModeMachine:
         if self.watched:
             return []
         self._last_correction_at = None  # no approvals until a person corrects again
-        self._pending.clear()
+        kept = self._cut_short()
         if self.mode is not Mode.AUTONOMOUS:
-            return []
-        return self._set_mode(Mode.IDLE, now, f"autonomy stopped, nobody watching: {reason}")
+            return kept
+        return self._set_mode(Mode.IDLE, now, f"autonomy stopped, nobody watching: {reason}") + kept
 
     def _due(self, now: float) -> bool:
         return self._next_step_at is None or now >= self._next_step_at
@@ -392,7 +393,7 @@ class ModeMachine:
 
     def _estop(self, reason: str) -> list[Effect]:
         effects: list[Effect] = [EmergencyStop(reason)]
-        self._halt()
+        effects.extend(self._halt())
         if self.evolving:
             self.evolving = False
             effects.append(StopEvolution("e-stop"))
@@ -429,7 +430,7 @@ class ModeMachine:
                 )
             ]
         effects: list[Effect] = [StopMotors(f"mode {mode.value}")]
-        self._halt()
+        effects.extend(self._halt())
         if self.evolving and mode is not Mode.TRAINING and not (self.coaching and mode is Mode.AUTONOMOUS):
             self.evolving = False
             effects.append(StopEvolution(f"mode {mode.value}"))
@@ -441,14 +442,24 @@ class ModeMachine:
         effects.extend(self._maybe_start_evolution())
         return effects
 
-    def _halt(self) -> None:
+    def _cut_short(self) -> list[Effect]:
+        """A stop, a fault or a mode change ends what waits: a press's own first step is
+        recorded (it was asked for, as a tap is), the steps a hold repeated and the pending
+        approvals are not (nobody had the chance to object)."""
+        effects: list[Effect] = [w.case(w.command, w.kind) for w in self._pending
+                                 if w.kind != "approval" and not w.repeat]
+        self._pending.clear()
+        return effects
+
+    def _halt(self) -> list[Effect]:
         self._last_correction_at = None
-        self._pending.clear()  # never recorded: the mode changed, a stop or a fault came first
+        effects = self._cut_short()
         self.held = None
         self.motion = None
         self.awaiting_decision = False
         self._step_ends_at = None
         self._next_step_at = None
+        return effects
 
     def _decided(self, command: Command | None, now: float, frame_seq: int | None = None) -> list[Effect]:
         if self.mode is not Mode.AUTONOMOUS or not self.awaiting_decision:
@@ -471,11 +482,11 @@ class ModeMachine:
     def _fault(self, kind: str, detail: str) -> list[Effect]:
         new = kind not in self.faults
         self.faults[kind] = detail
-        self._pending.clear()
+        kept = self._cut_short()
         self.motion = None
         self.awaiting_decision = False
         self._step_ends_at = None
-        return [StopMotors(f"fault {kind}: {detail}")] if new else []
+        return ([StopMotors(f"fault {kind}: {detail}")] if new else []) + kept
 
     def _fault_cleared(self, kind: str, now: float) -> list[Effect]:
         if self.faults.pop(kind, None) is None or self.faults:

@@ -78,9 +78,11 @@ class FakeCamera:
         self.started = False
         self._slot.close("not started")
 
-    def push(self, image: np.ndarray | None = None) -> Frame:
+    def push(self, image: np.ndarray | None = None, t: float | None = None) -> Frame:
+        """A new frame, captured now (or at `t`, on time.monotonic's clock)."""
         self._seq += 1
-        frame = Frame(image if image is not None else road_image(self.rng), time.monotonic(), self._seq)
+        taken = time.monotonic() if t is None else t
+        frame = Frame(image if image is not None else road_image(self.rng), taken, self._seq)
         self.pushed_at = asyncio.get_running_loop().time()
         self._slot.publish(frame)
         return frame

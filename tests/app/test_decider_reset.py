@@ -3,6 +3,7 @@ decision under way when one comes is not remembered by the fresh decider."""
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any
@@ -90,13 +91,13 @@ async def test_a_decision_under_way_at_a_fault_is_not_remembered(tmp_path: Path)
     spawned: list[tuple[str, Coroutine[Any, Any, None]]] = []
     runtime.daemon.spawn = lambda name, coro: spawned.append((name, coro))
     await camera.start()
-    camera.push()
     runtime.state.controller = _controller()
     control = runtime.control
     await control.serve(modes.ControllerChanged(True))
     await control.serve(rm.Supervision(True, "c1 is watching"))  # Autonomous needs a watcher
     await control.serve(rm.SetMode("autonomous", "c1"))
     name, asked = spawned.pop()
+    camera.push()  # a frame after the motors stopped for the mode change
     assert name == "decision" and runtime.machine.awaiting_decision
     await control.serve(modes.FaultRaised("camera", "no frame for 0.5 s"))  # while it decides
     await asked
@@ -113,3 +114,28 @@ async def test_a_decision_under_way_at_a_fault_is_not_remembered(tmp_path: Path)
     decided = runtime.events.get_nowait()
     assert isinstance(decided, modes.Decided) and decided.command == Command.LEFT
     assert decided.frame_seq is not None
+
+
+async def test_a_decision_waits_for_a_frame_captured_after_the_motors_stopped(tmp_path: Path) -> None:
+    camera = FakeCamera()
+    runtime = _runtime(tmp_path, camera)
+    spawned: list[tuple[str, Coroutine[Any, Any, None]]] = []
+    runtime.daemon.spawn = lambda name, coro: spawned.append((name, coro))
+    await camera.start()
+    runtime.state.controller = _controller()
+    control = runtime.control
+    await control.serve(modes.ControllerChanged(True))
+    await control.serve(rm.Supervision(True, "c1 is watching"))
+    await control.serve(rm.SetMode("autonomous", "c1"))  # stops the motors, asks for a decision
+    _name, asked = spawned.pop()
+    stopped = runtime.daemon.clock.now()
+    deciding = asyncio.ensure_future(asked)
+    blurred = camera.push(t=stopped - 0.05)  # delivered now, but captured while still moving
+    for _ in range(20):
+        await asyncio.sleep(0)
+    assert not deciding.done()  # passed over
+    still = camera.push(t=stopped + 0.01)
+    await deciding
+    decided = runtime.events.get_nowait()
+    assert isinstance(decided, modes.Decided) and decided.frame_seq == still.seq != blurred.seq
+    assert runtime.status()["decision_wait_ms"] == control.decision_wait_ms >= 0.0

@@ -389,3 +389,14 @@ def test_a_tap_keeps_its_case_but_a_release_drops_the_steps_the_hold_repeated() 
     m.tick(1.5)  # the hold repeats the step
     m.handle(modes.Released("up"), 1.7)  # reacting to the scene of 1.5: not wanted
     assert recorded(m.tick(5.0)) == [modes.RecordCase(F, "demonstration", None, 2)]
+
+
+def test_a_stop_records_the_press_s_own_step_and_drops_what_the_hold_repeated() -> None:
+    m = lagged(Mode.TRAINING, lag=0.6)
+    m.handle(modes.DriveHeld(L), 0.0)
+    m.tick(0.3)
+    m.tick(0.5)  # a repeat, tag 2 (the first step, tag 1, is recorded at 0.6)
+    effects = m.handle(modes.StopPressed("c1"), 0.55)
+    assert kinds(effects)[0] == "EmergencyStop"  # safety first
+    assert recorded(effects) == [modes.RecordCase(L, "demonstration", None, 1)]
+    assert recorded(m.tick(5.0)) == []

@@ -25,6 +25,9 @@ from roverd.ports import Frame
 
 INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
 INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
+# A decision passes over at most this many frames captured before the motors stopped (a
+# camera whose capture times never catch up decides on the newest anyway, and says so).
+POST_STEP_FRAMES = 5
 STORING_AT_ONCE = 2  # cases on their way to the store at once; more are refused, not queued
 REJECTED_LOG_EVERY_S = 5.0
 """The same refusal (request and reason) is logged at most once in this long: a direction held
@@ -65,6 +68,11 @@ class ControlLoop:
         # the refusal last logged (request, reason), when, and its repeats not logged since
         self._rejected_logged: tuple[str, str, float] | None = None
         self._rejected_repeats = 0
+        # when the motors were last told to stop (None: a step is driving): a decision is made
+        # on a frame captured after it, never on one blurred by or taken before the last step
+        self._still_since: float | None = None
+        self.decision_wait_ms = 0.0  # how long the last decision waited for such a frame
+        self._early_logged = False
 
     async def run(self) -> None:
         """Serve the event queue and the machine's deadlines until cancelled."""
@@ -109,10 +117,13 @@ class ControlLoop:
         supervisor = self.learning.supervisor
         for effect in effects:
             if isinstance(effect, modes.Drive):
+                self._still_since = None
                 await self.motors.drive(effect.command)
             elif isinstance(effect, modes.StopMotors):
+                self._stopped()
                 await self.motors.stop(effect.reason)
             elif isinstance(effect, modes.EmergencyStop):
+                self._stopped()
                 self.motors.emergency(effect.reason)
                 self._interrupted()
                 await self.motors.stop(effect.reason)
@@ -151,6 +162,30 @@ class ControlLoop:
             elif isinstance(effect, modes.Rejected):
                 self._log_rejected(effect)
                 d.state.notice = f"{effect.request}: {effect.reason}"
+
+    def _stopped(self) -> None:
+        if self._still_since is None:
+            self._still_since = self.daemon.clock.now()
+
+    async def _frame_after_step(self) -> Frame:
+        """The next frame to decide on: newer than the last decided, and captured once the
+        motors were stopped (a frame of the last step's motion is passed over)."""
+        camera = self.daemon.devices.camera
+        asked = self.daemon.clock.now()
+        frame = await camera.next_frame(self._last_decided_seq)
+        for _ in range(POST_STEP_FRAMES):
+            if self._still_since is None or frame.t >= self._still_since:
+                self._early_logged = False
+                break
+            frame = await camera.next_frame(frame.seq)
+        else:
+            if self._still_since is not None and frame.t < self._still_since and not self._early_logged:
+                self._early_logged = True  # once, until a frame after a stop comes again
+                self.daemon.log("decision_frame_early", level="warning", frame_t=round(frame.t, 3),
+                                stopped=round(self._still_since, 3),
+                                fix="the camera's capture times lag the stop; check [camera] and its clock")
+        self.decision_wait_ms = round(1000.0 * max(0.0, self.daemon.clock.now() - asked), 1)
+        return frame
 
     def _log_rejected(self, effect: modes.Rejected) -> None:
         """`rejected`, but a repeat of the refusal last logged only once per REJECTED_LOG_EVERY_S."""
@@ -261,7 +296,7 @@ class ControlLoop:
         seq: int | None = None
         try:
             async with asyncio.timeout(d.config.camera.stale_after_s):
-                frame = await d.devices.camera.next_frame(self._last_decided_seq)
+                frame = await self._frame_after_step()
             controller = d.state.controller
             if controller is not None:
                 # Algorithm 1 and the net cost ~1 ms here, several on a Pi: off the loop.

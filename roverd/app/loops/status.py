@@ -66,6 +66,7 @@ class StatusLoop:
             },
             "evolution": {**supervisor.progress.as_status(), "error": supervisor.last_error},
             "decision": s.decision.letter if s.decision is not None else None,
+            "decision_wait_ms": self.control.decision_wait_ms,
             "outputs": list(s.outputs),
             "link": {"connected": health.connected, "detail": health.detail},
             "camera": {"fps": round(float(camera.fps), 1), "stale": self.camera.stale},
