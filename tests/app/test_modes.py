@@ -18,7 +18,7 @@ def kinds(effects: list[modes.Effect]) -> list[str]:
 
 
 def machine(mode: Mode = Mode.IDLE, **kw: bool) -> ModeMachine:
-    m = ModeMachine(TIMING, **kw)  # type: ignore[arg-type]
+    m = ModeMachine(TIMING, **kw)
     if mode is not Mode.IDLE:
         m.handle(modes.ModeRequested(mode), 0.0)
     return m
