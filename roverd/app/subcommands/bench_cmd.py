@@ -13,6 +13,7 @@ import cv2
 
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
 from roverd.bench.daemon import (
+    bench_driving_writes,
     bench_loop_lag_sim,
     bench_memory,
     bench_memory_coaching_hour,
@@ -42,6 +43,7 @@ def sections() -> list[Section]:
         ("memory_training_hold", bench_memory_training_hold),
         ("memory_coaching_hour", bench_memory_coaching_hour),
         ("case_saves", bench_case_saves),
+        ("driving_writes", bench_driving_writes),
         ("snapshot_deltas", bench_snapshot_deltas),
     ]
 
@@ -174,7 +176,23 @@ def _print_snapshot_deltas(r: dict[str, Any]) -> None:
           f"({r['ratio']:.4f}x; {r['deltas_sent']:.0f} deltas, {r['whole_snapshots_sent']:.0f} whole)")
 
 
+def _print_driving_writes(r: dict[str, Any]) -> None:
+    print(f"roverd run --sim, {r['seconds']:.0f} s of driving (forward 2 s, a turn 0.5 s), "
+          "what a minute writes to the SD card:")
+    for mode in ("idle", "training"):
+        if f"{mode}_log_bytes_per_min" not in r:
+            continue
+        prefix = f"{mode}_state_bytes_per_min_"
+        files = ", ".join(f"{key[len(prefix):]} {value / 1e3:,.0f} kB"
+                          for key, value in r.items() if key.startswith(prefix))
+        print(f"  {mode}: log {r[f'{mode}_log_bytes_per_min'] / 1e3:.1f} kB "
+              f"({r[f'{mode}_log_lines_per_min']:.0f} lines, {r[f'{mode}_motor_lines_per_min']:.0f} motor); "
+              f"state saves {r[f'{mode}_state_bytes_per_min'] / 1e3:,.0f} kB "
+              f"({r[f'{mode}_state_saves_per_min']:.0f} saves{': ' + files if files else ''})")
+
+
 PRINTERS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "driving_writes": _print_driving_writes,
     "memory_training_hold": _print_training_hold,
     "memory_coaching_hour": _print_coaching_hour,
     "case_saves": lambda r: print("\n".join(printable(r))),
