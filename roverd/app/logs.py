@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import IO
+from typing import IO, Literal
 
 _BARE = re.compile(r"^[A-Za-z0-9_.:/@+\-,\[\]]+$")
 _PAIR = re.compile(r'([A-Za-z0-9_.]+)=("(?:[^"\\]|\\.)*"|\S*)')
@@ -55,6 +55,12 @@ def parse_line(line: str) -> dict[str, str]:
 LOG_QUEUE_LINES = 10_000
 """Unwritten lines an EventLog holds for its writer thread; past that it drops and counts them."""
 
+LogLevel = Literal["debug", "info"]
+DEBUG = "debug"
+"""The `level` of a line written only when the log's level is "debug" (`[runtime] log_level`):
+the motor gate's every drive and step-end stop, two lines a step that would otherwise be
+most of what the journal writes to the SD card while driving (docs/daemon.md, Logs)."""
+
 
 class EventLog:
     """Writes one line per event; thread-safe; `sink` sees every line (for tests and status).
@@ -64,6 +70,8 @@ class EventLog:
     stdout (a slow journald) never blocks the event loop. When it is full the line is dropped and
     counted; the writer then says so with an `event=log_dropped lines=N` line. `flush` waits
     (bounded) until every queued line is written; the process calls `close` on its way out.
+    A line logged with `level="debug"` goes to `sink` but reaches the stream only when `level`
+    is "debug".
     """
 
     def __init__(
@@ -73,8 +81,10 @@ class EventLog:
         *,
         echo: bool = True,
         queue_lines: int = LOG_QUEUE_LINES,
+        level: LogLevel = "info",
     ) -> None:
         self._stream = stream
+        self.level: LogLevel = level
         self._echo = echo
         self._sink = sink
         self._lock = threading.Lock()
@@ -93,7 +103,7 @@ class EventLog:
         with self._lock:
             if self._sink is not None:
                 self._sink(line)
-            if not self._echo:
+            if not self._echo or (self.level != DEBUG and fields.get("level") == DEBUG):
                 return
             if self._writer is None:
                 self._writer = threading.Thread(target=self._write_lines, name="roverd-log", daemon=True)

@@ -169,6 +169,10 @@ class StopMotors:
     reason: str
 
 
+STEP_END = "step end"
+"""The reason of the stop that ends every drive step (the one routine stop)."""
+
+
 @dataclass(frozen=True, slots=True)
 class EmergencyStop:
     """Stop the motors at once, out of band."""

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 
 from roverd.core.commands import Command
 from roverd.core.mode_events import (
+    STEP_END,
     CaseKind,
     CasesChanged,
     ControllerChanged,
@@ -84,6 +85,7 @@ from roverd.core.mode_events import (
 from roverd.errors import InputError
 
 __all__ = [
+    "STEP_END",
     "CaseKind",
     "CasesChanged",
     "ControllerChanged",
@@ -256,7 +258,7 @@ class ModeMachine:
                 and not self.faults
             )
             if not continuing:
-                effects.append(StopMotors("step end"))
+                effects.append(StopMotors(STEP_END))
         if self._wants_step() and self._next_step_at is not None and now >= self._next_step_at:
             if self.held is not None and (self.mode.manual or self._coached):
                 effects.extend(self._begin_step(self.held, now))

@@ -2,10 +2,26 @@
 
 from __future__ import annotations
 
+import asyncio
 import io
 import logging
+from pathlib import Path
+
+import pytest
+from app_fakes import (
+    FakeCamera,
+    FakeLink,
+    FakeRemote,
+    Running,
+    feeding,
+    make_runtime,
+    small_config,
+    wait_until,
+)
 
 from roverd.app.logs import EventLog, parse_line, route_logging
+from roverd.core import remote as rm
+from roverd.core.commands import Command
 
 
 def test_adapter_logging_becomes_one_event_line_each() -> None:
@@ -106,3 +122,40 @@ def test_a_stalled_stream_never_blocks_the_caller_and_drops_are_counted() -> Non
     assert [f["n"] for f in fields[:50]] == [str(n) for n in range(50)]  # in order, the same format
     assert fields[1]["text"] == "two words"
     assert fields[-1]["lines"] == "31"
+
+
+def test_debug_lines_reach_the_stream_only_at_the_debug_level() -> None:
+    for level, written in (("info", ["kept"]), ("debug", ["step", "kept"])):
+        stream, seen = io.StringIO(), list[str]()
+        log = EventLog(stream, seen.append, level=level)  # type: ignore[arg-type]
+        log("step", level="debug", n=1)
+        log("kept", level="warning", n=2)
+        assert log.flush(10.0)
+        assert [parse_line(x)["event"] for x in stream.getvalue().splitlines()] == written
+        assert [parse_line(x)["event"] for x in seen] == ["step", "kept"]  # the sink sees all
+
+
+@pytest.mark.parametrize("level", ["info", "debug"])
+async def test_driving_writes_no_motor_line_per_step_at_the_default_level(tmp_path: Path, level: str) -> None:
+    """docs/daemon.md (Logs): a step's drive and its step-end stop are debug lines; a stop
+    with another reason (the release) is still written."""
+    config = small_config(drive={"step_s": 0.03, "decision_interval_s": 0.05})
+    stream, seen = io.StringIO(), list[str]()
+    log = EventLog(stream, seen.append, level=level)  # type: ignore[arg-type]
+    link, remote, camera = FakeLink(), FakeRemote(), FakeCamera()
+    runtime = make_runtime(tmp_path, config, camera=camera, link=link, remotes=[remote], log=log)
+    async with feeding(camera), Running(runtime):
+        remote.send(rm.Drive(Command.FORWARD, "phone"))
+        await wait_until(lambda: sum(c[0] == "drive" for c in link.calls) >= 4, 10.0, "4 steps")
+        remote.send(rm.Release("button up"))
+        await wait_until(lambda: link.last() == "stop", 10.0, "stopped")
+        await asyncio.sleep(0.1)
+    assert log.flush(10.0)
+    written = [parse_line(x) for x in stream.getvalue().splitlines() if x.startswith("event=motor ")]
+    every = [parse_line(x) for x in seen if x.startswith("event=motor ")]
+    steps = [f for f in every if f["action"] == "drive" or f.get("reason") == "step end"]
+    assert len([f for f in steps if f["action"] == "drive"]) >= 4
+    assert all(f["level"] == "debug" for f in steps)
+    released = [f for f in written if f["action"] == "stop" and f["reason"].startswith("released")]
+    assert released, written
+    assert [f for f in written if f in steps] == ([] if level == "info" else steps)

@@ -12,6 +12,7 @@ from collections.abc import Coroutine
 from typing import Any
 
 from roverd.app.daemon import Daemon
+from roverd.app.logs import DEBUG
 from roverd.core import modes
 from roverd.core.commands import Command
 from roverd.errors import RoverError
@@ -92,7 +93,10 @@ class Motors:
         """Stop the motors; a failing or slow link gets the out-of-band stop and a fault."""
         d = self.daemon
         self._record("stop", 0, 0)
-        d.log("motor", action="stop", reason=reason)
+        if reason == modes.STEP_END:
+            d.log("motor", level=DEBUG, action="stop", reason=reason)
+        else:
+            d.log("motor", action="stop", reason=reason)
         await self._call("stop", d.devices.link.stop())
 
     async def recover(self) -> None:
@@ -137,5 +141,5 @@ class Motors:
         d = self.daemon
         left, right = d.config.drive.wheels(command)
         self._record("drive", left, right)
-        d.log("motor", action="drive", command=command.letter, left=left, right=right)
+        d.log("motor", level=DEBUG, action="drive", command=command.letter, left=left, right=right)
         await self._call("drive", d.devices.link.drive(left, right))

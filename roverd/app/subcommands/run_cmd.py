@@ -218,7 +218,7 @@ def run_daemon(args: argparse.Namespace) -> int:
     state_dir = state_dir_of(args.state_dir, config)
     track = sim_track(args, config)
     check_port(config, args, state_dir)  # before anything starts: no `ready`, then a crash
-    log = EventLog()
+    log = EventLog(level=config.runtime.log_level)
     route_logging(log)
     store = StateStore(state_dir, log)
     devices, body = build_devices(config, log, track)
