@@ -53,7 +53,8 @@ def require_tool(name: str, package: str) -> str:
     if path is None:
         raise ToolMissingError(
             f"{name} not found on PATH; install the Debian package {package} "
-            f"(scripts/install-system-deps installs every package roverd needs)"
+            f"(`scripts/install-system-deps firmware` installs the firmware's tools, `test` "
+            "those the tests need too)"
         )
     return path
 
