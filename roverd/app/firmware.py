@@ -162,6 +162,86 @@ def require_port(port: str) -> None:
         )
 
 
+SERVICE = "roverd"
+"""The systemd unit `roverd install` installs (systemd/roverd.service)."""
+PROC = Path("/proc")
+
+Systemctl = Callable[[list[str]], tuple[int, str]]
+"""Runs `systemctl ARGS`: (exit status, its output)."""
+
+
+def run_systemctl(args: list[str]) -> tuple[int, str]:
+    """The real systemctl."""
+    result = subprocess.run(["systemctl", *args], capture_output=True, text=True, check=False)
+    return result.returncode, (result.stdout + result.stderr).strip()
+
+
+def service_holding(port: str, systemctl: Systemctl, proc: Path = PROC) -> int | None:
+    """The main PID of the running roverd service when it has `port` open (the device a
+    symlink such as /dev/roverd-arduino names counts as the same port), else None."""
+    code, out = systemctl(["show", "--property=MainPID", "--value", SERVICE])
+    pid = int(out) if code == 0 and out.isdigit() else 0
+    if pid <= 0:
+        return None
+    device = os.path.realpath(port)
+    try:
+        descriptors = list((proc / str(pid) / "fd").iterdir())
+    except FileNotFoundError:
+        return None  # it ended just now
+    except OSError as error:
+        raise LinkError(
+            f"{SERVICE}.service runs (pid {pid}) and its open files cannot be read "
+            f"({error.strerror}), so it may hold {port}: run the flash with sudo (it stops the "
+            f"service and starts it again after), or `sudo systemctl stop {SERVICE}` first"
+        ) from None
+    for descriptor in descriptors:
+        with contextlib.suppress(OSError):
+            if os.path.realpath(descriptor) == device:
+                return pid
+    return None
+
+
+@contextlib.contextmanager
+def service_released(
+    port: str, systemctl: Systemctl | None = None, proc: Path = PROC,
+    say: Callable[[str], None] = print,
+) -> Iterator[bool]:
+    """Stop the roverd service for the block when it holds `port` (avrdude and the daemon
+    would both talk to the board), and start it again after, whatever the block did. Yields
+    whether it was stopped. Without systemctl (no systemd here) there is no service."""
+    if systemctl is None:
+        if shutil.which("systemctl") is None:
+            yield False
+            return
+        systemctl = run_systemctl
+    pid = service_holding(port, systemctl, proc)
+    if pid is None:
+        yield False
+        return
+    code, out = systemctl(["stop", SERVICE])
+    if code != 0:
+        raise LinkError(
+            f"{SERVICE}.service (pid {pid}) holds {port} and `systemctl stop {SERVICE}` failed "
+            f"(exit {code}: {out or 'no output'}): run the flash with sudo, or stop the service first"
+        )
+    say(f"stopped {SERVICE}.service (pid {pid} held {port}); it starts again after the flash")
+    failed = True
+    try:
+        yield True
+        failed = False
+    finally:
+        code, out = systemctl(["start", SERVICE])
+        if code == 0:
+            say(f"started {SERVICE}.service again")
+        elif failed:  # the block's own error says more; this one is told, not raised
+            say(f"`systemctl start {SERVICE}` failed (exit {code}: {out}); start it by hand")
+        else:
+            raise LinkError(
+                f"flashed, but `systemctl start {SERVICE}` failed (exit {code}: {out or 'no output'}); "
+                f"see `journalctl -u {SERVICE}` and start it with `sudo systemctl start {SERVICE}`"
+            )
+
+
 def flash_firmware(
     port: str,
     hex_path: Path | str,
@@ -170,20 +250,25 @@ def flash_firmware(
     programmer: str = "arduino",
     baud: int = 115200,
     runner: Callable[[list[str]], int] | None = None,
+    systemctl: Systemctl | None = None,
+    proc: Path = PROC,
+    say: Callable[[str], None] = print,
 ) -> None:
-    """Write the HEX to the board on `port` with avrdude (Uno bootloader: arduino, 115200)."""
+    """Write the HEX to the board on `port` with avrdude (Uno bootloader: arduino, 115200);
+    the roverd service is stopped around it when it holds the port (`service_released`)."""
     hex_file = Path(hex_path)
     if not hex_file.is_file():
         raise BuildError(f"{hex_file}: no such firmware image; run `roverd firmware build` first")
     require_tool("avrdude", "avrdude")
     require_port(port)
     command = flash_command(port, hex_file, mcu=mcu, programmer=programmer, baud=baud)
-    code = (runner or (lambda cmd: subprocess.run(cmd, check=False).returncode))(command)
-    if code != 0:
-        raise LinkError(
-            f"avrdude failed (exit {code}) writing {hex_file} to {port}; close anything else "
-            "using the port (roverd, a serial monitor) and check the board type"
-        )
+    with service_released(port, systemctl, proc, say):
+        code = (runner or (lambda cmd: subprocess.run(cmd, check=False).returncode))(command)
+        if code != 0:
+            raise LinkError(
+                f"avrdude failed (exit {code}) writing {hex_file} to {port}; close anything else "
+                "using the port (a roverd run in a terminal, a serial monitor) and check the board type"
+            )
 
 
 # ---------------------------------------------------------------- the simulated board

@@ -14,6 +14,7 @@ from roverd.app.firmware import (
     flash_command,
     flash_firmware,
     require_tool,
+    service_released,
 )
 from roverd.errors import LinkError, ToolMissingError
 
@@ -64,3 +65,79 @@ def test_flash_names_a_missing_port_and_a_missing_image(
 def test_a_missing_tool_names_its_package() -> None:
     with pytest.raises(ToolMissingError, match="install the Debian package avrdude-nope"):
         require_tool("roverd-no-such-tool", "avrdude-nope")
+
+
+class FakeSystemd:
+    """systemctl for the roverd unit, recording each call in `calls` (shared with the flash)."""
+
+    def __init__(self, calls: list[str], main_pid: int, fail: str = "") -> None:
+        self.calls = calls
+        self.main_pid = main_pid
+        self.fail = fail  # "stop" or "start": that call fails
+
+    def __call__(self, args: list[str]) -> tuple[int, str]:
+        self.calls.append(" ".join(args))
+        if args[0] == "show":
+            return 0, str(self.main_pid)
+        if args[0] == self.fail:
+            return 1, "Access denied"
+        return 0, ""
+
+
+def holding(tmp_path: Path, pid: int, device: Path) -> tuple[str, Path]:
+    """/proc with process `pid` holding `device` open, and a udev-style symlink to the device."""
+    proc = tmp_path / "proc"
+    (proc / str(pid) / "fd").mkdir(parents=True)
+    (proc / str(pid) / "fd" / "7").symlink_to(device)
+    device.touch()
+    link = tmp_path / "roverd-arduino"
+    link.symlink_to(device)
+    return str(link), proc
+
+
+def test_flash_stops_the_service_that_holds_the_port_and_starts_it_after(
+    firmware: FirmwareBuild, tmp_path: Path
+) -> None:
+    port, proc = holding(tmp_path, 4321, tmp_path / "ttyACM0")
+    calls: list[str] = []
+    said: list[str] = []
+
+    def avrdude(command: list[str]) -> int:
+        calls.append("avrdude")
+        return 0
+
+    flash_firmware(port, firmware.hex, runner=avrdude, systemctl=FakeSystemd(calls, 4321), proc=proc,
+                   say=said.append)
+    assert calls == ["show --property=MainPID --value roverd", "stop roverd", "avrdude", "start roverd"]
+    assert said[0] == f"stopped roverd.service (pid 4321 held {port}); it starts again after the flash"
+    # a failed flash starts it again too, and its own error is the one raised
+    calls.clear()
+    with pytest.raises(LinkError, match="avrdude failed"):
+        flash_firmware(port, firmware.hex, runner=lambda cmd: 1, systemctl=FakeSystemd(calls, 4321),
+                       proc=proc, say=said.append)
+    assert calls[-1] == "start roverd"
+
+
+def test_a_service_that_does_not_hold_the_port_is_left_running(tmp_path: Path) -> None:
+    port, proc = holding(tmp_path, 4321, tmp_path / "ttyUSB0")
+    other = tmp_path / "ttyACM1"
+    other.touch()
+    for pid, flashed in ((4321, str(other)), (0, port)):  # another port; the service not running
+        calls: list[str] = []
+        with service_released(flashed, FakeSystemd(calls, pid), proc, say=calls.append) as stopped:
+            calls.append("avrdude")
+        assert not stopped
+        assert calls == ["show --property=MainPID --value roverd", "avrdude"]
+
+
+def test_a_stop_that_fails_flashes_nothing_and_says_what_to_do(tmp_path: Path) -> None:
+    port, proc = holding(tmp_path, 4321, tmp_path / "ttyACM0")
+    calls: list[str] = []
+    with pytest.raises(LinkError, match=r"stop roverd` failed .*Access denied.*run the flash with sudo"), \
+            service_released(port, FakeSystemd(calls, 4321, fail="stop"), proc, say=calls.append):
+        calls.append("avrdude")
+    assert "avrdude" not in calls
+    calls.clear()
+    with pytest.raises(LinkError, match="flashed, but `systemctl start roverd` failed"), \
+            service_released(port, FakeSystemd(calls, 4321, fail="start"), proc, say=calls.append):
+        calls.append("avrdude")
