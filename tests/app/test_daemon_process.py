@@ -160,7 +160,7 @@ def test_service_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
         "ProtectSystem=strict",
         "NoNewPrivileges=yes",
         "PrivateTmp=yes",
-        "SupplementaryGroups=dialout video",
+        "SupplementaryGroups=dialout video bluetooth",
         "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6",
     ):
         assert needed in text
