@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "roverd.app.subcommands.firmware_cmd",
     "roverd.app.subcommands.doctor_cmd",
     "roverd.app.subcommands.install_cmd",
+    "roverd.app.subcommands.calibrate_cmd",
 )
 
 
