@@ -8,11 +8,12 @@ remotes, with a reaction time, an attention span and the scripted operator's jud
 The story follows thesis 4.2-4.3:
 1. Train Vision: the person drives the training track; every step samples the road under
    the rover into the road library (30 samples).
-2. Training: every step stores (frame, command) in the case store until there are 15 per
-   command. The mode machine starts evolution once every command has 10 cases; from then on
-   the supervisor runs as in the daemon: chunks of `[evolution] chunk_generations`, a new
-   budget of `[evolution] generations` for every new case, each improved controller
-   hot-swapped as it lands. The person waits in Training until the budget is spent.
+2. Training: every step stores (frame, command) in the case store until there are
+   `[cases] per_command` of each (25 in the roverd profile, 15 in the thesis's). The mode
+   machine starts evolution once every command has 10 cases; from then on the supervisor runs
+   as in the daemon: chunks of `[evolution] chunk_generations`, a new budget of
+   `[evolution] generations` for every new case, each improved controller hot-swapped as it
+   lands. The person waits in Training until the budget is spent.
 3. Coaching (roverd profile): in Autonomous the person follows the rover over
    `[learning] coaching_laps` passes of the training track and presses where its judgement
    differs from the step the rover began; the mode machine stores corrections and

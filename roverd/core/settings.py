@@ -68,7 +68,8 @@ class VisionConfig(Section):
 
 
 class CasesConfig(Section):
-    per_command: int = Field(15, ge=1, le=1000)
+    # the roverd profile's; the thesis profile's 15 is set by it (docs/experiment.md)
+    per_command: int = Field(25, ge=1, le=1000)
     min_per_command: int = Field(10, ge=1, le=1000)
     replacement: Literal["oldest", "spread", "first"] = "spread"
     coached_per_command: int = Field(40, ge=0, le=1000)

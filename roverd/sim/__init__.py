@@ -25,7 +25,7 @@ Public API of the world (docs/simulator.md explains every constant):
   ``.demonstrate(world, rover, renderer, rng, max_steps=None)`` -> iterator of
   ``(frame, Command)`` (the rover is stepped after each yield);
   ``collect_road_samples(...)``, ``collect_training_cases(...)`` and ``teach(...)`` fill a
-  ``RoadLibrary`` (30 samples) and ``TrainingCases`` (15 per command).
+  ``RoadLibrary`` (30 samples) and ``TrainingCases`` (`per_command` of each).
 - ``roverd.sim.devices``: ``SimBody``, ``SimCamera`` and ``SimMotorLink`` implement the
   ``Camera`` and ``MotorLink`` Protocols of ``roverd.ports`` for ``roverd run --sim``;
   ``ScaledClock`` runs simulated time faster than the wall; ``SimCamera(on_demand=True)``

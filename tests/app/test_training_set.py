@@ -173,5 +173,5 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     spec = TrainingSetSpec(regions="fixed10", generations=300, seed=1, track=str(loop_file))
     result = run_training_set(spec, config)
     assert result.profile == "roverd" and result.reaction_s == pytest.approx(0.55)
-    assert result.case_counts == (15, 15, 15) and len(result.interventions) == 1
+    assert result.case_counts == (25, 25, 25) and len(result.interventions) == 1
     assert result.corners_passed == 12, [lap.failed for lap in result.laps]

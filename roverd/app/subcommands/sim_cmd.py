@@ -29,9 +29,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         description=(
             "The daemon's own Runtime under a virtual clock, taught by a simulated person on a "
             "phone (reaction times, held presses, look-aways): Train Vision (30 road samples) and "
-            "Training (15 cases per command) on the training track, evolution from 10 cases per "
-            "command on at a modeled Raspberry Pi 4 rate, coaching passes, then the clockwise "
-            "and counter-clockwise test laps (thesis 4.2.3). Progress on stderr."
+            "Training ([cases] per_command cases per command: 25, the thesis 15) on the training "
+            "track, evolution from 10 cases per command on at a modeled Raspberry Pi 4 rate, "
+            "coaching passes, then the clockwise and counter-clockwise test laps (thesis 4.2.3). "
+            "Progress on stderr."
         ),
     )
     parser.add_argument(
