@@ -75,6 +75,8 @@ def translate(item: QueueItem) -> modes.Event | Beat:
         return modes.ModeRequested(modes.Mode(item.mode))
     if isinstance(item, remote_events.Supervision):
         return modes.SupervisionChanged(item.watched, item.reason)
+    if isinstance(item, remote_events.EditData):
+        return modes.EditRequested(item.edit)
     return item
 
 

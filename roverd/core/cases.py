@@ -11,8 +11,8 @@ in reversed column order. The tables evolution computes from the cases are in
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Collection, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -77,16 +77,50 @@ def decode_frame(data: bytes) -> ImageArray:
     return np.asarray(image, dtype=np.uint8)
 
 
+THUMBNAIL_SIZE = (80, 60)
+"""Width and height of the picture a case keeps of its frame, for a person to review."""
+THUMBNAIL_QUALITY = 70
+"""JPEG quality of the thumbnails: about 1-3 kB each (docs/core.md)."""
+
+
+def thumbnail(frame_bgr: ImageArray, size: tuple[int, int] = THUMBNAIL_SIZE,
+              quality: int = THUMBNAIL_QUALITY) -> bytes:
+    """A small JPEG of a frame (80 x 60 by default): what a person sees of a stored case."""
+    import cv2
+
+    frame = check_frame(frame_bgr)
+    small = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
+    ok, buffer = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise InputError("frame_bgr: OpenCV could not encode the thumbnail as JPEG")
+    return bytes(buffer)
+
+
 CaseSource = Literal["demonstration", "correction", "approval"]
 CASE_SOURCES: tuple[CaseSource, ...] = ("demonstration", "correction", "approval")
 
 
-@dataclass
+@dataclass(frozen=True, slots=True)
 class _Case:
     cells: bytes  # pack_cells of the frame's cell histograms
     command: Command
     serial: int
     source: CaseSource = "demonstration"
+    thumbnail: bytes = b""  # a small JPEG of the frame (b"": none, a case stored before them)
+    excluded: bool = False  # kept, but not given to evolution
+    at: float | None = None  # when it was recorded, on the caller's clock (not saved)
+
+
+@dataclass(frozen=True, slots=True)
+class StoredCase:
+    """One stored case as a person reviews it: its serial, label, source, thumbnail and
+    whether it is excluded from evolution."""
+
+    serial: int
+    command: Command
+    source: CaseSource
+    thumbnail: bytes
+    excluded: bool
 
 
 Replacement = Literal["oldest", "spread", "first"]
@@ -112,6 +146,12 @@ class TrainingCases:
     corrections alone are exactly the steps where the operator's judgement disagreed with
     the controller, so they over-represent the operator's errors (docs/experiment.md).
     With 0, coached cases are not kept at all.
+
+    A person may exclude a case (`exclude`): it stays in the store, with its place in its
+    command's library, but evolution no longer sees it (`packed`, `table`, `counts`,
+    `ready`) until it is included again. When a library is over-full its oldest excluded
+    case goes first, before the replacement rule picks among the others. `remove` deletes
+    cases (an undo), `clear` all of them; each change bumps `version`.
     """
 
     per_command: int = 15
@@ -122,6 +162,7 @@ class TrainingCases:
     _cases: dict[Command, deque[_Case]] = field(init=False, repr=False)
     _coached: dict[Command, deque[_Case]] = field(init=False, repr=False)
     _serial: int = field(init=False, default=0, repr=False)
+    _version: int = field(init=False, default=0, repr=False)
     _cache: dict[tuple[int, str], FloatArray] = field(init=False, default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -137,10 +178,13 @@ class TrainingCases:
         self._coached = {c: deque() for c in COMMANDS}
 
     def add(
-        self, frame_bgr: ImageArray, command: Command | int, *, source: CaseSource = "demonstration"
+        self, frame_bgr: ImageArray, command: Command | int, *, source: CaseSource = "demonstration",
+        at: float | None = None,
     ) -> bool:
-        """Store one case of a 640 x 480 BGR frame; False when the library did not keep it."""
-        return self.add_packed(self.pack(frame_bgr), command, source=source)
+        """Store one case of a 640 x 480 BGR frame, with its thumbnail; False when the library
+        did not keep it. `at`: when it was recorded (what `recorded_since` looks at)."""
+        return self.add_packed(self.pack(frame_bgr), command, source=source,
+                               thumbnail=thumbnail(frame_bgr), at=at)
 
     def pack(self, frame_bgr: ImageArray) -> bytes:
         """A 640 x 480 BGR frame's packed cell histograms: the costly half of `add`, which
@@ -148,22 +192,26 @@ class TrainingCases:
         return pack_cells(self.spec.cell_histograms(check_frame_size(frame_bgr)))
 
     def add_packed(
-        self, cells: bytes, command: Command | int, *, source: CaseSource = "demonstration"
+        self, cells: bytes, command: Command | int, *, source: CaseSource = "demonstration",
+        thumbnail: bytes = b"", at: float | None = None,
     ) -> bool:
-        """Store one case packed by `pack` (an instant); False when the library did not keep it."""
-        return self._append(cells, Command(command), source=source)
+        """Store one case packed by `pack` (an instant), with its `thumbnail` (`thumbnail()` of
+        its frame); False when the library did not keep it."""
+        return self._append(cells, Command(command), source=source, thumbnail=thumbnail, at=at)
 
     def _append(
         self, cells: bytes, command: Command, serial: int | None = None,
-        source: CaseSource = "demonstration",
+        source: CaseSource = "demonstration", thumbnail: bytes = b"", excluded: bool = False,
+        at: float | None = None,
     ) -> bool:
         if source not in CASE_SOURCES:
             raise InputError(f"source {source!r}: use one of {', '.join(CASE_SOURCES)}")
         self._serial = max(self._serial + 1, serial or 0)
-        case = _Case(cells, command, self._serial, source)
+        case = _Case(cells, command, self._serial, source, thumbnail, excluded, at)
         coached = source != "demonstration"
         if coached and self.coached_per_command == 0:
             return False
+        self._version += 1
         bucket = (self._coached if coached else self._cases)[command]
         bucket.append(case)
         if len(bucket) > (self.coached_per_command if coached else self.per_command):
@@ -171,6 +219,80 @@ class TrainingCases:
             del bucket[victim]
             return victim != len(bucket)
         return True
+
+    # ------------------------------------------------------------------ a person's changes
+
+    @property
+    def version(self) -> int:
+        """Increases with every change of the store (a case added, removed, excluded)."""
+        return self._version
+
+    @property
+    def last_serial(self) -> int:
+        """The serial the newest case stored was given (0 before any)."""
+        return self._serial
+
+    def recorded_since(self, t: float) -> list[int]:
+        """The serials of the cases recorded at `t` or later (`at`; restored cases have none)."""
+        return [c.serial for c in self._ordered() if c.at is not None and c.at >= t]
+
+    def newest(self, n: int) -> list[int]:
+        """The serials of the `n` newest cases."""
+        return [c.serial for c in self._ordered()[-n:]] if n > 0 else []
+
+    def remove(self, serials: Collection[int]) -> int:
+        """Delete the cases with these serials (an undo); how many there were."""
+        wanted = set(serials)
+        removed = 0
+        for bucket in (*self._cases.values(), *self._coached.values()):
+            kept = [c for c in bucket if c.serial not in wanted]
+            removed += len(bucket) - len(kept)
+            if len(kept) != len(bucket):
+                bucket.clear()
+                bucket.extend(kept)
+        if removed:
+            self._version += 1
+        return removed
+
+    def clear(self) -> int:
+        """Delete every case; how many there were. Serials go on counting (a new case is never
+        given an old one's serial by this store)."""
+        count = len(self)
+        for bucket in (*self._cases.values(), *self._coached.values()):
+            bucket.clear()
+        if count:
+            self._version += 1
+        return count
+
+    def exclude(self, serials: Collection[int], excluded: bool = True) -> list[int]:
+        """Exclude the cases with these serials from evolution (or include them again, with
+        `excluded=False`); the serials whose flag changed. InputError naming the serials no
+        case has."""
+        wanted = set(serials)
+        known = {c.serial for c in self._ordered()}
+        if unknown := sorted(wanted - known):
+            raise InputError(
+                f"no stored case has serial {', '.join(map(str, unknown))}; "
+                "list the cases to see their serials"
+            )
+        changed = []
+        for bucket in (*self._cases.values(), *self._coached.values()):
+            for i, case in enumerate(bucket):
+                if case.serial in wanted and case.excluded != excluded:
+                    bucket[i] = replace(case, excluded=excluded)  # cases are immutable: copies share them
+                    changed.append(case.serial)
+        if changed:
+            self._version += 1
+        return sorted(changed)
+
+    @property
+    def excluded_serials(self) -> set[int]:
+        """The serials of the excluded cases."""
+        return {c.serial for c in self._ordered() if c.excluded}
+
+    def stored(self) -> list[StoredCase]:
+        """Every stored case, oldest first, as a person reviews it."""
+        return [StoredCase(c.serial, c.command, c.source, c.thumbnail, c.excluded) for c in self._ordered()]
 
     def copy(self) -> TrainingCases:
         """A copy taken in an instant, to encode or build a table from while this library takes
@@ -181,11 +303,16 @@ class TrainingCases:
         other._cases = {c: deque(q) for c, q in self._cases.items()}
         other._coached = {c: deque(q) for c, q in self._coached.items()}
         other._serial = self._serial
+        other._version = self._version
         other._cache = self._cache
         return other
 
     def _victim(self, bucket: deque[_Case]) -> int:
-        """Index of the case to drop from an over-full bucket (ordered by time)."""
+        """Index of the case to drop from an over-full bucket (ordered by time): its oldest
+        excluded case, else the one the replacement rule picks."""
+        for i, case in enumerate(bucket):
+            if case.excluded:
+                return i
         if self.replacement == "first":
             return len(bucket) - 1
         if self.replacement == "oldest" or len(bucket) < 3:
@@ -196,24 +323,28 @@ class TrainingCases:
         return 1 + gaps.index(min(gaps))
 
     def __len__(self) -> int:
+        """Every stored case, excluded ones too."""
         return sum(len(q) for q in (*self._cases.values(), *self._coached.values()))
 
     @property
     def counts(self) -> tuple[int, int, int]:
-        """Demonstration cases per command: (forward, left, right), each at most `per_command`."""
-        f, left, right = (len(self._cases[c]) for c in COMMANDS)
+        """Demonstration cases evolution uses per command: (forward, left, right), each at most
+        `per_command` (excluded ones are not counted)."""
+        f, left, right = (sum(not case.excluded for case in self._cases[c]) for c in COMMANDS)
         return f, left, right
 
     @property
     def coached_counts(self) -> tuple[int, int, int]:
-        """Coached cases (corrections and approvals) kept per command: (forward, left, right)."""
-        f, left, right = (len(self._coached[c]) for c in COMMANDS)
+        """Coached cases (corrections and approvals) evolution uses per command: (forward,
+        left, right)."""
+        f, left, right = (sum(not case.excluded for case in self._coached[c]) for c in COMMANDS)
         return f, left, right
 
     @property
     def corrections(self) -> int:
-        """Corrections kept, all commands."""
-        return sum(1 for q in self._coached.values() for case in q if case.source == "correction")
+        """Corrections evolution uses, all commands."""
+        return sum(1 for q in self._coached.values() for case in q
+                   if case.source == "correction" and not case.excluded)
 
     @property
     def ready(self) -> bool:
@@ -224,24 +355,44 @@ class TrainingCases:
         every = [case for q in (*self._cases.values(), *self._coached.values()) for case in q]
         return sorted(every, key=lambda c: c.serial)
 
+    def _used(self) -> list[_Case]:
+        """The cases evolution sees, oldest first: every case but the excluded ones."""
+        return [c for c in self._ordered() if not c.excluded]
+
     @property
     def labels(self) -> IntArray:
-        """Commands of all cases, oldest first."""
-        return np.array([int(c.command) for c in self._ordered()], dtype=np.int64)
+        """Commands of the cases evolution uses, oldest first."""
+        return np.array([int(c.command) for c in self._used()], dtype=np.int64)
 
     def cells(self) -> Iterator[CellArray]:
-        """The cell histograms of all cases, oldest first."""
-        for case in self._ordered():
+        """The cell histograms of the cases evolution uses, oldest first."""
+        for case in self._used():
             yield unpack_cells(case.cells, self.spec)
 
     def encoded(self) -> list[tuple[bytes, Command]]:
-        """(packed cell histograms, command) of all cases, oldest first: what persistence stores."""
+        """(packed cell histograms, command) of all cases, excluded ones too, oldest first:
+        what persistence stores (with `serials`, `sources`, `thumbnails`, `excluded_flags`)."""
         return [(c.cells, c.command) for c in self._ordered()]
+
+    @property
+    def thumbnails(self) -> list[bytes]:
+        """Each case's thumbnail (oldest first, as `encoded`; b"" for a case without one)."""
+        return [c.thumbnail for c in self._ordered()]
+
+    @property
+    def excluded_flags(self) -> list[bool]:
+        """Whether each case (oldest first, as `encoded`) is excluded from evolution."""
+        return [c.excluded for c in self._ordered()]
 
     @property
     def stored_bytes(self) -> int:
         """Bytes the cases hold in memory (their packed cell histograms)."""
         return sum(len(c.cells) for c in self._ordered())
+
+    @property
+    def thumbnail_bytes(self) -> int:
+        """Bytes the cases' thumbnails hold in memory."""
+        return sum(len(c.thumbnail) for c in self._ordered())
 
     @property
     def serials(self) -> list[int]:
@@ -264,10 +415,13 @@ class TrainingCases:
         sources: Sequence[str] | None = None,
         coached_per_command: int = 0,
         spec: HistogramSpec | None = None,
+        thumbnails: Sequence[bytes] | None = None,
+        excluded: Sequence[bool] | None = None,
     ) -> TrainingCases:
-        """Rebuild a library from `encoded()` output (oldest first), with its `serials` and
-        `sources` if known."""
-        for name, values in (("serials", serials), ("sources", sources)):
+        """Rebuild a library from `encoded()` output (oldest first), with its `serials`,
+        `sources`, `thumbnails` and `excluded` flags if known."""
+        for name, values in (("serials", serials), ("sources", sources), ("thumbnails", thumbnails),
+                             ("excluded flags", excluded)):
             if values is not None and len(values) != len(cases):
                 raise StateError(f"{len(values)} {name} for {len(cases)} training cases")
         if sources is not None and (bad := set(sources) - set(CASE_SOURCES)):
@@ -284,6 +438,8 @@ class TrainingCases:
                 Command(command),
                 None if serials is None else int(serials[i]),
                 "demonstration" if sources is None else sources[i],  # type: ignore[arg-type]
+                b"" if thumbnails is None else thumbnails[i],
+                False if excluded is None else bool(excluded[i]),
             )
         return library
 
@@ -297,9 +453,9 @@ class TrainingCases:
         return self.packed().table(library, self._cache, mirror=mirror)
 
     def packed(self) -> PackedCases:
-        """The cases as evolution needs them, without the library's bookkeeping (picklable,
-        cheap: the packed bytes are shared, not copied)."""
-        ordered = self._ordered()
+        """The cases evolution uses (not the excluded ones) as it needs them, without the
+        library's bookkeeping (picklable, cheap: the packed bytes are shared, not copied)."""
+        ordered = self._used()
         return PackedCases(
             tuple(c.cells for c in ordered),
             np.array([int(c.command) for c in ordered], dtype=np.int64),

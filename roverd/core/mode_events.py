@@ -137,6 +137,46 @@ class SupervisionChanged:
     reason: str
 
 
+EditKind = Literal["undo", "exclude", "include", "clear_cases", "clear_road", "fresh_lineage"]
+EDIT_KINDS: tuple[EditKind, ...] = ("undo", "exclude", "include", "clear_cases", "clear_road",
+                                    "fresh_lineage")
+
+
+@dataclass(frozen=True, slots=True)
+class TeachingEdit:
+    """A person's change to what the rover was taught: undo the cases and road samples of the
+    last `seconds`, exclude or include the cases `serials`, clear the cases or the road
+    library, or start a fresh lineage."""
+
+    kind: EditKind
+    seconds: float = 0.0
+    serials: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in EDIT_KINDS:
+            raise InputError(f"edit {self.kind!r}: use one of {', '.join(EDIT_KINDS)}")
+        if self.kind == "undo" and not self.seconds > 0:
+            raise InputError(f"undo: seconds {self.seconds:g} must be > 0 (how far back to undo)")
+        if self.kind in ("exclude", "include") and not self.serials:
+            raise InputError(f"{self.kind}: name the cases' serials")
+
+    @property
+    def request(self) -> str:
+        """The request as a refusal or a log line names it ("undo 5 s", "exclude case 7")."""
+        if self.kind == "undo":
+            return f"undo {self.seconds:g} s"
+        if self.kind in ("exclude", "include"):
+            return f"{self.kind} case {', '.join(map(str, self.serials))}"
+        return self.kind.replace("_", " ")
+
+
+@dataclass(frozen=True, slots=True)
+class EditRequested:
+    """The operator asks for a change of the teaching data (roverd.core.modes decides when)."""
+
+    edit: TeachingEdit
+
+
 Event: TypeAlias = (
     DriveHeld
     | Released
@@ -149,6 +189,7 @@ Event: TypeAlias = (
     | FaultRaised
     | FaultCleared
     | SupervisionChanged
+    | EditRequested
 )
 
 
@@ -237,6 +278,14 @@ class ModeChanged:
 
 
 @dataclass(frozen=True, slots=True)
+class ApplyEdit:
+    """Carry out a change of the teaching data (the mode allows it; anything recorded before
+    the request is stored first)."""
+
+    edit: TeachingEdit
+
+
+@dataclass(frozen=True, slots=True)
 class Rejected:
     """An operator request was refused; tell the operator why."""
 
@@ -256,5 +305,6 @@ Effect: TypeAlias = (
     | StartEvolution
     | StopEvolution
     | ModeChanged
+    | ApplyEdit
     | Rejected
 )

@@ -39,6 +39,11 @@ Steps are paced whatever the message rate: a command changed in the middle of a 
 effect at the next step, so at most one step (one road sample, one case) starts per
 interval. The one exception is coaching: a press during a step the controller decided takes
 that step over at once (the override), once.
+Teaching data (EditRequested: undo, exclude or include cases, clear cases or road, a fresh
+lineage) may change while a person drives by hand, in Idle, Train Vision and Training; in
+Autonomous and under a latched e-stop the request is refused with the reason. When an edit
+leaves some command below `min_per_command` (CasesChanged not ready), evolution stops until
+there are enough again.
 Safety wins every race: a fault (link, camera, watchdog) stops the motors and blocks
 driving until it clears; a release in a manual mode stops the motors; a stop latches.
 
@@ -52,6 +57,7 @@ from dataclasses import dataclass
 
 from roverd.core.commands import Command
 from roverd.core.mode_events import (
+    ApplyEdit,
     CaseKind,
     CasesChanged,
     ControllerChanged,
@@ -59,6 +65,7 @@ from roverd.core.mode_events import (
     Drive,
     DriveHeld,
     DriveTiming,
+    EditRequested,
     Effect,
     EmergencyStop,
     Event,
@@ -80,10 +87,12 @@ from roverd.core.mode_events import (
     StopPressed,
     SupervisionChanged,
     TakeRoadSample,
+    TeachingEdit,
 )
 from roverd.errors import InputError
 
 __all__ = [
+    "ApplyEdit",
     "CaseKind",
     "CasesChanged",
     "ControllerChanged",
@@ -91,6 +100,7 @@ __all__ = [
     "Drive",
     "DriveHeld",
     "DriveTiming",
+    "EditRequested",
     "Effect",
     "EmergencyStop",
     "Event",
@@ -113,6 +123,7 @@ __all__ = [
     "StopPressed",
     "SupervisionChanged",
     "TakeRoadSample",
+    "TeachingEdit",
 ]
 
 
@@ -220,6 +231,9 @@ class ModeMachine:
             return self._decided(event.command, now, event.frame_seq)
         if isinstance(event, CasesChanged):
             self.cases_ready = event.ready
+            if not event.ready and self.evolving:  # a person removed cases: wait for more
+                self.evolving = False
+                return [StopEvolution("too few cases: some command is below the minimum")]
             return self._maybe_start_evolution()
         if isinstance(event, ControllerChanged):
             self.has_controller = event.available
@@ -230,6 +244,8 @@ class ModeMachine:
             return self._fault_cleared(event.kind, now)
         if isinstance(event, SupervisionChanged):
             return self._supervision(event.watched, event.reason, now)
+        if isinstance(event, EditRequested):
+            return self._edit(event.edit)
         raise InputError(f"mode machine: unknown event {event!r}")
 
     def tick(self, now: float) -> list[Effect]:
@@ -360,6 +376,18 @@ class ModeMachine:
         self._pending.clear()
         return labelled
 
+
+    def _edit(self, edit: TeachingEdit) -> list[Effect]:
+        """A change of the teaching data: only while a person drives by hand (Idle, Train
+        Vision, Training), never in Autonomous nor under a latched e-stop. An undo also drops
+        the cases still waiting for their press lag (they are of the last moments)."""
+        if self.mode is Mode.ESTOP:
+            return [Rejected(edit.request, "e-stop latched; reset first")]
+        if self.mode is Mode.AUTONOMOUS:
+            return [Rejected(edit.request, "the rover drives itself; choose Idle or Training first")]
+        if edit.kind == "undo":
+            self._pending.clear()
+        return [ApplyEdit(edit)]
 
     def _watching(self, now: float) -> bool:
         last = self._last_correction_at

@@ -11,6 +11,11 @@ Client -> server (text frames, JSON, every message carries `"v": 1` and a `"type
     {"v": 1, "type": "ping", "id": 7}
     {"v": 1, "type": "pair", "address": "AA:BB:CC:DD:EE:FF"}   the driver lets this BLE box connect
     {"v": 1, "type": "unpair", "address": "AA:BB:CC:DD:EE:FF"} the driver forgets a paired box
+    {"v": 1, "type": "undo", "seconds": 5}                  drop the cases and samples of the last 5 s
+    {"v": 1, "type": "exclude", "serial": 17, "excluded": true}  case 17 not for evolution (false: use it)
+    {"v": 1, "type": "clear", "what": "cases" | "road"}     delete every case, or the road library
+    {"v": 1, "type": "fresh_lineage"}                       evolution starts over (lineage set aside)
+    {"v": 1, "type": "cases", "after": 0}                   the stored cases; thumbnails above `after`
 
 Server -> client:
 
@@ -20,6 +25,8 @@ Server -> client:
     {"v": 1, "type": "role", "role": "driver" | "watcher", "reason": str}
     {"v": 1, "type": "error", "field": "command", "message": str}
     {"v": 1, "type": "pong", "id": 7}
+    {"v": 1, "type": "cases", "version": int, "after": int, "cases": [{"serial": int, "command": "F",
+     "source": "demonstration" | "correction" | "approval", "excluded": bool, "thumb": base64 JPEG}]}
 
 Everything here is pure and `parse_client_message` never raises. The policy (who drives, rate
 limits, the dead-man rule) is roverd.core.remote_session, one for every remote; the adapters
@@ -38,6 +45,7 @@ from typing import Annotated, Literal, TypeAlias
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from roverd.core.commands import Command
+from roverd.core.mode_events import TeachingEdit
 
 PROTOCOL_VERSION = 1
 """The `v` field every message carries; a client speaking another version gets an error."""
@@ -145,6 +153,46 @@ class UnpairMessage(_Message):
     address: BleAddress
 
 
+MAX_UNDO_S = 60.0
+"""The longest undo a page may ask for, in seconds."""
+
+
+class UndoMessage(_Message):
+    """Drop the cases and road samples recorded in the last `seconds` (the driver's)."""
+
+    type: Literal["undo"] = "undo"
+    seconds: float = Field(5.0, gt=0, le=MAX_UNDO_S)
+
+
+class ExcludeMessage(_Message):
+    """Keep the stored case `serial` from evolution (`excluded`), or give it back (the driver's)."""
+
+    type: Literal["exclude"] = "exclude"
+    serial: int = Field(ge=1, le=2**53)
+    excluded: bool = True
+
+
+class ClearMessage(_Message):
+    """Delete every training case, or the road library (the driver's)."""
+
+    type: Literal["clear"] = "clear"
+    what: Literal["cases", "road"]
+
+
+class FreshLineageMessage(_Message):
+    """Start evolution over: the lineage and its controller are set aside (the driver's)."""
+
+    type: Literal["fresh_lineage"] = "fresh_lineage"
+
+
+class CasesRequest(_Message):
+    """Ask for the stored cases (anyone may); thumbnails come for the serials above `after`
+    (the page keeps those it has)."""
+
+    type: Literal["cases"] = "cases"
+    after: int = Field(0, ge=0, le=2**53)
+
+
 ClientMessage: TypeAlias = Annotated[
     DriveMessage
     | ReleaseMessage
@@ -154,13 +202,33 @@ ClientMessage: TypeAlias = Annotated[
     | ClaimMessage
     | PingMessage
     | PairMessage
-    | UnpairMessage,
+    | UnpairMessage
+    | UndoMessage
+    | ExcludeMessage
+    | ClearMessage
+    | FreshLineageMessage
+    | CasesRequest,
     Field(discriminator="type"),
 ]
 
 CLIENT_TYPES: tuple[str, ...] = (
     "drive", "release", "stop", "reset", "mode", "claim", "ping", "pair", "unpair",
+    "undo", "exclude", "clear", "fresh_lineage", "cases",
 )
+
+EditMessage: TypeAlias = UndoMessage | ExcludeMessage | ClearMessage | FreshLineageMessage
+"""The driver's changes of the teaching data."""
+
+
+def teaching_edit(message: EditMessage) -> TeachingEdit:
+    """The mode machine's TeachingEdit of an edit message."""
+    if isinstance(message, UndoMessage):
+        return TeachingEdit("undo", seconds=message.seconds)
+    if isinstance(message, ExcludeMessage):
+        return TeachingEdit("exclude" if message.excluded else "include", serials=(message.serial,))
+    if isinstance(message, ClearMessage):
+        return TeachingEdit("clear_cases" if message.what == "cases" else "clear_road")
+    return TeachingEdit("fresh_lineage")
 
 
 class StatusMessage(_Message):
@@ -204,8 +272,30 @@ class PongMessage(_Message):
     id: int = Field(0, ge=0, le=2**53)
 
 
+class CaseEntry(BaseModel):
+    """One stored case in a CasesMessage; `thumb` is its JPEG thumbnail in base64, "" when
+    the page has it already (serial not above `after`) or none was stored."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    serial: int = Field(ge=1)
+    command: Literal["F", "L", "R"]
+    source: Literal["demonstration", "correction", "approval"]
+    excluded: bool
+    thumb: str = ""
+
+
+class CasesMessage(_Message):
+    """The stored cases, oldest first, for a person to review (the answer to `cases`);
+    `version` changes with every change of the store (the status carries it too)."""
+
+    type: Literal["cases"] = "cases"
+    version: int = Field(ge=0)
+    after: int = Field(0, ge=0)
+    cases: list[CaseEntry] = []
+
+
 ServerMessage: TypeAlias = Annotated[
-    StatusMessage | FrameNotice | RoleMessage | ErrorReply | PongMessage,
+    StatusMessage | FrameNotice | RoleMessage | ErrorReply | PongMessage | CasesMessage,
     Field(discriminator="type"),
 ]
 
@@ -373,5 +463,22 @@ class PairBox:
     client: str
 
 
-RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode | Supervision
+@dataclass(frozen=True, slots=True)
+class EditData:
+    """The driver `client` asked for a change of the teaching data."""
+
+    edit: TeachingEdit
+    client: str
+
+
+@dataclass(frozen=True, slots=True)
+class ListCases:
+    """`client` asked for the stored cases (thumbnails above serial `after`). Not an event for
+    the runtime's queue: the hub answers it from the case store."""
+
+    client: str
+    after: int
+
+
+RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode | Supervision | EditData
 """What the remote policy (roverd.core.remote_session) puts on the runtime's queue."""

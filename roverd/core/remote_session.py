@@ -10,7 +10,12 @@ Every remote (the phone pages, the BLE button box) hands its clients' messages t
 - A bad message (the adapter's ErrorReply from parsing) is answered with that ErrorReply.
 - `ping` is answered with a `pong` for anyone; `claim` makes the client the driver (the latest
   asker wins; the previous driver becomes a watcher and its held command is released).
-- `drive`, `release`, `reset`, `mode`, `pair` and `unpair` are the driver's; from a watcher
+- `cases` (the stored cases, to review them) is answered for anyone, at most
+  `CASE_LISTS_PER_S` a second per client (a list of a full store is ~0.5 MB and a few ms on
+  the loop; more get an ErrorReply with field `(rate)`): it comes out as a `ListCases`
+  request (`Outcome.case_lists`) the hub answers from the case store.
+- `drive`, `release`, `reset`, `mode`, `pair`, `unpair` and the changes of the teaching data
+  (`undo`, `exclude`, `clear`, `fresh_lineage`: `EditData` events) are the driver's; from a watcher
   they are refused with "<type>: <who> drives and you are watching; send claim to drive".
   A client connected with `press_claims` (the BLE box, which has no claim button) claims with
   its drive press when nobody drives; when somebody else drives the press is refused so.
@@ -33,16 +38,20 @@ replies addressed to clients. No I/O, no clock, no event loop (roverd.app.remote
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple, TypeAlias
 
 from roverd.core.commands import Command
 from roverd.core.remote import (
+    CasesRequest,
     ClaimMessage,
     ClientMessage,
     Drive,
     DriveMessage,
+    EditData,
+    EditMessage,
     ErrorReply,
+    ListCases,
     ModeMessage,
     PairBox,
     PairMessage,
@@ -60,10 +69,13 @@ from roverd.core.remote import (
     StopMessage,
     Supervision,
     UnpairMessage,
+    teaching_edit,
 )
 
 REFUSAL_NOTICE_EVERY = 50
 """A flooding client is told about the first refused message and then every this many."""
+CASE_LISTS_PER_S = 2.0
+"""How many case lists a client is answered a second (burst as many)."""
 
 ReplyMessage: TypeAlias = RoleMessage | ErrorReply | PongMessage
 """What the session answers a client with (the adapters encode it for their transport)."""
@@ -78,12 +90,14 @@ class Reply:
 
 
 class Outcome(NamedTuple):
-    """What a call of the session asks for: events for the runtime, replies for clients, and
-    the driver's requests to pair or unpair a BLE box (for the paired-box list)."""
+    """What a call of the session asks for: events for the runtime, replies for clients, the
+    driver's requests to pair or unpair a BLE box (for the paired-box list), and requests for
+    the stored cases (for the case store)."""
 
     events: list[RemoteEvent]
     replies: list[Reply]
     pairings: tuple[PairBox, ...] = ()
+    case_lists: tuple[ListCases, ...] = ()
 
 
 class RateLimiter:
@@ -190,6 +204,7 @@ class _Client:
     keepalive: bool = True  # False: the transport supervises the connection (a BLE box)
     press_claims: bool = False  # its drive press claims when nobody drives (a BLE box)
     refused: int = 0
+    lists: RateLimiter = field(default_factory=lambda: RateLimiter(CASE_LISTS_PER_S))
 
 
 class RemoteSession:
@@ -235,7 +250,7 @@ class RemoteSession:
         watch = self._supervision(now, f"{client} connected")
         resumes = self._resume == client and self._arbiter.driver is None
         if claim or resumes:
-            events, replies, _ = self._claim(client)
+            events, replies = self._claim(client)[:2]
             if resumes and not claim:
                 replies = [Reply(client, RoleMessage(role="driver", reason="reconnected: you drive again"))]
             return Outcome(watch + events, replies)
@@ -287,6 +302,12 @@ class RemoteSession:
             return Outcome([], [Reply(client, PongMessage(id=message.id))])
         if isinstance(message, ClaimMessage):
             return self._claim(client)
+        if isinstance(message, CasesRequest):
+            if not state.lists.allow(now):
+                notice = ErrorReply(field="(rate)",
+                                    message=f"cases: at most {CASE_LISTS_PER_S:g} lists a second; ask again")
+                return Outcome([], [Reply(client, notice)])
+            return Outcome([], [], case_lists=(ListCases(client, message.after),))
         driver = self._arbiter.driver
         if client != driver:
             if isinstance(message, DriveMessage) and state.press_claims and driver is None:
@@ -367,7 +388,8 @@ class RemoteSession:
         return Outcome(events, replies)
 
     def _driver_message(
-        self, client: str, message: DriveMessage | ReleaseMessage | ResetMessage | ModeMessage, now: float
+        self, client: str,
+        message: DriveMessage | ReleaseMessage | ResetMessage | ModeMessage | EditMessage, now: float,
     ) -> list[RemoteEvent]:
         if isinstance(message, DriveMessage):
             return self._arbiter.drive(client, message.drive_command, now)
@@ -375,4 +397,6 @@ class RemoteSession:
             return self._arbiter.release(client)
         if isinstance(message, ResetMessage):
             return [Reset(client)]
-        return [SetMode(message.mode, client)]
+        if isinstance(message, ModeMessage):
+            return [SetMode(message.mode, client)]
+        return [EditData(teaching_edit(message), client)]

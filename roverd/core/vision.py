@@ -280,6 +280,24 @@ class RoadLibrary:
         self._version += 1
         return hist
 
+    def drop_newest(self, n: int) -> int:
+        """Remove the `n` newest histograms (an undo of the last samples); how many went."""
+        dropped = 0
+        while self._hists and dropped < n:
+            self._hists.pop()
+            dropped += 1
+        if dropped:
+            self._version += 1
+        return dropped
+
+    def clear(self) -> int:
+        """Remove every histogram; how many there were."""
+        count = len(self._hists)
+        self._hists.clear()
+        if count:
+            self._version += 1
+        return count
+
     def _require_samples(self) -> None:
         if not self._hists:
             raise InputError("road library is empty: sample the road in Train Vision mode first")
