@@ -10,7 +10,10 @@ times the bytes of the new cases saved, and a restore replays at most about twic
 
 The journal is binary, one record after another: a 12-byte head (the magic `RCJ1`, the
 payload's length, its CRC-32), then the payload: a 4-byte length, a JSON record, and the
-packed cells of the cases it adds. Its first record names the base it extends (`base`, also
+packed cells of the cases it adds, each followed by its thumbnail. The JSON record's `add`
+lists `[serial, command, source, cells size, thumbnail size]` (a record written before
+thumbnails has no fifth field), and `excluded`, when the cases excluded from evolution
+changed, the serials excluded after it. Its first record names the base it extends (`base`, also
 in cases.npz's meta record), so a journal left beside a newer base (a crash between the
 two writes of a compaction) is recognised and ignored. At restore the records are replayed
 in order; a record cut short by a crash, or failing its checksum, ends the replay there:
@@ -51,7 +54,7 @@ the base is rewritten."""
 _HEAD = struct.Struct("<4sII")  # magic, payload length, CRC-32 of the payload
 _LENGTH = struct.Struct("<I")
 
-Case = tuple[bytes, int, str]  # packed cells, command, source
+Case = tuple[bytes, int, str, bytes]  # packed cells, command, source, thumbnail
 
 
 def record(head: dict[str, Any], blobs: Sequence[bytes] = ()) -> bytes:
@@ -81,6 +84,7 @@ class Replayed:
     records: int = 0
     dropped: str = ""  # why the journal's tail (or the whole journal) was not replayed
     set_aside: bool = False  # a record before the end was bad: the journal is set aside
+    excluded: set[int] = field(default_factory=set)  # serials kept from evolution
 
 
 def replay(data: bytes, into: Replayed, what: str = CASES_JOURNAL_FILE) -> Replayed:
@@ -120,7 +124,7 @@ def replay(data: bytes, into: Replayed, what: str = CASES_JOURNAL_FILE) -> Repla
                 return into
             first = False
         else:
-            _apply(head, blobs, into.cases, f"{what}: the record at byte {offset}")
+            _apply(head, blobs, into, f"{what}: the record at byte {offset}")
             into.records += 1
         offset = end + size
     into.journal_bytes = offset
@@ -136,18 +140,27 @@ def _parse(payload: memoryview) -> tuple[dict[str, Any], memoryview]:
     return head, payload[_LENGTH.size + length :]
 
 
-def _apply(head: dict[str, Any], blob: memoryview, cases: dict[int, Case], where: str) -> None:
+def _apply(head: dict[str, Any], blob: memoryview, into: Replayed, where: str) -> None:
+    cases = into.cases
     for serial in head.get("drop", []):
         cases.pop(int(serial), None)
     at = 0
     for entry in head.get("add", []):
-        serial, command, source, size = entry
+        serial, command, source, size, *rest = entry
+        thumb_size = rest[0] if rest else 0
         if not (isinstance(size, int) and size > 0 and at + size <= len(blob)):
             raise StateError(f"{where}: case {serial} claims {size} bytes of cells past the record's end")
-        cases[int(serial)] = (bytes(blob[at : at + size]), int(command), str(source))
-        at += size
+        if not (isinstance(thumb_size, int) and thumb_size >= 0 and at + size + thumb_size <= len(blob)):
+            raise StateError(f"{where}: case {serial} claims {thumb_size} bytes of thumbnail past the "
+                             "record's end")
+        cells = bytes(blob[at : at + size])
+        thumb = bytes(blob[at + size : at + size + thumb_size])
+        cases[int(serial)] = (cells, int(command), str(source), thumb)
+        at += size + thumb_size
     if at != len(blob):
         raise StateError(f"{where}: {len(blob) - at} bytes of cells no case claims")
+    if "excluded" in head:
+        into.excluded = {int(serial) for serial in head["excluded"]}
 
 
 # --------------------------------------------------------------------------- the saver's side
@@ -166,6 +179,7 @@ class _Written:
     compactions: int = 0
     base_bytes: int = 0
     journal_bytes: int = 0
+    excluded: set[int] = field(default_factory=set)
 
 
 @dataclass
@@ -195,7 +209,8 @@ class CaseJournal:
                 self._counted = replayed.compactions
             return
         self._on_disk = _Written(set(replayed.cases), cases, replayed.base, replayed.compactions,
-                                 replayed.base_bytes, replayed.journal_bytes)
+                                 replayed.base_bytes, replayed.journal_bytes,
+                                 replayed.excluded & set(replayed.cases))
 
     def update(
         self, cases: TrainingCases, written: int | None, version: int
@@ -207,23 +222,29 @@ class CaseJournal:
             base = self._on_disk if written is None else None
         else:
             base = self._prepared[1] if self._prepared[0] == written else None  # else it failed
-        serials, sources = cases.serials, cases.sources
+        serials, sources, thumbs = cases.serials, cases.sources, cases.thumbnails
         encoded = cases.encoded()
         now = set(serials)
+        excluded = cases.excluded_serials
         if base is not None and base.library is cases:
             dropped = sorted(base.cases - now)
             added = [i for i, s in enumerate(serials) if s not in base.cases]
-            new_bytes = sum(len(encoded[i][0]) for i in added)
+            new_bytes = sum(len(encoded[i][0]) + len(thumbs[i]) for i in added)
             limit = max(self.min_bytes, int(self.ratio * base.base_bytes))
             if base.base and base.journal_bytes + new_bytes <= limit:
-                after = _Written(now, cases, base.base, base.compactions, base.base_bytes, 0)
+                after = _Written(now, cases, base.base, base.compactions, base.base_bytes, 0, excluded)
                 self._prepared = (version, after)
-                head = {"drop": dropped, "add": [[serials[i], int(encoded[i][1]), sources[i],
-                                                  len(encoded[i][0])] for i in added]}
-                blobs = [encoded[i][0] for i in added]
+                head: dict[str, Any] = {
+                    "drop": dropped,
+                    "add": [[serials[i], int(encoded[i][1]), sources[i], len(encoded[i][0]),
+                             len(thumbs[i])] for i in added],
+                }
+                if excluded != base.excluded & now:
+                    head["excluded"] = sorted(excluded)
+                blobs = [part for i in added for part in (encoded[i][0], thumbs[i])]
 
                 def append() -> Appended:
-                    data = record(head, blobs) if (dropped or added) else b""
+                    data = record(head, blobs) if (dropped or added or "excluded" in head) else b""
                     after.journal_bytes = base.journal_bytes + len(data)
                     self.appends_written += 1
                     return Appended(data, CASES_JOURNAL_FILE)
@@ -231,22 +252,23 @@ class CaseJournal:
                 return append
         compactions = (base.compactions if base is not None else self._counted) + 1
         self._counted = compactions
-        after = _Written(now, cases, "", compactions)
+        after = _Written(now, cases, "", compactions, excluded=excluded)
         self._prepared = (version, after)
         items = [(cells, int(command)) for cells, command in encoded]
         spec = cases.spec
 
         def compact() -> Rewritten:
-            return self._compact(after, items, serials, sources, spec)
+            return self._compact(after, items, serials, sources, spec, thumbs)
 
         return compact
 
     def _compact(self, after: _Written, items: list[tuple[bytes, int]], serials: list[int],
-                 sources: Sequence[str], spec: HistogramSpec) -> Rewritten:
+                 sources: Sequence[str], spec: HistogramSpec, thumbs: Sequence[bytes]) -> Rewritten:
         blob = b"".join(cells for cells, _ in items)
         token = base_token(after.compactions, blob, serials)
         data = encode_cases(items, serials, sources, spec, {"journal_base": token,
-                                                           "compactions": after.compactions})
+                                                           "compactions": after.compactions},
+                            thumbnails=thumbs, excluded=sorted(after.excluded))
         header = record({"format": JOURNAL_FORMAT, "version": JOURNAL_VERSION, "base": token})
         after.base, after.base_bytes, after.journal_bytes = token, len(data), len(header)
         self.compactions_written += 1

@@ -36,6 +36,7 @@ from roverd.app.state_files import LINEAGE_FILE as LINEAGE_FILE
 from roverd.app.state_files import Appended as Appended
 from roverd.app.state_files import HistoryModel as HistoryModel
 from roverd.app.state_files import Rewritten as Rewritten
+from roverd.app.state_files import SetAside as SetAside
 from roverd.app.state_files import SwapModel as SwapModel
 from roverd.app.state_files import encode_cases as encode_cases
 from roverd.app.state_files import encode_library as encode_library
@@ -159,6 +160,17 @@ class StateStore:
         """The path of a state file."""
         return self.directory / name
 
+    def set_aside(self, name: str, data: SetAside) -> None:
+        """Move the state file `name` aside (`<name>.set-aside-<time>`, if there is one), then
+        write what `data` puts in its place, if anything."""
+        if self.path(name).exists():
+            self.quarantine(name, data.reason, "set-aside",
+                            fix=f"nothing to do; to take it back, move it back to {name} while "
+                                "roverd is stopped")
+        if data.then is not None:
+            atomic_write(self.path(name), data.then, self.before_rename)
+            self.log("state_saved", file=name, bytes=len(data.then))
+
     def write(self, name: str, data: bytes | Appended | Rewritten) -> None:
         """Atomically replace the state file `name`, or append to it (`Appended`, to the
         file it names), or replace several files in order (`Rewritten`)."""
@@ -264,9 +276,9 @@ class StateStore:
         cases = [replayed.cases[s] for s in serials]
         try:
             library = TrainingCases.from_encoded(
-                [(cells, command) for cells, command, _ in cases], per_command, min_per_command,
-                replacement, serials, [source for _, _, source in cases], coached_per_command,
-                spec,
+                [(cells, command) for cells, command, _, _ in cases], per_command, min_per_command,
+                replacement, serials, [source for _, _, source, _ in cases], coached_per_command,
+                spec, [thumb for _, _, _, thumb in cases], [s in replayed.excluded for s in serials],
             )
         except RoverError as error:
             raise StateError(str(error)) from None
@@ -317,15 +329,33 @@ class StateStore:
                 unpack_cells(packed, spec)
             except StateError as error:
                 raise StateError(f"training case {i}: {error}") from None
+        thumbs = self._thumbnails(arrays, len(encoded))
+        excluded = meta.get("excluded", [])
+        if not isinstance(excluded, list) or not all(isinstance(s, int) for s in excluded):
+            raise StateError("meta.excluded: not a list of case serials")
         token = meta.get("journal_base", "")
         compactions = meta.get("compactions", 0)
         return Replayed(
-            {s: (cells, c, str(source))
-             for s, (cells, c), source in zip(serials, encoded, sources, strict=True)},
+            {s: (cells, c, str(source), thumb)
+             for s, (cells, c), source, thumb in zip(serials, encoded, sources, thumbs, strict=True)},
             token if isinstance(token, str) else "",
             compactions if isinstance(compactions, int) else 0,
             path.stat().st_size,
+            excluded=set(excluded) & set(serials),
         )
+
+    @staticmethod
+    def _thumbnails(arrays: dict[str, np.ndarray[Any, Any]], count: int) -> list[bytes]:
+        """Each case's thumbnail in cases.npz (b"" for every case of a file written before
+        thumbnails)."""
+        if "thumbnails" not in arrays:
+            return [b""] * count
+        blob, offsets = arrays["thumbnails"], arrays.get("thumbnail_offsets")
+        if (offsets is None or offsets.ndim != 1 or len(offsets) != count + 1 or offsets[0] != 0
+                or offsets[-1] != len(blob) or np.any(np.diff(offsets) < 0)):
+            raise StateError("thumbnail_offsets do not match the thumbnails")
+        data = blob.tobytes()
+        return [data[int(offsets[i]) : int(offsets[i + 1])] for i in range(count)]
 
     def load_controller(self) -> Controller:
         """The stored controller; StateError when unreadable."""

@@ -28,7 +28,9 @@ HISTORY_FILE = "history.json"
 LINEAGE_FILE = "lineage.npz"  # the evolution lineage: its GA state, seed and budget
 FORMAT_VERSION = 1
 # cases.npz: version 2 holds each case's packed cell histograms (roverd.core.cases) with the
-# histogram spec and each case's source; version 1 held PNG frames and is still read.
+# histogram spec and each case's source, and (optional, so older files still load and older
+# roverd still reads these) each case's thumbnail and the serials excluded from evolution;
+# version 1 held PNG frames and is still read.
 CASES_VERSION = 2
 HISTORY_LIMIT = 5000  # best-fitness points kept; a long session is thinned, never unbounded
 # history.json: version 2 is JSON lines, the whole history on the first line and what each
@@ -97,22 +99,30 @@ def encode_library(library: RoadLibrary) -> bytes:
     return npz_bytes({"meta": meta_array(meta), "histograms": library.histograms})
 
 
+def _concatenated(parts: Sequence[bytes]) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+    """The parts as one uint8 blob and the offsets of each (len(parts) + 1)."""
+    sizes = np.array([len(part) for part in parts], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    return np.frombuffer(b"".join(parts), dtype=np.uint8), offsets
+
+
 def encode_cases(
     encoded: list[tuple[bytes, int]],
     serials: list[int] | None = None,
     sources: Sequence[str] | None = None,
     spec: HistogramSpec | None = None,
     extra: dict[str, Any] | None = None,
+    thumbnails: Sequence[bytes] | None = None,
+    excluded: Sequence[int] = (),
 ) -> bytes:
     """The npz bytes of training cases given as (packed cell histograms, command), oldest
     first; when each was stored (`serials`, so the "spread" replacement survives a restart),
-    where it came from (`sources`) and the histogram spec the cells were binned with. `extra`:
-    more meta fields (the journal's base token)."""
+    where it came from (`sources`), the histogram spec the cells were binned with, each
+    case's JPEG thumbnail and the serials `excluded` from evolution. `extra`: more meta fields
+    (the journal's base token)."""
     from roverd.core.vision import HistogramSpec
 
-    sizes = np.array([len(packed) for packed, _ in encoded], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    blob = np.frombuffer(b"".join(packed for packed, _ in encoded), dtype=np.uint8)
+    blob, offsets = _concatenated([packed for packed, _ in encoded])
     commands = np.array([int(command) for _, command in encoded], dtype=np.int8)
     meta = {
         "format": "roverd.cases",
@@ -120,6 +130,7 @@ def encode_cases(
         "count": len(encoded),
         "spec": (spec if spec is not None else HistogramSpec()).to_dict(),
         "sources": list(sources) if sources is not None else ["demonstration"] * len(encoded),
+        **({"excluded": sorted(int(s) for s in excluded)} if excluded else {}),
         **(extra or {}),
     }
     arrays: dict[str, np.ndarray[Any, Any]] = {
@@ -130,6 +141,10 @@ def encode_cases(
     }
     if serials is not None:
         arrays["serials"] = np.array(serials, dtype=np.int64)
+    if thumbnails is not None:
+        if len(thumbnails) != len(encoded):
+            raise StateError(f"{len(thumbnails)} thumbnails for {len(encoded)} training cases")
+        arrays["thumbnails"], arrays["thumbnail_offsets"] = _concatenated(thumbnails)
     return npz_bytes(arrays)
 
 
@@ -216,10 +231,21 @@ class Rewritten:
     files: tuple[tuple[str, bytes], ...]
 
 
+@dataclass(frozen=True)
+class SetAside:
+    """Move the file aside (`<name>.set-aside-<time>`, never deleted) because of `reason`, then
+    write `then` in its place (None: leave no file there)."""
+
+    reason: str
+    then: bytes | None = None
+
+
 def encode_training_cases(cases: TrainingCases) -> bytes:
-    """The npz bytes of a whole case library: every case with its serial, source and spec."""
+    """The npz bytes of a whole case library: every case with its serial, source, thumbnail,
+    exclusion and spec."""
     encoded = [(cells, int(command)) for cells, command in cases.encoded()]
-    return encode_cases(encoded, cases.serials, cases.sources, cases.spec)
+    return encode_cases(encoded, cases.serials, cases.sources, cases.spec,
+                        thumbnails=cases.thumbnails, excluded=sorted(cases.excluded_serials))
 
 
 # --------------------------------------------------------------------------- the store
