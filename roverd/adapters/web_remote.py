@@ -32,6 +32,7 @@ from websockets.http11 import Request, Response
 from roverd.adapters.connection_caps import ConnectionCaps as ConnectionCaps
 from roverd.adapters.settings import RemoteConfig
 from roverd.core.remote import (
+    CasesMessage,
     FrameNotice,
     RoleMessage,
     ServerMessage,
@@ -130,6 +131,7 @@ class _Client:
     ws: ServerConnection
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     status: dict[str, object] | None = None
+    cases: str | None = None  # the newest case list asked for (up to ~0.5 MB: one at a time)
     frame: bytes | None = None
     frame_seq: int = 0
     notices: list[str] = field(default_factory=list)
@@ -358,8 +360,11 @@ class WebRemote:
             self._announce_roles()
 
     def _deliver(self, client: _Client, message: ServerMessage) -> None:
-        """A reply of the hub for this page (bounded: a client that never reads loses replies)."""
-        if len(client.notices) < 32:
+        """A reply of the hub for this page (bounded: a client that never reads loses replies;
+        a case list replaces one not sent yet, as a status does)."""
+        if isinstance(message, CasesMessage):
+            client.cases = encode(message)
+        elif len(client.notices) < 32:
             client.notices.append(encode(message))
         client.wake.set()
         if isinstance(message, RoleMessage):
@@ -379,6 +384,9 @@ class WebRemote:
                 client.wake.clear()
                 while client.notices:
                     await ws.send(client.notices.pop(0))
+                if client.cases is not None:
+                    cases, client.cases = client.cases, None
+                    await ws.send(cases)
                 if client.status is not None:
                     status, client.status = client.status, None
                     await ws.send(

@@ -115,6 +115,7 @@ class EvolutionSupervisor:
         self._resume = resume
         self.lineage: Lineage | None = None
         self._carry_on = False
+        self._fresh = False  # a person asked for a fresh lineage: the next begin opens one
         self._idle_at: tuple[str, int] | None = None  # the lineage and generation last idle
         self._reference_now = math.inf
         self.swaps = 0
@@ -152,9 +153,23 @@ class EvolutionSupervisor:
         self._wake.set()
 
     def data_changed(self) -> None:
-        """New cases or road samples: the next chunk evolves on them."""
+        """New cases or road samples, or some taken away: the next chunk evolves on them."""
         self._data_version += 1
         self._wake.set()
+
+    def fresh_lineage(self) -> str | None:
+        """Drop the lineage (a person asked evolution to start over): a running one ends after
+        its current chunk, whose result is not taken, and the next start (at once, when
+        evolution runs) opens a fresh lineage with the next number and seed. The name of the
+        lineage dropped, if any."""
+        old = self.lineage
+        self.lineage = None
+        self._carry_on = False
+        self._fresh = True
+        self._wake.set()
+        self.log("lineage_dropped", lineage=old.name if old is not None else "-",
+                 generation=old.generation if old is not None else 0, running=self.running)
+        return old.name if old is not None else None
 
     @property
     def active(self) -> bool:
@@ -182,8 +197,9 @@ class EvolutionSupervisor:
     def begin(self) -> Lineage:
         """Open a lineage: the last one carried on (resume, or restored), else a fresh one."""
         restored = self._carry_on
-        carry = self.lineage is not None and (self._resume or restored)
-        self._carry_on = False
+        carry = self.lineage is not None and (self._resume or restored)  # (None after fresh_lineage)
+        self._carry_on = self._fresh = False
+        self.last_error = ""  # a new start: an earlier failure is no longer the news
         if carry and self.lineage is not None:
             lineage = self.lineage
             if not restored:  # a restart keeps the saved budget: it finishes the same run
@@ -302,7 +318,7 @@ class EvolutionSupervisor:
         self._report()
         loop = asyncio.get_running_loop()
         try:
-            while self._active:
+            while self._active and not self._fresh:
                 self._wake.clear()  # what woke this loop is read below; a later wake is news
                 scored = self._scored_version
                 if scored is not None and scored >= 0 and scored != self._data_version:
@@ -341,10 +357,12 @@ class EvolutionSupervisor:
                                "driving goes on; switch mode or send new cases to start again")
                     break
                 failures = 0
-                if self._active:
+                if self._active and not self._fresh:
                     self.adopt(result)
         finally:
             self.running = False
+            if self._fresh and self._active:
+                self._wake.set()  # run() opens the fresh lineage at once
             self.log("evolution_ended", lineage=lineage.name, generation=lineage.generation,
                      best_fitness=lineage.best_fitness, swaps=self.swaps)
             self._report()

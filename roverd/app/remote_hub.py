@@ -12,6 +12,8 @@ the gate also coalesces a flood, so one StopPressed waits in the queue, not fift
 
 The driver's `pair`/`unpair` (the session's `Outcome.pairings`) go to the paired-box list
 (roverd.app.paired_boxes); a list that cannot be written answers the driver with `error`.
+A request for the stored cases (`Outcome.case_lists`) is answered with what `case_list`
+(the runtime's, roverd.app.teaching_data) makes of the case store.
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from roverd.adapters.settings import RemoteConfig
 from roverd.core.remote import (
+    CasesMessage,
     ClientMessage,
     ErrorReply,
+    ListCases,
     PairBox,
     RemoteEvent,
     Reset,
@@ -69,6 +73,8 @@ class RemoteHub:
         """The runtime's queue (a test fake remote may put events on it directly)."""
         self.clock = clock
         self.stop_gate = stop_gate
+        self.case_list: Callable[[int], CasesMessage] | None = None
+        """The stored cases, with the thumbnails above a serial (None: no case store here)."""
         self._deliver: dict[str, Callable[[ServerMessage], None]] = {}
         self._deadline_moved = asyncio.Event()
         self._armed: float | None = None  # the deadline run() sleeps towards
@@ -161,6 +167,8 @@ class RemoteHub:
             self._reply(reply.client, reply.message)
         for request in outcome.pairings:
             self._pair(request)
+        for asked in outcome.case_lists:
+            self._list_cases(asked)
         deadline = self.session.deadline
         # run() wakes at the armed deadline and looks again, so only an earlier one wakes it now
         # (every ping moves the supervision deadline later: that costs nothing).
@@ -185,6 +193,18 @@ class RemoteHub:
                 self.boxes.unpair(request.address)
         except RoverError as error:
             self._reply(request.client, ErrorReply(field="address", message=str(error)[:300]))
+
+    def _list_cases(self, asked: ListCases) -> None:
+        """Answer a request for the stored cases, or tell the client why not."""
+        if self.case_list is None:
+            self._reply(asked.client, ErrorReply(field="type", message="cases: no case store here"))
+            return
+        try:
+            answer = self.case_list(asked.after)
+        except RoverError as error:
+            self._reply(asked.client, ErrorReply(field="type", message=f"cases: {error}"[:300]))
+            return
+        self._reply(asked.client, answer)
 
     def _emit(self, events: list[RemoteEvent]) -> None:
         gate = self.stop_gate

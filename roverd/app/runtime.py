@@ -87,7 +87,9 @@ class Runtime:
         self.supervisor = self.learning.supervisor
         self.camera = CameraWatch(self.daemon)
         self.safety = SafetyLoop(self.daemon, self.motors)
-        self.control = ControlLoop(self.daemon, self.motors, self.camera, self.learning, self.saver.mark)
+        self.control = ControlLoop(self.daemon, self.motors, self.camera, self.learning, self.saver.mark,
+                                   self.saver.set_aside)
+        self.remote_hub.case_list = self.control.case_list  # a page reviews the stored cases
         self.status_loop = StatusLoop(self.daemon, self.notifier, self.control, self.camera,
                                       self.safety, self.healthy, self.saver.faults)
         self.stop_event = asyncio.Event()

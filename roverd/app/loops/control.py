@@ -1,5 +1,6 @@
 """The control loop: the only consumer of the event queue; feeds the mode machine and carries
-out its effects (drive steps, road samples, training cases, decisions, evolution)."""
+out its effects (drive steps, road samples, training cases, decisions, evolution, a person's
+edits of the teaching data)."""
 
 from __future__ import annotations
 
@@ -12,16 +13,18 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from roverd.app import teaching_data
 from roverd.app.daemon import Beat, Daemon, QueueItem, translate
 from roverd.app.loops.camera_watch import CameraWatch
 from roverd.app.loops.learning import Learning
 from roverd.app.loops.motors import Motors
-from roverd.app.persistence import CASES_FILE, LIBRARY_FILE
+from roverd.app.persistence import CASES_FILE, CONTROLLER_FILE, LIBRARY_FILE, LINEAGE_FILE
 from roverd.core import modes
+from roverd.core.cases import TrainingCases, thumbnail
 from roverd.core.commands import Command
 from roverd.core.controller import Controller
 from roverd.errors import RoverError
-from roverd.ports import Frame
+from roverd.ports import Frame, FrameArray
 
 INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
 INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
@@ -36,15 +39,20 @@ class ControlLoop:
 
     def __init__(
         self, daemon: Daemon, motors: Motors, camera: CameraWatch, learning: Learning,
-        mark: Callable[[str], None],
+        mark: Callable[[str], None], set_aside: Callable[[str, str], None],
     ) -> None:
-        """`mark(name)`: the state behind state file `name` changed (the saver's)."""
+        """`mark(name)`: the state behind state file `name` changed; `set_aside(name, reason)`:
+        move the file aside before it is next written (both the saver's)."""
         self.daemon = daemon
         self.motors = motors
         self.camera = camera
         self.learning = learning
         self.mark = mark
+        self.set_aside = set_aside
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
+        self.samples_lock = asyncio.Lock()  # and road samples; an edit waits for those before it
+        # when each of the road library's newest samples was taken (this run's), for an undo
+        self.sample_times: deque[float] = deque(maxlen=daemon.state.library.capacity)
         self.interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
         self._last_decided_seq = -1
         # the frames of the newest decisions, by sequence number: an approval (recorded a
@@ -119,7 +127,7 @@ class ControlLoop:
             elif isinstance(effect, modes.TakeRoadSample):
                 frame = self.camera.fresh_frame("road sample")
                 if frame is not None:
-                    d.spawn("sample", self._store_sample(frame))
+                    d.spawn("sample", self._store_sample(frame, d.clock.now()))
             elif isinstance(effect, modes.KeepFrame):
                 frame = self.camera.fresh_frame("training case")
                 if frame is not None:
@@ -134,7 +142,7 @@ class ControlLoop:
                     # would follow the stop).
                     self._storing += 1
                     self._stored_frames.append(frame.seq)
-                    d.spawn("record", self._store_case(frame, effect.command, effect.kind))
+                    d.spawn("record", self._store_case(frame, effect.command, effect.kind, d.clock.now()))
             elif isinstance(effect, modes.Intervened):
                 self.interventions.append(d.clock.now())
                 d.log("intervention", command=effect.command.letter, total=d.machine.interventions)
@@ -148,6 +156,9 @@ class ControlLoop:
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
                 d.state.notice = f"mode {effect.new.value}: {effect.reason}"
                 self._interrupted()
+            elif isinstance(effect, modes.ApplyEdit):
+                # after the cases and samples already on their way (the locks are FIFO)
+                d.spawn("edit", self._edit(effect.edit, d.clock.now()))
             elif isinstance(effect, modes.Rejected):
                 self._log_rejected(effect)
                 d.state.notice = f"{effect.request}: {effect.reason}"
@@ -194,13 +205,15 @@ class ControlLoop:
         self._interruptions += 1
         self.reset_decider()
 
-    async def _store_sample(self, frame: Frame) -> None:
+    async def _store_sample(self, frame: Frame, at: float) -> None:
         d = self.daemon
         library = d.state.library
         try:
-            # the histogram is computed off the loop; the library changes only on the loop
-            hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
-            d.state.library.add_histogram(hist)
+            async with self.samples_lock:
+                # the histogram is computed off the loop; the library changes only on the loop
+                hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
+                d.state.library.add_histogram(hist)
+                self.sample_times.append(at)
         except RoverError as error:
             d.log("rejected", request="road sample", reason=str(error))
             return
@@ -228,14 +241,15 @@ class ControlLoop:
                             reason=why, total=self.cases_refused)
         return False
 
-    async def _store_case(self, frame: Frame, command: Command, kind: modes.CaseKind) -> None:
+    async def _store_case(self, frame: Frame, command: Command, kind: modes.CaseKind, at: float) -> None:
         d = self.daemon
         cases = d.state.cases
         try:
             async with self.cases_lock:
-                # Binning and compression run off the loop; the store changes only on the loop.
-                cells = await asyncio.to_thread(cases.pack, frame.image)
-                kept = cases.add_packed(cells, command, source=kind)
+                # Binning, compression and the thumbnail run off the loop; the store changes
+                # only on the loop.
+                cells, thumb = await asyncio.to_thread(_pack, cases, frame.image)
+                kept = cases.add_packed(cells, command, source=kind, thumbnail=thumb, at=at)
         except RoverError as error:
             d.log("rejected", request="training case", reason=str(error))
             return
@@ -253,6 +267,62 @@ class ControlLoop:
         self.mark(CASES_FILE)
         self.learning.supervisor.data_changed()
         d.events.put_nowait(modes.CasesChanged(counts, cases.ready))
+
+    async def _edit(self, edit: modes.TeachingEdit, now: float) -> None:
+        """A person's change of the teaching data, once what was recorded before it is stored:
+        saved, and evolution told at once."""
+        d = self.daemon
+        async with self.cases_lock, self.samples_lock:
+            try:
+                outcome = self._carry_out(edit, now)
+            except RoverError as error:
+                d.log("rejected", request=edit.request, reason=str(error))
+                d.state.notice = f"{edit.request}: {error}"
+                return
+        d.log("teaching_edit", request=edit.request, cases_removed=outcome.cases_removed,
+              cases_flagged=outcome.cases_flagged, road_removed=outcome.road_removed,
+              F=d.state.cases.counts[0], L=d.state.cases.counts[1], R=d.state.cases.counts[2],
+              road=len(d.state.library))
+        d.state.notice = outcome.text
+        if outcome.cases_changed:
+            self.mark(CASES_FILE)
+        if outcome.road_removed:
+            self.mark(LIBRARY_FILE)
+        if outcome.cases_changed or outcome.road_removed:
+            self.learning.supervisor.data_changed()
+            cases = d.state.cases
+            d.events.put_nowait(modes.CasesChanged(cases.counts, cases.ready))
+
+    def _carry_out(self, edit: modes.TeachingEdit, now: float) -> teaching_data.EditOutcome:
+        s = self.daemon.state
+        if edit.kind == "undo":
+            return teaching_data.undo_since(s.cases, s.library, self.sample_times, now - edit.seconds,
+                                            edit.seconds)
+        if edit.kind in ("exclude", "include"):
+            return teaching_data.exclude(s.cases, edit.serials, edit.kind == "exclude")
+        if edit.kind == "clear_cases":
+            return teaching_data.clear_cases(s.cases)
+        if edit.kind == "clear_road":
+            return teaching_data.clear_road(s.library, self.sample_times)
+        return self._fresh_lineage()
+
+    def _fresh_lineage(self) -> teaching_data.EditOutcome:
+        """Evolution starts over: the lineage and the controller it made are set aside (moved,
+        never deleted); Autonomous waits for the fresh lineage's first controller."""
+        d = self.daemon
+        old = self.learning.supervisor.fresh_lineage()
+        reason = f"a person asked for a fresh lineage (lineage {old or '-'})"
+        had_controller = d.state.controller is not None
+        d.state.controller = None
+        d.state.decider = None
+        d.events.put_nowait(modes.ControllerChanged(False))
+        self.set_aside(LINEAGE_FILE, reason)
+        self.set_aside(CONTROLLER_FILE, reason)
+        what = f"lineage {old}" if old else "no lineage yet"
+        if had_controller:
+            what += " and its controller"
+        return teaching_data.EditOutcome(text=f"fresh lineage: {what} set aside; evolution starts "
+                                              "over with the next lineage")
 
     async def _decide(self, interruptions: int) -> None:
         """`interruptions`: `_interruptions` when the machine asked for this decision."""
@@ -293,6 +363,10 @@ class ControlLoop:
         d.state.decision = command
         return command
 
+    def case_list(self, after: int) -> teaching_data.CasesMessage:
+        """The stored cases for a page (the hub's `case_list`)."""
+        return teaching_data.case_list(self.daemon.state.cases, after)
+
     def interventions_per_minute(self) -> float:
         """Coaching presses in the last minute (over the time since the first, if shorter)."""
         now = self.daemon.clock.now()
@@ -301,3 +375,8 @@ class ControlLoop:
             return 0.0
         span = min(max(now - self.interventions[0], 1.0), INTERVENTION_WINDOW_S)
         return round(60.0 * len(recent) / span, 2)
+
+
+def _pack(cases: TrainingCases, image: FrameArray) -> tuple[bytes, bytes]:
+    """A frame's packed cell histograms and its thumbnail (off the loop)."""
+    return cases.pack(image), thumbnail(image)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from roverd.app.case_journal import CaseJournal
 from roverd.app.daemon import Daemon
@@ -19,9 +20,11 @@ from roverd.app.persistence import (
     LINEAGE_FILE,
     Appended,
     Rewritten,
+    SetAside,
     StateStore,
     encode_library,
 )
+from roverd.errors import InputError
 
 if TYPE_CHECKING:
     from roverd.app.lineage import Lineage
@@ -34,6 +37,9 @@ RETRY_MAX_S = 2.0
 """After failed saves the loop tries again at most this far apart (doubling from save_delay_s)."""
 
 SAVE_FIX = "check free space and permissions of the state directory"
+
+WHOLE_FILES = (LIBRARY_FILE, CONTROLLER_FILE, LINEAGE_FILE)
+"""The state files always written whole (never appended to): the ones a save may set aside."""
 
 
 @dataclass
@@ -75,11 +81,21 @@ class StateSaver:
         self._on_disk: dict[str, int] = {}
         self.case_journal = CaseJournal()  # cases.npz saves: appends to its journal, compactions
         self._cases_saved_at = -math.inf  # loop time of the last cases.npz save that succeeded
+        self._set_aside: dict[str, tuple[int, str]] = {}  # name: (version, reason), not done yet
 
     def mark(self, name: str) -> None:
         """The state behind file `name` changed."""
         self._changed[name] = self._changed.get(name, 0) + 1
         self._dirty.set()
+
+    def set_aside(self, name: str, reason: str) -> None:
+        """The file `name` on disk is moved aside (`<name>.set-aside-<time>`) by its next save,
+        before what the state holds then is written in its place (nothing, if it holds none):
+        a later save of the file can never be the one moved aside."""
+        if name not in WHOLE_FILES:
+            raise InputError(f"{name}: only {', '.join(WHOLE_FILES)} can be set aside (written whole)")
+        self.mark(name)
+        self._set_aside[name] = (self._changed[name], reason)
 
     def dirty(self) -> set[str]:
         """The state files whose newest change is not on disk yet."""
@@ -148,6 +164,9 @@ class StateSaver:
                     self._failed(name, error)
                 else:
                     self._written[name] = max(self._written.get(name, 0), version)
+                    pending = self._set_aside.get(name)
+                    if pending is not None and version >= pending[0]:
+                        del self._set_aside[name]
                     self._saved(name)
                     if name == CASES_FILE:
                         self._cases_saved_at = asyncio.get_running_loop().time()
@@ -178,13 +197,18 @@ class StateSaver:
         )
         return True
 
-    def _write(self, name: str, version: int, encode: Callable[[], bytes | Appended | Rewritten]) -> None:
+    def _write(
+        self, name: str, version: int, encode: Callable[[], bytes | Appended | Rewritten | SetAside]
+    ) -> None:
         """In a thread: encode and write version `version` of `name` unless a newer one is on disk."""
         data = encode()
         with self._write_lock:
             if self._on_disk.get(name, 0) >= version > 0:
                 return
-            self.store.write(name, data)
+            if isinstance(data, SetAside):
+                self.store.set_aside(name, data)
+            else:
+                self.store.write(name, data)
             self._on_disk[name] = version
 
     def _failed(self, name: str, error: OSError) -> None:
@@ -215,13 +239,24 @@ class StateSaver:
             self.daemon.log("state_save_recovered", file=name, tries=failure.tries,
                             seconds=round(self.daemon.clock.now() - failure.since, 3))
 
-    def _copies(self, names: set[str]) -> list[tuple[str, int, Callable[[], bytes | Appended | Rewritten]]]:
+    def _copies(
+        self, names: set[str]
+    ) -> list[tuple[str, int, Callable[[], bytes | Appended | Rewritten | SetAside]]]:
         """An instant on the loop: each file's version with a copy to encode off the loop."""
         s = self.daemon.state
-        jobs: list[tuple[str, int, Callable[[], bytes | Appended | Rewritten]]] = []
+        jobs: list[tuple[str, int, Callable[[], bytes | Appended | Rewritten | SetAside]]] = []
 
         def add(name: str, encode: Callable[[], bytes | Appended | Rewritten]) -> None:
-            jobs.append((name, self._changed.get(name, 0), encode))
+            pending = self._set_aside.get(name)
+            if pending is None:
+                jobs.append((name, self._changed.get(name, 0), encode))
+                return
+            reason = pending[1]
+
+            def then() -> SetAside:
+                return SetAside(reason, cast(bytes, encode()))  # set_aside takes whole files only
+
+            jobs.append((name, self._changed.get(name, 0), then))
 
         if LIBRARY_FILE in names:
             library = s.library.copy()
@@ -238,4 +273,7 @@ class StateSaver:
         if HISTORY_FILE in names:  # the lines added since the last save that succeeded
             written = self._written.get(HISTORY_FILE)
             add(HISTORY_FILE, s.history.update(written, self._changed.get(HISTORY_FILE, 0)))
+        for name in sorted(names & set(self._set_aside) - {job[0] for job in jobs}):
+            reason = self._set_aside[name][1]
+            jobs.append((name, self._changed.get(name, 0), functools.partial(SetAside, reason)))
         return jobs

@@ -56,6 +56,10 @@ class StatusLoop:
             "cases": {"F": counts[0], "L": counts[1], "R": counts[2]},
             "cases_capacity": s.cases.per_command,
             "cases_min": s.cases.min_per_command,
+            # the page's case review: what is stored, kept from evolution, and when it changed
+            "cases_stored": len(s.cases),
+            "cases_excluded": len(s.cases.excluded_serials),
+            "cases_version": s.cases.version,
             "controller": s.controller is not None,
             "coaching": {
                 "enabled": m.coaching,
