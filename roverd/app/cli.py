@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "roverd.app.subcommands.experiment_cmd",
     "roverd.app.subcommands.firmware_cmd",
     "roverd.app.subcommands.doctor_cmd",
+    "roverd.app.subcommands.teaching_cmd",
 )
 
 

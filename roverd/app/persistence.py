@@ -33,6 +33,7 @@ from roverd.app.state_files import HISTORY_FILE as HISTORY_FILE
 from roverd.app.state_files import HISTORY_LIMIT as HISTORY_LIMIT
 from roverd.app.state_files import LIBRARY_FILE as LIBRARY_FILE
 from roverd.app.state_files import LINEAGE_FILE as LINEAGE_FILE
+from roverd.app.state_files import LOCK_FILE as LOCK_FILE
 from roverd.app.state_files import Appended as Appended
 from roverd.app.state_files import HistoryModel as HistoryModel
 from roverd.app.state_files import Rewritten as Rewritten
@@ -109,6 +110,54 @@ def append_durably(path: Path, data: bytes) -> None:
 
 
 # --------------------------------------------------------------------------- the store
+
+
+class StateLock:
+    """One process at a time changes a state directory: the daemon holds this lock (an
+    exclusive flock on `roverd.lock`, which names its pid) from start to exit; the `roverd
+    cases`/`road`/`lineage` commands take it for their change. The kernel lets go of it when
+    the process ends, however it ends, so a killed daemon never leaves the directory locked."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
+        self.path = self.directory / LOCK_FILE
+        self._fd: int | None = None
+
+    def acquire(self, fix: str) -> None:
+        """Take the lock (making the directory if needed); StateError naming the process that
+        holds it and `fix` (what to do instead) when another one does."""
+        import fcntl
+
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+        except OSError as error:
+            raise StateError(f"{self.path}: cannot open the state directory's lock ({error.strerror}); "
+                             "pass a writable --state-dir") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
+            raise StateError(
+                f"{self.directory}: roverd (pid {holder}) is running with this state directory "
+                f"and holds {LOCK_FILE}; {fix}"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Let go of the lock (the file stays: removing it would race the next holder)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> StateLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
 
 
 @dataclass

@@ -38,6 +38,7 @@ HISTORY_LIMIT = 5000  # best-fitness points kept; a long session is thinned, nev
 HISTORY_VERSION = 2
 PAIRED_BOXES_FILE = "ble_boxes.json"  # the BLE button boxes allowed to connect (paired_boxes.py)
 PAIRED_BOXES_LIMIT = 16  # paired boxes at most
+LOCK_FILE = "roverd.lock"  # held (flock) by the daemon of this state directory, with its pid
 
 
 

@@ -58,6 +58,15 @@ def test_sigterm_stops_motors_last_and_exits_zero(tmp_path: Path) -> None:
         assert token_out.returncode == 0, token_out.stderr
         assert f":{port}/?token={read_token(tmp_path)}" in token_out.stdout
         assert f"pid {process.pid}" in token_out.stderr
+        # while it runs, the teaching-data commands and a second daemon on its state directory
+        # are refused, naming it (it holds roverd.lock)
+        for argv in (["cases", "undo", "1"], ["run", "--sim", "--port", "0"]):
+            refused = subprocess.run(
+                [sys.executable, "-m", "roverd.app.cli", *argv, "--state-dir", str(tmp_path)],
+                capture_output=True, text=True, env=env, cwd=tmp_path, timeout=30,
+            )
+            assert refused.returncode == 2, (argv, refused.stderr)
+            assert f"roverd (pid {process.pid}) is running with this state directory" in refused.stderr
         # the simulated rover drives the testing loop by default, and can be put back
         devices = [parse_line(x) for x in lines if x.startswith("event=devices")]
         assert devices[0]["track"] == "testing" and devices[0]["closed"] == "true"

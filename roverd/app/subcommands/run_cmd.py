@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from roverd.app.config import RoverConfig, load_config
 from roverd.app.daemon import Devices
 from roverd.app.logs import EventLog, route_logging
-from roverd.app.persistence import StateStore, default_state_dir
+from roverd.app.persistence import StateLock, StateStore, default_state_dir
 from roverd.app.runtime import Runtime
 from roverd.app.sdnotify import Notifier
 from roverd.app.subcommands.arguments import config_choice, config_name
@@ -221,6 +221,9 @@ def run_daemon(args: argparse.Namespace) -> int:
     log = EventLog()
     route_logging(log)
     store = StateStore(state_dir, log)
+    # One daemon per state directory, held until exit; `roverd cases|road|lineage` refuse then.
+    lock = StateLock(state_dir)
+    lock.acquire("stop it first, or start this one with another --state-dir DIR")
     devices, body = build_devices(config, log, track)
     store.prepare()
     from roverd.app.pairing import (
