@@ -3,7 +3,7 @@
 // timers) change `state` through update(patch) or the hold functions, then call render(state),
 // the only function that writes the DOM. The camera canvas is painted by draw(), from render
 // and when a decoded frame arrives. `io` holds what no pixel depends on: the socket, the timers,
-// the decoded frame, the backoff and the frame counters.
+// the decoded frame, the backoff, the frame counters and the case thumbnails received.
 "use strict";
 
 (function () {
@@ -17,6 +17,14 @@
     autonomous: "Autonomous", estop: "E-STOP",
   };
   const CMD_NAMES = ["F", "L", "R"];
+  const EDIT_MODES = ["idle", "train_vision", "training"]; // the server refuses edits in the others
+  const CONFIRM_MS = 4000; // a second tap within this long confirms Clear cases / Clear road / Fresh lineage
+  const CASES_RETRY_MS = 3000; // a case list asked for and not answered is asked for again after this
+  const CASES_EVERY_MS = 1000; // at most one case list a second while cases change (the server allows 2)
+  const CONFIRM_TEXT = {
+    clear_cases: "Tap again: delete every case", clear_road: "Tap again: delete the road",
+    fresh_lineage: "Tap again: start over",
+  };
   const KEYS = { ArrowUp: "F", ArrowLeft: "L", ArrowRight: "R", KeyW: "F", KeyA: "L", KeyD: "R" };
 
   const $ = (id) => document.getElementById(id);
@@ -33,6 +41,9 @@
     takeover: $("takeover"), takeoverText: $("takeover-text"),
     boxes: $("boxes"), boxesList: $("boxes-list"),
     stop: $("btn-stop"), reset: $("btn-reset"), claim: $("btn-claim"),
+    undo: $("btn-undo"), review: $("btn-review"), reviewCount: $("review-count"),
+    reviewPanel: $("review"), caseGrid: $("case-grid"), reviewNote: $("review-note"),
+    confirms: Array.from(document.querySelectorAll(".review-actions button")),
     buttons: Array.from(document.querySelectorAll("button")),
     modes: Array.from(document.querySelectorAll("button.mode")),
     drives: Array.from(document.querySelectorAll("button.drive")),
@@ -56,6 +67,9 @@
     autoClaimed: false,     // this connection already took the wheel once because nobody drove
     stopUnsent: false,      // STOP was pressed while no socket was open: shown, sent on reconnect
     fpsText: "— fps",
+    review: false,          // the stored cases are shown
+    cases: null,            // the server's last case list: {version, list: [{serial, command, ...}]}
+    confirm: null,          // the action whose first tap waits for a second: "clear_cases" | ...
   };
 
   const io = {
@@ -69,6 +83,9 @@
     bitmap: null,           // the last decoded frame
     frames: 0,
     fpsSince: performance.now(),
+    thumbs: new Map(),      // case serial -> its thumbnail as a data: URL (a serial's never changes)
+    casesAsked: null,       // {version, at}: the case list asked for last
+    confirmTimer: null,
   };
 
   function update(patch) {
@@ -106,6 +123,9 @@
     socket.onopen = () => {
       io.retryMs = 500;
       state.autoClaimed = false;
+      io.thumbs.clear(); // another daemon run may number its cases afresh
+      io.casesAsked = null;
+      state.cases = null;
       setConn("open", "connected");
       if (state.stopUnsent && send({ type: "stop" })) update({ stopUnsent: false });
       clearInterval(io.pingTimer);
@@ -161,6 +181,15 @@
           state.autoClaimed = true;
           if (state.role === "watcher" && !state.hasDriver) send({ type: "claim" });
         }
+        if (state.review) askCases(false);
+        render(state);
+        break;
+      }
+      case "cases": {
+        for (const c of Array.isArray(msg.cases) ? msg.cases : []) {
+          if (c.thumb) io.thumbs.set(c.serial, "data:image/jpeg;base64," + c.thumb);
+        }
+        state.cases = { version: msg.version, list: Array.isArray(msg.cases) ? msg.cases : [] };
         render(state);
         break;
       }
@@ -179,6 +208,21 @@
       default:
         break;
     }
+  }
+
+  // The stored cases, while the review is open: asked for when the status says they changed
+  // (once per version, again if unanswered), with the thumbnails of the serials not seen yet.
+  function askCases(force) {
+    const version = (state.status || {}).cases_version;
+    const have = state.cases ? state.cases.version : null;
+    const asked = io.casesAsked;
+    const now = performance.now();
+    if (!force && version === have) return;
+    if (!force && asked && asked.version === version && now - asked.at < CASES_RETRY_MS) return;
+    if (!force && asked && now - asked.at < CASES_EVERY_MS) return; // the next status asks again
+    let after = 0;
+    for (const serial of io.thumbs.keys()) after = Math.max(after, serial);
+    if (send({ type: "cases", after })) io.casesAsked = { version, at: now };
   }
 
   // ------------------------------------------------------------------ live view
@@ -269,9 +313,16 @@
     }
     if (s.clients !== null) setData(body, "clients", s.clients);
 
-    // The one rule for controls: STOP always works, "Take over" needs a connection,
-    // everything else (drive, modes, reset) needs the wheel.
-    for (const b of el.buttons) b.disabled = b === el.stop ? false : b === el.claim ? !open : !driving;
+    // The one rule for controls: STOP always works, "Take over" and "Review cases" need a
+    // connection, everything else (drive, modes, reset, the teaching data) needs the wheel;
+    // the teaching data also a mode in which a person drives by hand (the server's rule too).
+    const mode = (s.status || {}).mode || "idle";
+    const editable = driving && EDIT_MODES.includes(mode);
+    for (const b of el.buttons) {
+      b.disabled = b === el.stop ? false : b === el.claim || b === el.review ? !open
+        : b.classList.contains("edit") ? !editable : !driving;
+    }
+
     // STOP's face: not sent (no socket; it goes out on reconnect), latched, or ready
     setData(el.stop, "unsent", s.stopUnsent);
     setText(el.stop, s.stopUnsent ? "STOP NOT SENT" : s.status && s.status.estop ? "STOPPED" : "STOP");
@@ -284,7 +335,64 @@
     setData(el.guide, "tone", tone);
     if (s.status) renderStatus(s.status);
     renderBoxes(s.status && s.status.ble, driving);
+    renderReview(s, editable);
     draw();
+  }
+
+  // The stored cases (newest first), each its thumbnail, command and source; a tap excludes it
+  // from learning or gives it back. The grid is rebuilt only when the list changed.
+  function renderReview(s, editable) {
+    const st = s.status || {};
+    const stored = num(st.cases_stored, 0), excluded = num(st.cases_excluded, 0);
+    setText(el.reviewCount, "(" + stored + (excluded ? ", " + excluded + " excluded" : "") + ")");
+    el.review.setAttribute("aria-expanded", String(s.review));
+    const mode = st.mode || "idle";
+    setText(el.reviewNote, s.role !== "driver" ? "You are watching: the driver changes the cases."
+      : EDIT_MODES.includes(mode) ? "Newest first. Tap a case to keep it from learning (it stays stored); tap it again to use it."
+        : "Cases change only in Idle, Train Vision or Training: switch mode (or reset the e-stop) first.");
+    show(el.reviewPanel, s.review);
+    for (const b of el.confirms) {
+      const asking = s.confirm === b.dataset.action;
+      setData(b, "confirm", asking);
+      if (!b.dataset.label) b.dataset.label = b.textContent;
+      setText(b, asking ? CONFIRM_TEXT[b.dataset.action] : b.dataset.label);
+    }
+    if (!s.review) return;
+    const list = s.cases ? s.cases.list : null;
+    const key = JSON.stringify([s.cases ? s.cases.version : null, list ? list.length : -1, io.thumbs.size]);
+    if (el.caseGrid.dataset.key !== key) {
+      el.caseGrid.dataset.key = key;
+      el.caseGrid.replaceChildren();
+      if (!list || list.length === 0) {
+        const li = document.createElement("li");
+        li.className = "empty";
+        li.textContent = list ? "No cases stored yet: drive in Training to teach." : "Loading the cases…";
+        el.caseGrid.appendChild(li);
+      }
+      for (const c of (list || []).slice().reverse()) {
+        const li = document.createElement("li");
+        const b = document.createElement("button");
+        b.type = "button";
+        b.dataset.serial = String(c.serial);
+        b.dataset.excluded = String(!!c.excluded);
+        b.dataset.command = String(c.command);
+        b.title = "case " + c.serial + ": " + (c.excluded ? "tap to use it again" : "tap to keep it from learning");
+        const img = document.createElement("img");
+        img.alt = "case " + c.serial + " (" + c.command + ")";
+        img.width = 80;
+        img.height = 60;
+        const src = io.thumbs.get(c.serial);
+        if (src) img.src = src;
+        const label = document.createElement("span");
+        const cmd = document.createElement("b");
+        cmd.textContent = String(c.command);
+        label.append(cmd, " · " + String(c.source));
+        b.append(img, label);
+        li.appendChild(b);
+        el.caseGrid.appendChild(li);
+      }
+    }
+    for (const b of el.caseGrid.querySelectorAll("button")) b.disabled = !editable;
   }
 
   // The BLE button boxes (status.ble, only with the BLE remote on): the paired ones, and the ones
@@ -518,6 +626,33 @@
   el.stop.addEventListener("click", (ev) => { if (ev.detail === 0) pressStop(); });
   el.reset.addEventListener("click", () => send({ type: "reset" }));
   el.claim.addEventListener("click", () => send({ type: "claim" }));
+  el.undo.addEventListener("click", () => send({ type: "undo", seconds: Number(el.undo.dataset.seconds) }));
+  el.review.addEventListener("click", () => {
+    update({ review: !state.review });
+    if (state.review) askCases(true);
+  });
+  el.caseGrid.addEventListener("click", (ev) => {
+    const b = ev.target.closest("button");
+    if (b && b.dataset.serial) {
+      send({ type: "exclude", serial: Number(b.dataset.serial), excluded: b.dataset.excluded !== "true" });
+    }
+  });
+  // Clear cases, Clear road, Fresh lineage: the first tap asks, a second within CONFIRM_MS does it.
+  for (const b of el.confirms) {
+    b.addEventListener("click", () => {
+      const action = b.dataset.action;
+      clearTimeout(io.confirmTimer);
+      if (state.confirm !== action) {
+        update({ confirm: action });
+        io.confirmTimer = setTimeout(() => update({ confirm: null }), CONFIRM_MS);
+        return;
+      }
+      update({ confirm: null });
+      if (action === "clear_cases") send({ type: "clear", what: "cases" });
+      else if (action === "clear_road") send({ type: "clear", what: "road" });
+      else send({ type: "fresh_lineage" });
+    });
+  }
   el.boxesList.addEventListener("click", (ev) => {
     const b = ev.target.closest("button");
     if (b && b.dataset.action) send({ type: b.dataset.action, address: b.dataset.address });
