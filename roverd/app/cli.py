@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "roverd.app.subcommands.doctor_cmd",
     "roverd.app.subcommands.install_cmd",
     "roverd.app.subcommands.calibrate_cmd",
+    "roverd.app.subcommands.teaching_cmd",
 )
 
 
