@@ -36,7 +36,7 @@ from roverd.core.remote import (
 from roverd.ports import LoopClock, RemoteHub
 from roverd.sim.devices import sim_devices
 
-STORY_S = 60.0  # virtual seconds the daemon runs
+STORY_S = 72.0  # virtual seconds the daemon runs
 GENERATIONS_PER_S = 20.0  # the modeled evolution rate: a chunk of 5 lands 0.25 s after it was sent
 REPEAT_S = 0.1  # the phone page repeats a held button every 100 ms (roverd/web/app.js)
 PING_S = 0.25  # and pings every 250 ms while it is shown
@@ -65,19 +65,19 @@ def story(seed: int) -> list[Action]:
         t += seconds + float(rng.uniform(0.2, 0.5))
     actions.append(Action(t, mode="training"))
     t += 0.5
-    while t < 40.0:
+    while t < 52.0:  # (a release drops the step its hold repeated last: the press lag)
         for command in rng.permutation(["F", "L", "R"]):
             seconds = float(rng.uniform(0.6, 1.6))
             actions.append(Action(t, command=str(command), seconds=seconds))
             t += seconds + float(rng.uniform(0.2, 0.5))
     actions.append(Action(t, mode="autonomous"))
     t += 1.0
-    while t < 55.0:
+    while t < 67.0:
         t += float(rng.uniform(2.0, 4.0))
         command = str(rng.choice(["F", "L", "R"]))
         actions.append(Action(t, command=command, seconds=float(rng.uniform(0.3, 0.8))))
         t += 1.0
-    actions.append(Action(max(t, 57.0), mode="idle"))
+    actions.append(Action(max(t, 69.0), mode="idle"))
     return actions
 
 
