@@ -85,10 +85,14 @@ async def test_other_events_leave_the_decider_alone(tmp_path: Path, event: Queue
     assert decider.previous == Command.LEFT
 
 
-async def test_a_decision_under_way_at_a_fault_is_not_remembered(tmp_path: Path) -> None:
-    camera = FakeCamera()
+Spawned = list[tuple[str, Coroutine[Any, Any, None]]]
+
+
+async def _asked_to_decide(tmp_path: Path, camera: FakeCamera) -> tuple[Runtime, Spawned]:
+    """A runtime gone Autonomous (which stops the motors) with the decision it asked for
+    kept in the list returned, not run."""
     runtime = _runtime(tmp_path, camera)
-    spawned: list[tuple[str, Coroutine[Any, Any, None]]] = []
+    spawned: Spawned = []
     runtime.daemon.spawn = lambda name, coro: spawned.append((name, coro))
     await camera.start()
     runtime.state.controller = _controller()
@@ -96,6 +100,13 @@ async def test_a_decision_under_way_at_a_fault_is_not_remembered(tmp_path: Path)
     await control.serve(modes.ControllerChanged(True))
     await control.serve(rm.Supervision(True, "c1 is watching"))  # Autonomous needs a watcher
     await control.serve(rm.SetMode("autonomous", "c1"))
+    return runtime, spawned
+
+
+async def test_a_decision_under_way_at_a_fault_is_not_remembered(tmp_path: Path) -> None:
+    camera = FakeCamera()
+    runtime, spawned = await _asked_to_decide(tmp_path, camera)
+    control = runtime.control
     name, asked = spawned.pop()
     camera.push()  # a frame after the motors stopped for the mode change
     assert name == "decision" and runtime.machine.awaiting_decision
@@ -118,15 +129,8 @@ async def test_a_decision_under_way_at_a_fault_is_not_remembered(tmp_path: Path)
 
 async def test_a_decision_waits_for_a_frame_captured_after_the_motors_stopped(tmp_path: Path) -> None:
     camera = FakeCamera()
-    runtime = _runtime(tmp_path, camera)
-    spawned: list[tuple[str, Coroutine[Any, Any, None]]] = []
-    runtime.daemon.spawn = lambda name, coro: spawned.append((name, coro))
-    await camera.start()
-    runtime.state.controller = _controller()
+    runtime, spawned = await _asked_to_decide(tmp_path, camera)
     control = runtime.control
-    await control.serve(modes.ControllerChanged(True))
-    await control.serve(rm.Supervision(True, "c1 is watching"))
-    await control.serve(rm.SetMode("autonomous", "c1"))  # stops the motors, asks for a decision
     _name, asked = spawned.pop()
     stopped = runtime.daemon.clock.now()
     deciding = asyncio.ensure_future(asked)
