@@ -7,6 +7,7 @@ is given instances chosen by configuration and never imports a backend directly.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -149,6 +150,116 @@ def logging_sink(name: str) -> EventSink:
     return sink
 
 
+# How far the brightness (exposure x gain) may move, relative, before the road's colours count
+# as sampled under other settings; and each colour gain, or the colour temperature.
+BRIGHTNESS_TOLERANCE = 0.2
+BALANCE_TOLERANCE = 0.1
+
+
+def _moved(then: float, now: float, tolerance: float) -> bool:
+    return then > 0 and now > 0 and abs(math.log(now / then)) > math.log1p(tolerance)
+
+
+@dataclass(frozen=True, slots=True)
+class CameraSettings:
+    """The exposure, gain and white balance a camera took its newest frame under, as it reports
+    them (None: not reported). `held`: each of them is fixed (by [camera] or a hold), so none
+    moves by itself. White balance is either [red, blue] `colour_gains` (Picamera2, the
+    simulator) or a colour temperature `white_balance_k` (V4L2)."""
+
+    exposure_us: float | None = None
+    gain: float | None = None
+    colour_gains: tuple[float, float] | None = None
+    white_balance_k: float | None = None
+    held: bool = False
+
+    def to_dict(self) -> dict[str, object]:
+        """A JSON-ready form (the road library's record, the status)."""
+        return {
+            "exposure_us": self.exposure_us,
+            "gain": self.gain,
+            "colour_gains": list(self.colour_gains) if self.colour_gains is not None else None,
+            "white_balance_k": self.white_balance_k,
+            "held": self.held,
+        }
+
+    @classmethod
+    def from_dict(cls, data: object) -> CameraSettings:
+        """The settings `to_dict` wrote; InputError naming the field that is wrong."""
+        if not isinstance(data, dict):
+            raise InputError(f"camera settings: expected an object, got {data!r}")
+        unknown = set(data) - {"exposure_us", "gain", "colour_gains", "white_balance_k", "held"}
+        if unknown:
+            raise InputError(f"camera settings: unknown field(s) {sorted(unknown)}")
+
+        def number(name: str) -> float | None:
+            value = data.get(name)
+            if value is None:
+                return None
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
+                    or value < 0:
+                raise InputError(f"camera settings: {name} = {value!r} is not a number >= 0")
+            return float(value)
+
+        gains = data.get("colour_gains")
+        pair: tuple[float, float] | None = None
+        if gains is not None:
+            if not isinstance(gains, list | tuple) or len(gains) != 2 or not all(
+                isinstance(g, int | float) and not isinstance(g, bool) and math.isfinite(g) and g > 0
+                for g in gains
+            ):
+                raise InputError(f"camera settings: colour_gains = {gains!r} is not [red, blue] gains > 0")
+            pair = (float(gains[0]), float(gains[1]))
+        held = data.get("held", False)
+        if not isinstance(held, bool):
+            raise InputError(f"camera settings: held = {held!r} is not true or false")
+        return cls(number("exposure_us"), number("gain"), pair, number("white_balance_k"), held)
+
+    @property
+    def known(self) -> bool:
+        """Whether the camera reported anything at all."""
+        return any(v is not None for v in (self.exposure_us, self.gain, self.colour_gains,
+                                           self.white_balance_k))
+
+    def describe(self) -> str:
+        """`exposure 8000 us, gain 2, colour gains [1.80, 1.50] (held)`."""
+        parts = [f"{name} {text}" for name, text in self._texts().items() if text]
+        return (", ".join(parts) or "nothing reported") + (" (held)" if self.held else "")
+
+    def _texts(self) -> dict[str, str]:
+        wb = self.colour_gains
+        return {
+            "exposure": f"{self.exposure_us:.0f} us" if self.exposure_us is not None else "",
+            "gain": f"{self.gain:.3g}" if self.gain is not None else "",
+            "white balance": f"[{wb[0]:.2f}, {wb[1]:.2f}]" if wb is not None else (
+                f"{self.white_balance_k:.0f} K" if self.white_balance_k is not None else ""),
+        }
+
+    def changes_since(self, sampled: CameraSettings) -> list[str]:
+        """What moved from `sampled` to these settings far enough to change the road's colours
+        (`exposure 8000 us -> 12000 us`); empty when nothing did. The brightness is exposure x
+        gain (an automatic exposure trades one for the other), compared over what both report."""
+        then, now = sampled._texts(), self._texts()
+        changes: list[str] = []
+        pairs = [(sampled.exposure_us, self.exposure_us), (sampled.gain, self.gain)]
+        both = [(a, b) for a, b in pairs if a is not None and b is not None]
+        brightness = (math.prod(a for a, _ in both), math.prod(b for _, b in both))
+        if both and _moved(*brightness, BRIGHTNESS_TOLERANCE):
+            changes += [f"{name} {then[name]} -> {now[name]}" for name in ("exposure", "gain")
+                        if then[name] and now[name] and then[name] != now[name]]
+        wb_then, wb_now = sampled.colour_gains, self.colour_gains
+        k_then, k_now = sampled.white_balance_k, self.white_balance_k
+        if wb_then is not None and wb_now is not None:
+            balance = any(_moved(a, b, BALANCE_TOLERANCE) for a, b in zip(wb_then, wb_now, strict=True))
+        elif k_then is not None and k_now is not None:
+            balance = _moved(k_then, k_now, BALANCE_TOLERANCE)
+        else:  # one kind then, the other now (another camera), or not reported
+            balance = bool(then["white balance"] and now["white balance"])
+        if balance:
+            changes.append(f"white balance {then['white balance']} -> {now['white balance']}")
+        return changes
+
+
 @runtime_checkable
 class Clock(Protocol):
     """Monotonic time and sleeping; the simulator can run it faster than the wall."""
@@ -176,6 +287,16 @@ class Camera(Protocol):
 
     @property
     def fps(self) -> float: ...
+
+    def colour_settings(self) -> CameraSettings | None:
+        """The exposure, gain and white balance of the newest frame (None: the camera cannot say)."""
+        ...
+
+    def hold_colours(self, settings: CameraSettings | None) -> None:
+        """From the next frame on, and at every reopen, hold exposure, gain and white balance at
+        `settings`: each one the camera's configuration leaves automatic and `settings` gives (a
+        value the configuration fixes stays). None: back to the configured settings."""
+        ...
 
 
 @runtime_checkable

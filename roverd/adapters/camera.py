@@ -6,13 +6,15 @@ never queued: a frame the event loop did not take before the next one arrived is
 A frame of another size than the region grid's 640 x 480 is resized here, once, and the first
 frame of each new size is logged (`camera_resize`). [camera] exposure, gain and white_balance
 ("auto" or fixed values) are set at every open: as V4L2 properties through OpenCV, as
-controls through Picamera2.
+controls through Picamera2. A hold (`hold_colours`, [camera] lock) fixes the automatic ones at
+given values on the open device, and again after every reopen.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import threading
 import time
 from collections import deque
@@ -24,7 +26,7 @@ import numpy as np
 
 from roverd.core.regions import FRAME_H, FRAME_W
 from roverd.errors import CameraError
-from roverd.ports import EventSink, Frame, FrameArray, FrameSlot, logging_sink
+from roverd.ports import CameraSettings, EventSink, Frame, FrameArray, FrameSlot, logging_sink
 
 if TYPE_CHECKING:
     from roverd.adapters.settings import CameraConfig
@@ -58,6 +60,16 @@ class TimedCapture(Protocol):
     @property
     def metadata(self) -> dict[str, Any]:
         """What the device reported with that frame (Picamera2: ExposureTime, AnalogueGain...)."""
+        ...
+
+
+@runtime_checkable
+class ColourCapture(Protocol):
+    """A Capture whose colour settings can be changed while it is open (OpenCV's V4L2
+    properties, Picamera2's controls)."""
+
+    def apply_colours(self, colour: ColourSettings) -> list[str]:
+        """Set `colour` on the open device from the next frame on; the names it refused."""
         ...
 
 
@@ -106,6 +118,26 @@ class ColourSettings:
     def of(cls, config: CameraConfig) -> ColourSettings:
         return cls(config.exposure, config.gain, config.white_balance)
 
+    @property
+    def fixed(self) -> bool:
+        """Whether nothing is left to the automatic exposure and white balance."""
+        return "auto" not in (self.exposure, self.gain, self.white_balance)
+
+    def holding(self, held: CameraSettings, backend: str) -> ColourSettings:
+        """These settings with each "auto" one fixed at `held`'s value, where `held` has one
+        the `backend` can set (Picamera2 takes colour gains, OpenCV a colour temperature)."""
+        exposure = self.exposure
+        if exposure == "auto" and held.exposure_us is not None and held.exposure_us >= 1.0:
+            exposure = held.exposure_us
+        gain = self.gain if self.gain != "auto" or held.gain is None else held.gain
+        wb = self.white_balance
+        if wb == "auto":
+            if backend == "picamera2" and held.colour_gains is not None:
+                wb = held.colour_gains
+            elif backend == "opencv" and held.white_balance_k is not None and held.white_balance_k > 0:
+                wb = held.white_balance_k
+        return ColourSettings(exposure, gain, wb)
+
     def describe(self) -> str:
         """`exposure 20000 us, gain auto, white balance [1.8, 1.5]`."""
         exposure = "auto" if self.exposure == "auto" else f"{self.exposure:g} us"
@@ -143,30 +175,82 @@ def opencv_colour_properties(colour: ColourSettings) -> list[tuple[str, float]]:
     return props
 
 
+def reported_settings(metadata: dict[str, Any], held: bool = False) -> CameraSettings | None:
+    """The colour settings in a frame's metadata: Picamera2's ExposureTime (us), AnalogueGain
+    and ColourGains, or OpenCV's exposure (V4L2's 100 us units), gain and wb_temperature (a
+    value a driver does not report reads as 0 or less: left out). None when there are none."""
+
+    def number(key: str, least: float) -> float | None:
+        value = metadata.get(key)
+        if isinstance(value, int | float) and not isinstance(value, bool) and value >= least:
+            return float(value)
+        return None
+
+    if "ExposureTime" in metadata or "AnalogueGain" in metadata or "ColourGains" in metadata:
+        gains = metadata.get("ColourGains")
+        pair = None
+        if isinstance(gains, tuple | list) and len(gains) == 2:
+            pair = (float(gains[0]), float(gains[1]))
+        settings = CameraSettings(number("ExposureTime", 1.0), number("AnalogueGain", 0.0), pair, None, held)
+    else:
+        exposure = number("exposure", 1e-6)
+        settings = CameraSettings(exposure * V4L2_EXPOSURE_UNIT_US if exposure is not None else None,
+                                  number("gain", 0.0), None, number("wb_temperature", 1.0), held)
+    return settings if settings.known else None
+
+
+# OpenCvCapture reads the device's colour properties again at most this often (each read is a
+# control transfer to a UVC camera).
+OPENCV_COLOUR_READ_S = 1.0
+
+
 class OpenCvCapture:
     """cv2.VideoCapture as a TimedCapture: no capture time (OpenCV gives none that is sure to
-    be on the monotonic clock), and what the device reports of its colour settings."""
+    be on the monotonic clock), and what the device reports of its colour settings (read at
+    open, after a change and once a second)."""
 
-    def __init__(self, capture: Any, refused: list[str]) -> None:
+    def __init__(self, capture: Any, refused: list[str], device: bool = True) -> None:
         self._capture = capture
+        self.device = device  # a camera (colour properties apply), not a video file
         self.refused = refused  # the colour properties the device did not take
         self.last_capture_t: float | None = None
         self.metadata: dict[str, Any] = {}
+        self._read_at = -math.inf
         if capture.isOpened():
-            import cv2
+            self._read_colours()
 
-            for name in ("CAP_PROP_AUTO_EXPOSURE", "CAP_PROP_EXPOSURE", "CAP_PROP_GAIN",
-                         "CAP_PROP_AUTO_WB", "CAP_PROP_WB_TEMPERATURE"):
-                self.metadata[name.removeprefix("CAP_PROP_").lower()] = capture.get(getattr(cv2, name))
-            if refused:
-                self.metadata["refused"] = ",".join(refused)
+    def _read_colours(self) -> None:
+        import cv2
+
+        metadata: dict[str, Any] = {}
+        for name in ("CAP_PROP_AUTO_EXPOSURE", "CAP_PROP_EXPOSURE", "CAP_PROP_GAIN",
+                     "CAP_PROP_AUTO_WB", "CAP_PROP_WB_TEMPERATURE"):
+            metadata[name.removeprefix("CAP_PROP_").lower()] = self._capture.get(getattr(cv2, name))
+        if self.refused:
+            metadata["refused"] = ",".join(self.refused)
+        self.metadata = metadata
+        self._read_at = time.monotonic()
 
     def isOpened(self) -> bool:
         return bool(self._capture.isOpened())
 
     def read(self) -> tuple[bool, Any]:
         ok, image = self._capture.read()
+        if ok and self.device and time.monotonic() - self._read_at >= OPENCV_COLOUR_READ_S:
+            self._read_colours()  # an automatic exposure moves them
         return bool(ok), image
+
+    def apply_colours(self, colour: ColourSettings) -> list[str]:
+        """Set `colour` as V4L2 properties now (nothing on a video file); the names refused."""
+        import cv2
+
+        if not self.device:
+            return []
+        refused = [name.removeprefix("CAP_PROP_").lower() for name, value in opencv_colour_properties(colour)
+                   if not self._capture.set(getattr(cv2, name), value)]
+        self.refused = refused
+        self._read_colours()
+        return refused
 
     def release(self) -> None:
         self._capture.release()
@@ -190,15 +274,16 @@ def open_capture(
     pipeline = isinstance(parsed, str) and "!" in parsed
     capture = cv2.VideoCapture(parsed, cv2.CAP_GSTREAMER) if pipeline else cv2.VideoCapture(parsed)
     refused: list[str] = []
+    device = not pipeline and (isinstance(parsed, int) or parsed.startswith("/dev/"))  # not a file
     if capture.isOpened() and not pipeline:
         capture.set(cv2.CAP_PROP_FRAME_WIDTH, width)
         capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         capture.set(cv2.CAP_PROP_FPS, fps)
-        if isinstance(parsed, int) or parsed.startswith("/dev/"):  # a device, not a file
+        if device:
             for name, value in opencv_colour_properties(colour or ColourSettings()):
                 if not capture.set(getattr(cv2, name), value):
                     refused.append(name.removeprefix("CAP_PROP_").lower())
-    return OpenCvCapture(capture, refused)
+    return OpenCvCapture(capture, refused, device)
 
 
 def fit_frame(image: np.ndarray[Any, Any]) -> FrameArray:
@@ -249,6 +334,7 @@ def camera_from_config(config: CameraConfig, log: EventSink | None = None) -> Cv
         log=log,
         opener=opener,
         backend=c.backend,
+        colour=ColourSettings.of(c),
     )
 
 
@@ -270,9 +356,17 @@ class CvCamera:
         opener: Callable[[], Capture] | None = None,
         clock: Callable[[], float] = time.monotonic,
         backend: str = "opencv",
+        colour: ColourSettings | None = None,
     ) -> None:
+        """`colour`: the settings `opener` opens the device with ([camera]'s)."""
         self.source = source
         self.backend = backend
+        self.colour = colour or ColourSettings()
+        # the settings in force on the open device: `colour`, or what a hold made of them
+        self.colour_in_force = self.colour
+        self._hold: CameraSettings | None = None
+        self._hold_version = 0  # changed by hold_colours; the reader applies each version once
+        self._hold_lock = threading.Lock()
         self.size = (width, height)
         self.stale_after_s = stale_after_s
         self.reopen_initial_s = reopen_initial_s
@@ -330,6 +424,39 @@ class CvCamera:
         span = self._times[-1] - self._times[0]
         return (len(self._times) - 1) / span if span > 0 else 0.0
 
+    def colour_settings(self) -> CameraSettings | None:
+        """What the device reported with the newest frame (None: nothing, e.g. a video file)."""
+        return reported_settings(self.metadata, held=self.colour_in_force.fixed)
+
+    def hold_colours(self, settings: CameraSettings | None) -> None:
+        """Hold the automatic settings at `settings` (None: back to `colour`); the reader
+        thread sets it on the device before its next frame, and after every reopen."""
+        with self._hold_lock:
+            self._hold = settings
+            self._hold_version += 1
+
+    def _apply_hold(self, capture: Capture, applied: int, opened: bool) -> int:
+        """Set the hold on `capture` if it changed since version `applied` (or the device was
+        just opened with a hold in force); the version now applied."""
+        with self._hold_lock:
+            hold, version = self._hold, self._hold_version
+        if version == applied or (opened and hold is None):  # (opened: [camera]'s are set)
+            return version
+        colour = self.colour.holding(hold, self.backend) if hold is not None else self.colour
+        if not isinstance(capture, ColourCapture):
+            if hold is not None:
+                self.log("camera_colours_not_held", level="warning", source=self.source,
+                         reason=f"the {self.backend} device takes no colour settings while open")
+            return version
+        refused = capture.apply_colours(colour)
+        self.colour_in_force = colour if not refused else self.colour  # partly held: not held
+        fields: dict[str, object] = {"source": self.source, "settings": colour.describe()}
+        if refused:
+            fields |= {"level": "warning", "refused": ",".join(refused),
+                       "fix": "the device does not take these; set them with v4l2-ctl or leave them auto"}
+        self.log("camera_colours_held" if hold is not None else "camera_colours_released", **fields)
+        return version
+
     @property
     def stale(self) -> bool:
         """True when no frame arrived for `stale_after_s`."""
@@ -348,8 +475,11 @@ class CvCamera:
                     raise CameraError(f"camera {self.source}: cannot open")
                 self.detail = "open"
                 self.log("camera_open", source=self.source)
+                self.colour_in_force = self.colour
+                applied = self._apply_hold(capture, -1, opened=True)
                 timed = capture if isinstance(capture, TimedCapture) else None
                 while not self._stop.is_set():
+                    applied = self._apply_hold(capture, applied, opened=False)
                     ok, image = capture.read()
                     if not ok or image is None:
                         raise CameraError(f"camera {self.source}: read failed")

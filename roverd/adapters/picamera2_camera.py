@@ -158,6 +158,18 @@ class Picamera2Capture:
         """OpenCV properties mean nothing to Picamera2: always False (use `set_controls`)."""
         return False
 
+    def apply_colours(self, colour: ColourSettings) -> list[str]:
+        """Set `colour` as controls from the next frame on (nothing is refused: libcamera
+        clamps a value to the sensor's range). An automatic exposure time or gain is sent as 0,
+        libcamera's "automatic again", since a value set before would otherwise stay."""
+        controls = picamera2_controls(colour)
+        if colour.exposure == "auto":
+            controls["ExposureTime"] = 0
+        if colour.gain == "auto":
+            controls["AnalogueGain"] = 0.0
+        self.set_controls(controls)
+        return []
+
     def set_controls(self, controls: dict[str, Any]) -> None:
         """Picamera2 controls (e.g. AeEnable, ExposureTime), applied from the next frame on."""
         if self._camera is not None:

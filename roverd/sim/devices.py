@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.errors import InputError
-from roverd.ports import Clock, Frame, FrameSlot, LinkHealth
+from roverd.ports import CameraSettings, Clock, Frame, FrameSlot, LinkHealth
 from roverd.sim.render import Renderer
 from roverd.sim.rover import SimRover, rover_from_config
 from roverd.sim.settings import SimConfig
@@ -208,9 +208,25 @@ class SimCamera:
         self._slot.publish(frame)
         return frame
 
+    def colour_settings(self) -> CameraSettings | None:
+        """The simulated camera's exposure time ([sim] exposure_s), the gain its automatic
+        exposure settled on (None before it metered a frame) and its white balance gains."""
+        gain, colour_gains, still = self.renderer.colour_state()
+        return CameraSettings(exposure_us=round(self.renderer.config.exposure_s * 1e6, 1), gain=gain,
+                              colour_gains=colour_gains, held=still)
+
+    def hold_colours(self, settings: CameraSettings | None) -> None:
+        """Hold the gain and white balance at `settings`' (None: automatic again), as a real
+        camera's lock does; the hold stays when the rover is put down or carried elsewhere."""
+        if settings is None:
+            self.renderer.release()
+        else:
+            self.renderer.hold(settings.gain, settings.colour_gains)
+
     def show(self, renderer: Renderer) -> None:
         """From now on the camera sees `renderer`'s world (the rover was carried to another
-        room); the newest frame is taken again there."""
+        room); the newest frame is taken again there. A hold of the colours goes along."""
+        renderer.hold(*self.renderer.held)
         self.renderer = renderer
         renderer.reset()
         if self._task is not None:

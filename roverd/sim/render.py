@@ -115,8 +115,9 @@ class Renderer:
     """Renders camera frames of a World from rover poses, with the thesis's camera nuisances.
 
     Nuisance state (exposure, white balance) carries over from frame to frame like a real
-    camera's; `reset()` returns it to a settled camera. All randomness comes from the `rng`
-    passed to `render`.
+    camera's; `reset()` returns it to a settled camera. `hold()` fixes the exposure gain and the
+    white balance as a real camera's lock does (no metering, no jitter, no drift) until
+    `release()`; a reset keeps a hold. All randomness comes from the `rng` passed to `render`.
     """
 
     def __init__(self, world: World, config: SimConfig | None = None) -> None:
@@ -141,12 +142,51 @@ class Renderer:
         # split into two saturating uint8 adds: far cheaper than a signed 16-bit add
         self._noise_up = np.clip(bank, 0, 255).astype(np.uint8)
         self._noise_down = np.clip(-bank, 0, 255).astype(np.uint8)
+        self._held_gain: float | None = None
+        self._held_wb: tuple[float, float] | None = None
         self.reset()
 
     def reset(self) -> None:
-        """Forget exposure and white-balance history (a freshly settled camera)."""
+        """Forget exposure and white-balance history (a freshly settled camera); a hold stays."""
         self._log_gain: float | None = None
         self._wb = np.zeros(2)
+
+    def hold(self, gain: float | None, colour_gains: tuple[float, float] | None) -> None:
+        """Hold the exposure gain at `gain` and the white balance at the [red, blue]
+        `colour_gains` (None: that one stays automatic)."""
+        self._held_gain = None if gain is None else float(np.clip(gain, *AE_GAIN_RANGE))
+        self._held_wb = None if colour_gains is None else (float(colour_gains[0]), float(colour_gains[1]))
+
+    def release(self) -> None:
+        """Back to the automatic exposure and white balance ([sim] auto_exposure, white_balance_drift)."""
+        self._held_gain = self._held_wb = None
+
+    @property
+    def held(self) -> tuple[float | None, tuple[float, float] | None]:
+        """The held gain and [red, blue] gains (None: not held)."""
+        return self._held_gain, self._held_wb
+
+    def colour_state(self) -> tuple[float | None, tuple[float, float], bool]:
+        """The exposure gain of the last frame (what the automatic exposure settled on, without
+        the frame's jitter; None before the first frame it metered), its [red, blue] white
+        balance gains, and whether neither moves by itself (held, or its nuisance off)."""
+        cfg = self.config
+        if self._held_gain is not None:
+            gain: float | None = self._held_gain
+        elif not cfg.auto_exposure:
+            gain = 1.0
+        else:
+            metered = self._log_gain
+            gain = None if metered is None else float(np.clip(math.exp(metered), *AE_GAIN_RANGE))
+        if self._held_wb is not None:
+            wb = self._held_wb
+        elif cfg.white_balance_drift:
+            wb = (math.exp(float(self._wb[1])), math.exp(float(self._wb[0])))
+        else:
+            wb = (1.0, 1.0)
+        still = (self._held_gain is not None or not cfg.auto_exposure) and (
+            self._held_wb is not None or not cfg.white_balance_drift)
+        return gain, wb, still
 
     def project(self, pose: Pose, x: float, y: float, z: float = 0.0) -> tuple[float, float] | None:
         """The pixel (u, v) of world point (x, y, z) seen from the rover at `pose`."""
@@ -183,7 +223,9 @@ class Renderer:
             if k >= 2:
                 frame = np.asarray(cv2.blur(frame, (k, 1)), dtype=np.uint8)
         gains = np.ones(3)
-        if cfg.auto_exposure:
+        if self._held_gain is not None:
+            gains *= self._held_gain
+        elif cfg.auto_exposure:
             b, g, r, _ = cv2.mean(frame[::4, ::4])
             luma = max(1.0, 0.114 * b + 0.587 * g + 0.299 * r)
             target = math.log(AE_TARGET_LUMA / luma)
@@ -193,7 +235,10 @@ class Renderer:
                 self._log_gain += cfg.exposure_adapt * (target - self._log_gain)
             log_gain = self._log_gain + cfg.exposure_jitter * float(rng.standard_normal())
             gains *= float(np.clip(math.exp(log_gain), *AE_GAIN_RANGE))
-        if cfg.white_balance_drift:
+        if self._held_wb is not None:
+            gains[0] *= self._held_wb[1]  # blue
+            gains[2] *= self._held_wb[0]  # red
+        elif cfg.white_balance_drift:
             step = cfg.wb_step * rng.standard_normal(2)
             self._wb = np.clip(WB_RELAX * self._wb + step, -cfg.wb_limit, cfg.wb_limit)
             gains[0] *= math.exp(self._wb[0])

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from fake_picamera2 import FORMATS, LEFT_BGR, RIGHT_BGR, FakeCameraSystem, fake_module
 from pydantic import ValidationError
+from waiting import wait_until
 
 from roverd.adapters.camera import ColourSettings, CvCamera, camera_from_config
 from roverd.adapters.picamera2_camera import Picamera2Capture, import_picamera2, picamera2_controls
 from roverd.adapters.settings import CameraConfig
 from roverd.app.logs import MemoryLog
 from roverd.errors import CameraError
+from roverd.ports import CameraSettings, Frame
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -182,3 +185,58 @@ def test_a_bad_colour_setting_gets_one_message(key: str, value: object, message:
     with pytest.raises(ValidationError) as caught:
         CameraConfig.model_validate({"source": "0", "backend": "picamera2", key: value})
     assert caught.value.error_count() == 1 and message in str(caught.value)
+
+
+async def next_after(camera: CvCamera, seq: int) -> Frame:
+    return await asyncio.wait_for(camera.next_frame(seq), 10.0)
+
+
+async def test_a_hold_fixes_the_values_the_automatic_modes_chose_and_survives_a_reopen(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The camera reports the automatic exposure, gain and colour gains of its newest frame; held
+    at them, AeEnable and AwbEnable go off with those values (nothing moves any more, after a
+    reopen too); released, the automatic modes come back (ExposureTime 0: automatic again)."""
+    system = FakeCameraSystem(auto_drift=0.1)
+    monkeypatch.setitem(sys.modules, "picamera2", fake_module(system))
+    log = MemoryLog()
+    camera = camera_from_config(CameraConfig(source="0", backend="picamera2", fps=60.0, stale_after_s=2.0,
+                                             reopen_initial_s=0.01), log)
+    await camera.start()
+    try:
+        frame = await next_after(camera, -1)
+        frame = await next_after(camera, frame.seq)
+        chosen = camera.colour_settings()
+        md = camera.metadata
+        assert chosen == CameraSettings(float(md["ExposureTime"]), md["AnalogueGain"], md["ColourGains"])
+        assert not chosen.held
+        camera.hold_colours(chosen)
+        frame = await next_after(camera, frame.seq + 2)  # the controls apply from a later request
+        held = [frame]
+        for _ in range(3):
+            held.append(await next_after(camera, held[-1].seq))
+        device = system.opened[0]
+        assert device.controls["AeEnable"] is False and device.controls["AwbEnable"] is False
+        after = system.metadata[held[0].seq:]  # one device so far: request n is frame n
+        assert chosen.exposure_us is not None and len(after) >= 4
+        assert {md["ExposureTime"] for md in after} == {round(chosen.exposure_us)}
+        assert {(md["AnalogueGain"], md["ColourGains"]) for md in after} == {
+            (chosen.gain, chosen.colour_gains)}
+        assert all(np.array_equal(held[0].image, f.image) for f in held)
+        assert camera.colour_settings() == replace(chosen, held=True)
+        assert log.events("camera_colours_held")
+        # a reopen sets the hold again on the new device
+        device.close()
+        await wait_until(lambda: len(system.opened) == 2 and system.opened[1].frames > 2, 10.0, "reopened")
+        assert system.opened[1].controls["AeEnable"] is False
+        assert system.opened[1].controls["ColourGains"] == chosen.colour_gains
+        camera.hold_colours(None)
+        frame = await next_after(camera, camera.latest().seq + 2)  # type: ignore[union-attr]
+        await next_after(camera, frame.seq + 3)
+        controls = system.opened[1].controls
+        assert controls["AeEnable"] is True and controls["AwbEnable"] is True
+        assert controls["ExposureTime"] == 0 and controls["AnalogueGain"] == 0
+        assert len({md["ExposureTime"] for md in system.metadata[-3:]}) == 3  # moving again
+        assert not camera.colour_settings().held  # type: ignore[union-attr]
+    finally:
+        await camera.close()

@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -15,7 +16,16 @@ from waiting import wait_until as wait_until  # re-exported for the app tests
 from roverd.app.config import RoverConfig, parse_config
 from roverd.core.remote import RemoteEvent
 from roverd.errors import LinkError
-from roverd.ports import Camera, Frame, FrameSlot, LinkHealth, MotorLink, RemoteChannel, RemoteHub
+from roverd.ports import (
+    Camera,
+    CameraSettings,
+    Frame,
+    FrameSlot,
+    LinkHealth,
+    MotorLink,
+    RemoteChannel,
+    RemoteHub,
+)
 
 if TYPE_CHECKING:
     from roverd.app.logs import MemoryLog
@@ -69,6 +79,9 @@ class FakeCamera:
         self.started = False
         self.paused = False
         self.pushed_at: float | None = None
+        self.settings: CameraSettings | None = None  # what the camera reports (a test sets it)
+        self.held: CameraSettings | None = None
+        self.holds: list[CameraSettings | None] = []  # every hold_colours, in order
 
     async def start(self) -> None:
         self.started = True
@@ -102,6 +115,14 @@ class FakeCamera:
     @property
     def fps(self) -> float:
         return 0.0 if self.paused else 30.0
+
+    def colour_settings(self) -> CameraSettings | None:
+        """`settings`, or while held the values held (as a real camera reports them)."""
+        return replace(self.held, held=True) if self.held is not None else self.settings
+
+    def hold_colours(self, settings: CameraSettings | None) -> None:
+        self.held = settings
+        self.holds.append(settings)
 
 
 class FakeLink:

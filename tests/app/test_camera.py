@@ -10,6 +10,7 @@ from typing import ClassVar
 import cv2
 import numpy as np
 import pytest
+from waiting import wait_until
 
 from roverd.adapters.camera import (
     ColourSettings,
@@ -23,6 +24,7 @@ from roverd.adapters.camera import (
 from roverd.adapters.settings import CameraConfig
 from roverd.app.logs import MemoryLog
 from roverd.errors import CameraError
+from roverd.ports import CameraSettings
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -231,3 +233,77 @@ def test_opencv_colour_settings_reach_the_v4l2_device(monkeypatch: pytest.Monkey
     RecordingVideoCapture.made = []
     open_capture("road.avi", 640, 480, 10.0, colour)
     assert len(RecordingVideoCapture.made[0].sets) == 3
+
+
+class AutoV4l2Capture(RecordingVideoCapture):
+    """A V4L2 camera delivering frames, whose automatic exposure and white balance move the
+    exposure_time_absolute and white_balance_temperature it reports until they are set manual."""
+
+    def __init__(self, source: object, *backend: int) -> None:
+        super().__init__(source, *backend)
+        self.props = {cv2.CAP_PROP_AUTO_EXPOSURE: 3.0, cv2.CAP_PROP_EXPOSURE: 150.0, cv2.CAP_PROP_GAIN: 32.0,
+                      cv2.CAP_PROP_AUTO_WB: 1.0, cv2.CAP_PROP_WB_TEMPERATURE: 4600.0}
+        self.reads = 0
+        self.broken = False
+
+    def read(self) -> tuple[bool, np.ndarray | None]:  # type: ignore[override]
+        if self.broken:
+            return False, None
+        threading.Event().wait(0.005)  # a frame takes its time
+        self.reads += 1
+        if self.props[cv2.CAP_PROP_AUTO_EXPOSURE] == 3.0:
+            self.props[cv2.CAP_PROP_EXPOSURE] = 150.0 + 10 * (self.reads % 5)
+        if self.props[cv2.CAP_PROP_AUTO_WB] == 1.0:
+            self.props[cv2.CAP_PROP_WB_TEMPERATURE] = 4600.0 + 100 * (self.reads % 3)
+        level = self.props[cv2.CAP_PROP_EXPOSURE] * self.props[cv2.CAP_PROP_GAIN] / 40.0
+        return True, np.full((480, 640, 3), min(255, int(level)), np.uint8)
+
+
+async def test_opencv_hold_sets_the_automatic_values_on_the_device_again_after_a_reopen(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The camera reports the V4L2 device's current automatic exposure, gain and colour
+    temperature; held at them, the device gets exposure_auto manual, those values and the
+    automatic white balance off, again after a reopen; released, the automatic modes are back."""
+    import roverd.adapters.camera as camera_module
+
+    monkeypatch.setattr(cv2, "VideoCapture", AutoV4l2Capture)
+    monkeypatch.setattr(camera_module, "OPENCV_COLOUR_READ_S", 0.0)  # read them every frame
+    RecordingVideoCapture.made = []
+    log = MemoryLog()
+    camera = camera_from_config(CameraConfig(source="/dev/video0", fps=30.0, stale_after_s=2.0,
+                                             reopen_initial_s=0.01), log)
+    await camera.start()
+    try:
+        seen: set[float | None] = set()
+        frame = await asyncio.wait_for(camera.next_frame(-1), 10.0)
+        while len(seen) < 2:  # the automatic exposure moves, and the camera says so
+            frame = await asyncio.wait_for(camera.next_frame(frame.seq), 10.0)
+            reported = camera.colour_settings()
+            assert reported is not None and reported.gain == 32.0 and not reported.held
+            seen.add(reported.exposure_us)
+        chosen = camera.colour_settings()
+        assert chosen is not None and chosen.exposure_us is not None and chosen.white_balance_k is not None
+        camera.hold_colours(chosen)
+        (device,) = RecordingVideoCapture.made
+        assert isinstance(device, AutoV4l2Capture)
+        hold = [(cv2.CAP_PROP_AUTO_EXPOSURE, 1.0), (cv2.CAP_PROP_EXPOSURE, chosen.exposure_us / 100),
+                (cv2.CAP_PROP_GAIN, 32.0), (cv2.CAP_PROP_AUTO_WB, 0.0),
+                (cv2.CAP_PROP_WB_TEMPERATURE, chosen.white_balance_k)]
+        await wait_until(lambda: device.sets[-5:] == hold, 10.0, "the hold on the device")
+        frame = await asyncio.wait_for(camera.next_frame(camera.latest().seq + 2), 10.0)  # type: ignore[union-attr]
+        assert camera.colour_settings() == CameraSettings(chosen.exposure_us, 32.0, None,
+                                                          chosen.white_balance_k, held=True)
+        assert log.events("camera_colours_held")
+        device.broken = True  # a read fails: the device is opened again, and held again
+        await wait_until(lambda: len(RecordingVideoCapture.made) == 2, 10.0, "reopened")
+        again = RecordingVideoCapture.made[1]
+        await wait_until(lambda: again.sets[-5:] == hold, 10.0, "the hold after the reopen")
+        released = [(cv2.CAP_PROP_AUTO_EXPOSURE, 3.0), (cv2.CAP_PROP_AUTO_WB, 1.0)]  # [camera]'s
+        assert again.sets[3:5] == released  # opened as [camera] says, then held
+        camera.hold_colours(None)
+        await wait_until(lambda: again.sets[-2:] == released, 10.0, "the release")
+        await asyncio.wait_for(camera.next_frame(camera.latest().seq + 1), 10.0)  # type: ignore[union-attr]
+        assert not camera.colour_settings().held  # type: ignore[union-attr]
+    finally:
+        await camera.close()

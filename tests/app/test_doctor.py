@@ -86,6 +86,12 @@ class SilentCamera:
     async def next_frame(self, after_seq: int) -> Any:
         return await self._slot.next_frame(after_seq)
 
+    def colour_settings(self) -> None:
+        return None
+
+    def hold_colours(self, settings: object) -> None:
+        pass
+
 
 class DeadLink:
     """A motor link that never completes the handshake."""

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from roverd.app.config import SimConfig
 from roverd.errors import CameraError, InputError
-from roverd.ports import Camera, MotorLink
+from roverd.ports import Camera, CameraSettings, MotorLink
 from roverd.sim.devices import ScaledClock, SimBody, SimCamera, SimMotorLink, sim_devices
 from roverd.sim.render import Renderer
 from roverd.sim.rover import RoverParams, SimRover
@@ -205,3 +206,21 @@ async def test_put_back_returns_the_rover_to_the_start_of_a_loop_and_the_camera_
     camera.capture()
     camera.capture()
     assert resets == [True]
+
+
+def test_the_camera_reports_its_colours_and_a_hold_goes_along_to_another_room(small_world: World) -> None:
+    clock = ManualClock()
+    camera, _link, _body = sim_devices(FAST, clock, fps=10.0, world=small_world)
+    assert camera.colour_settings() == CameraSettings(exposure_us=33300.0, gain=None, colour_gains=(1.0, 1.0))
+    for _ in range(3):
+        camera.capture()
+    metered = camera.colour_settings()
+    assert metered is not None and metered.gain is not None and not metered.held
+    camera.hold_colours(metered)
+    camera.show(Renderer(small_world, FAST))  # carried to the test room
+    camera.capture()
+    assert camera.colour_settings() == replace(metered, held=True)
+    camera.hold_colours(None)
+    camera.capture()
+    released = camera.colour_settings()
+    assert released is not None and not released.held

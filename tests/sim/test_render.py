@@ -214,3 +214,37 @@ def test_fluorescent_hotspots_as_uneven_as_an_office(testing_world: World) -> No
     track = builtin_track("training")
     even = World(track, SimConfig(raster_m_per_px=0.01, hotspot_gain=0.0), seed=1)
     assert even.light_uniformity == pytest.approx(1.0)
+
+
+def test_a_hold_fixes_exposure_and_white_balance_as_a_locked_camera() -> None:
+    """Held, the camera neither meters nor jitters nor drifts: a frame is the clean one times the
+    held gains, in a brighter room too (an automatic exposure would have pulled it back down);
+    a placement's reset keeps the hold, and a release meters again."""
+    track = builtin_track("training")
+    world = World(track, SimConfig(raster_m_per_px=0.01, hotspot_gain=0.0), seed=1)
+    pose = track.pose_on_stretch(1)
+    auto = QUIET.model_copy(update={"auto_exposure": True, "white_balance_drift": True, "wb_step": 0.05})
+    renderer = Renderer(world, auto)
+    rng = np.random.default_rng(0)
+    assert renderer.colour_state()[0] is None  # nothing metered yet
+    auto_frames = [renderer.render(pose, rng) for _ in range(5)]
+    assert not np.array_equal(auto_frames[3], auto_frames[4])  # jitter and drift move it
+    gain, colour_gains, still = renderer.colour_state()
+    assert gain is not None and not still
+    renderer.hold(gain, colour_gains)
+    assert renderer.colour_state() == (gain, colour_gains, True)
+
+    def expected(clean: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        gains = np.diag([gain * colour_gains[1], gain, gain * colour_gains[0]])
+        return np.asarray(cv2.transform(clean, gains), dtype=np.uint8)
+
+    held = [renderer.render(pose, rng) for _ in range(3)]
+    assert all(np.array_equal(frame, expected(renderer.render_clean(pose))) for frame in held)
+    world.raster //= 2  # the light halves: a held camera shows it darker
+    renderer.reset()  # a placement
+    darker = renderer.render(pose, rng)
+    assert np.array_equal(darker, expected(renderer.render_clean(pose)))
+    assert darker.mean() < 0.7 * held[0].mean()
+    renderer.release()
+    metered = renderer.render(pose, rng)
+    assert metered.mean() > 1.3 * darker.mean() and not renderer.colour_state()[2]
