@@ -100,6 +100,11 @@ class CameraConfig(Section):
         | tuple[Annotated[float, Field(ge=0.01, le=32.0)], Annotated[float, Field(ge=0.01, le=32.0)]]
         | Annotated[float, Field(ge=1000.0, le=20_000.0)]
     ) = "auto"
+    # lock: "after_train_vision" holds every automatic one of the three at the values the newest
+    # road sample was taken under, once Train Vision has filled the road library or is left
+    # with samples, and again at every start while the library has samples; "never": they
+    # stay as set above (docs/daemon.md).
+    lock: Literal["never", "after_train_vision"] = "never"
 
     @field_validator("exposure", "gain", "white_balance", mode="before")
     @classmethod

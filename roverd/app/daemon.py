@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from roverd.core.commands import Command
     from roverd.core.controller import Controller, Decider
     from roverd.core.vision import RoadLibrary
-    from roverd.ports import Camera, Clock, FrameArray, MotorLink, RemoteChannel
+    from roverd.ports import Camera, CameraSettings, Clock, FrameArray, MotorLink, RemoteChannel
 
 VideoEncoder = Callable[["FrameArray", int], bytes]
 """A frame and a JPEG quality to the bytes the remotes show (an adapter's; chosen by the caller)."""
@@ -59,6 +59,8 @@ class DaemonState:
     outputs: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     notice: str = ""
     decider: Decider | None = None
+    # the camera settings the newest road sample was taken under (kept with the library)
+    road_camera: CameraSettings | None = None
 
 
 def translate(item: QueueItem) -> modes.Event | Beat:

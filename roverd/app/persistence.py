@@ -52,6 +52,7 @@ if TYPE_CHECKING:
     from roverd.core.cases import Replacement, TrainingCases
     from roverd.core.controller import Controller
     from roverd.core.vision import HistogramSpec, RoadLibrary
+    from roverd.ports import CameraSettings
 
 def default_state_dir(environ: dict[str, str] | None = None) -> Path:
     """$STATE_DIRECTORY (set by systemd's StateDirectory=) or ~/.local/state/roverd."""
@@ -115,6 +116,7 @@ class Restored:
     """What the state directory held at start."""
 
     library: RoadLibrary | None = None
+    library_camera: CameraSettings | None = None  # the settings its newest sample was taken under
     cases: TrainingCases | None = None
     controller: Controller | None = None
     history: FitnessHistory | None = None
@@ -201,18 +203,37 @@ class StateStore:
 
     def load_library(self, spec: HistogramSpec, capacity: int) -> RoadLibrary:
         """The stored road library; StateError when unreadable or for another spec."""
-        from roverd.core.vision import RoadLibrary
+        return self.load_library_record(spec, capacity)[0]
 
-        meta, arrays = read_npz(self.path(LIBRARY_FILE), "roverd.road_library")
+    def load_library_record(
+        self, spec: HistogramSpec, capacity: int
+    ) -> tuple[RoadLibrary, CameraSettings | None]:
+        """The stored road library and the camera settings its newest sample was taken under
+        (None when the file has none: written before they were recorded, or a bad record, which
+        is logged and left out: the samples are kept)."""
+        from roverd.core.vision import RoadLibrary
+        from roverd.ports import CameraSettings
+
+        path = self.path(LIBRARY_FILE)
+        meta, arrays = read_npz(path, "roverd.road_library")
         stored = stored_spec(meta, "histogram spec")
         if stored != spec:
             raise StateError(f"histogram spec {stored} differs from the configured [vision] {spec}")
         if "histograms" not in arrays:
             raise StateError("no histograms array")
         try:
-            return RoadLibrary.from_histograms(spec, arrays["histograms"], capacity)
+            library = RoadLibrary.from_histograms(spec, arrays["histograms"], capacity)
         except RoverError as error:
             raise StateError(str(error)) from None
+        camera = None
+        if meta.get("camera") is not None:
+            try:
+                camera = CameraSettings.from_dict(meta["camera"])
+            except RoverError as error:
+                self.log("state_record_dropped", level="warning", file=str(path), record="camera",
+                         reason=str(error), fix="the road samples are kept; the next sample records "
+                         "the camera settings again")
+        return library, camera
 
     def load_cases(
         self,
@@ -422,13 +443,17 @@ class StateStore:
                 per_command, min_per_command, replacement, coached_per_command, spec)
             return library
 
+        def library() -> RoadLibrary:
+            loaded, restored.library_camera = self.load_library_record(spec, capacity)
+            return loaded
+
         def lineage() -> Lineage:
             loaded = self.load_lineage()
             restored.lineage_number = loaded.number
             return loaded if lineage_spec is None else self.check_lineage(loaded, lineage_spec)
 
         loaders: list[tuple[str, Callable[[], Any], str]] = [
-            (LIBRARY_FILE, lambda: self.load_library(spec, capacity), "library"),
+            (LIBRARY_FILE, library, "library"),
             (CASES_FILE, cases, "cases"),
             (CONTROLLER_FILE, self.load_controller, "controller"),
             (HISTORY_FILE, self.load_history, "history"),

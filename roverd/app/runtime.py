@@ -117,6 +117,7 @@ class Runtime:
         )
         if restored.library is not None:
             self.state.library = restored.library
+            self.state.road_camera = restored.library_camera
         if restored.cases is not None:
             self.state.cases = restored.cases
         self.saver.case_journal.restored(restored.cases_journal, restored.cases)
@@ -127,6 +128,7 @@ class Runtime:
         self.supervisor.restore(restored.lineage, restored.lineage_number)
         self.machine.cases_ready = self.state.cases.ready
         self.machine.has_controller = self.state.controller is not None
+        self.control.colours.restored()
 
     def status(self) -> dict[str, object]:
         """The status dict published to the remotes (docs/remote.md describes its keys)."""

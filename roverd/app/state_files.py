@@ -19,6 +19,7 @@ from roverd.errors import RoverError, StateError
 if TYPE_CHECKING:
     from roverd.core.cases import TrainingCases
     from roverd.core.vision import HistogramSpec, RoadLibrary
+    from roverd.ports import CameraSettings
 
 LIBRARY_FILE = "road_library.npz"
 CASES_FILE = "cases.npz"
@@ -86,14 +87,17 @@ def stored_spec(meta: dict[str, Any], what: str) -> HistogramSpec:
         raise StateError(f"{what} unreadable ({error})") from None
 
 
-def encode_library(library: RoadLibrary) -> bytes:
-    """The npz bytes of a road library."""
-    meta = {
+def encode_library(library: RoadLibrary, camera: CameraSettings | None = None) -> bytes:
+    """The npz bytes of a road library, with the camera settings its newest sample was taken
+    under (`camera`; a file without them, as before they were recorded, is still read)."""
+    meta: dict[str, Any] = {
         "format": "roverd.road_library",
         "version": FORMAT_VERSION,
         "spec": library.spec.to_dict(),
         "capacity": library.capacity,
     }
+    if camera is not None:
+        meta["camera"] = camera.to_dict()
     return npz_bytes({"meta": meta_array(meta), "histograms": library.histograms})
 
 

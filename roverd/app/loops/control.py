@@ -12,6 +12,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from roverd.app.colour_lock import ColourLock
 from roverd.app.daemon import Beat, Daemon, QueueItem, translate
 from roverd.app.loops.camera_watch import CameraWatch
 from roverd.app.loops.learning import Learning
@@ -21,7 +22,7 @@ from roverd.core import modes
 from roverd.core.commands import Command
 from roverd.core.controller import Controller
 from roverd.errors import RoverError
-from roverd.ports import Frame
+from roverd.ports import CameraSettings, Frame
 
 INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
 INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
@@ -47,6 +48,7 @@ class ControlLoop:
         self.camera = camera
         self.learning = learning
         self.mark = mark
+        self.colours = ColourLock(daemon)  # [camera] lock, and what changed since the road was sampled
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
         self.interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
         self._last_decided_seq = -1
@@ -130,7 +132,8 @@ class ControlLoop:
             elif isinstance(effect, modes.TakeRoadSample):
                 frame = self.camera.fresh_frame("road sample")
                 if frame is not None:
-                    d.spawn("sample", self._store_sample(frame))
+                    settings = d.devices.camera.colour_settings()  # what the frame was taken under
+                    d.spawn("sample", self._store_sample(frame, settings))
             elif isinstance(effect, modes.KeepFrame):
                 frame = self.camera.fresh_frame("training case")
                 if frame is not None:
@@ -159,6 +162,7 @@ class ControlLoop:
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
                 d.state.notice = f"mode {effect.new.value}: {effect.reason}"
                 self._interrupted()
+                self.colours.mode_changed(effect.old, effect.new)
             elif isinstance(effect, modes.Rejected):
                 self._log_rejected(effect)
                 d.state.notice = f"{effect.request}: {effect.reason}"
@@ -229,7 +233,7 @@ class ControlLoop:
         self._interruptions += 1
         self.reset_decider()
 
-    async def _store_sample(self, frame: Frame) -> None:
+    async def _store_sample(self, frame: Frame, settings: CameraSettings | None = None) -> None:
         d = self.daemon
         library = d.state.library
         try:
@@ -244,6 +248,7 @@ class ControlLoop:
                   fix="the sample was not stored; press again, and report the error if it repeats")
             d.state.notice = f"road sample failed: {type(error).__name__}"
             return
+        self.colours.sampled(settings, d.machine.mode)
         d.log("road_sample", road=len(d.state.library))
         self.mark(LIBRARY_FILE)
         self.learning.supervisor.data_changed()

@@ -224,8 +224,8 @@ class StateSaver:
             jobs.append((name, self._changed.get(name, 0), encode))
 
         if LIBRARY_FILE in names:
-            library = s.library.copy()
-            add(LIBRARY_FILE, lambda: encode_library(library))
+            library, camera = s.library.copy(), s.road_camera
+            add(LIBRARY_FILE, lambda: encode_library(library, camera))
         if CASES_FILE in names:  # the cases added and dropped since the last save that succeeded
             written = self._written.get(CASES_FILE)
             add(CASES_FILE, self.case_journal.update(s.cases, written, self._changed.get(CASES_FILE, 0)))

@@ -47,6 +47,7 @@ class StatusLoop:
         h, w = frame.size if frame is not None else (480, 640)
         counts, coached = s.cases.counts, s.cases.coached_counts
         boxes = d.devices.boxes
+        colours = camera.colour_settings()
         return {
             **({"ble": boxes.status()} if boxes is not None else {}),
             "mode": m.mode.value,
@@ -69,7 +70,10 @@ class StatusLoop:
             "decision_wait_ms": self.control.decision_wait_ms,
             "outputs": list(s.outputs),
             "link": {"connected": health.connected, "detail": health.detail},
-            "camera": {"fps": round(float(camera.fps), 1), "stale": self.camera.stale},
+            "camera": {"fps": round(float(camera.fps), 1), "stale": self.camera.stale,
+                       "colours": colours.to_dict() if colours is not None else None},
+            "road_colours": s.road_camera.to_dict() if s.road_camera is not None else None,
+            "colour_warning": self.control.colours.warning(),
             "regions": s.controller.boxes.tolist() if s.controller is not None else [],
             "sample_box": list(sample_box(h, w, d.config.vision.patch)),
             "faults": {**m.faults, **self.faults()},
