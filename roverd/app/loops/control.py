@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.app import teaching_data
+from roverd.app.colour_lock import ColourLock
 from roverd.app.daemon import Beat, Daemon, QueueItem, translate
 from roverd.app.loops.camera_watch import CameraWatch
 from roverd.app.loops.learning import Learning
@@ -24,7 +25,7 @@ from roverd.core.cases import TrainingCases, thumbnail
 from roverd.core.commands import Command
 from roverd.core.controller import Controller
 from roverd.errors import RoverError
-from roverd.ports import Frame, FrameArray
+from roverd.ports import CameraSettings, Frame, FrameArray
 
 INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
 INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
@@ -52,6 +53,7 @@ class ControlLoop:
         self.learning = learning
         self.mark = mark
         self.set_aside = set_aside
+        self.colours = ColourLock(daemon)  # [camera] lock, and what changed since the road was sampled
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
         self.samples_lock = asyncio.Lock()  # and road samples; an edit waits for those before it
         # when each of the road library's newest samples was taken (this run's), for an undo
@@ -138,7 +140,8 @@ class ControlLoop:
             elif isinstance(effect, modes.TakeRoadSample):
                 frame = self.camera.fresh_frame("road sample")
                 if frame is not None:
-                    d.spawn("sample", self._store_sample(frame, d.clock.now()))
+                    settings = d.devices.camera.colour_settings()  # what the frame was taken under
+                    d.spawn("sample", self._store_sample(frame, d.clock.now(), settings))
             elif isinstance(effect, modes.KeepFrame):
                 frame = self.camera.fresh_frame("training case")
                 if frame is not None:
@@ -167,6 +170,7 @@ class ControlLoop:
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
                 d.state.notice = f"mode {effect.new.value}: {effect.reason}"
                 self._interrupted()
+                self.colours.mode_changed(effect.old, effect.new)
             elif isinstance(effect, modes.ApplyEdit):
                 # after the cases and samples already on their way (the locks are FIFO)
                 d.spawn("edit", self._edit(effect.edit, d.clock.now()))
@@ -240,7 +244,7 @@ class ControlLoop:
         self._interruptions += 1
         self.reset_decider()
 
-    async def _store_sample(self, frame: Frame, at: float) -> None:
+    async def _store_sample(self, frame: Frame, at: float, settings: CameraSettings | None = None) -> None:
         d = self.daemon
         library = d.state.library
         try:
@@ -257,6 +261,7 @@ class ControlLoop:
                   fix="the sample was not stored; press again, and report the error if it repeats")
             d.state.notice = f"road sample failed: {type(error).__name__}"
             return
+        self.colours.sampled(settings, d.machine.mode)
         d.log("road_sample", road=len(d.state.library))
         self.mark(LIBRARY_FILE)
         self.learning.supervisor.data_changed()
