@@ -107,7 +107,10 @@ async def test_train_vision_training_evolution_hot_swap_autonomous(tmp_path: Pat
         await wait_until(lambda: remote.status["coaching"]["corrections"] >= 1, 3.0, "status")  # type: ignore[index]
         coaching = remote.status["coaching"]
         assert coaching["enabled"] and coaching["corrections"] >= 1  # type: ignore[index]
-        assert coaching["interventions"] >= 1 and coaching["per_minute"] > 0  # type: ignore[index]
+        assert coaching["interventions"] >= 1  # type: ignore[index]
+        assert coaching["kept"] == coaching["corrections"] + coaching["approvals"]  # type: ignore[index]
+        # seconds of coaching and a press or two: too soon for a rate
+        assert coaching["per_minute"] is None  # type: ignore[index]
         await wait_until(lambda: rt.supervisor.generation > budget, 30.0, "evolution on the correction")
         assert len(log.events("evolution_started")) == 1  # the same session went on
         # Leaving Autonomous ends the session; coming back resumes the same lineage.

@@ -22,13 +22,12 @@ from roverd.app.loops.motors import Motors
 from roverd.app.persistence import CASES_FILE, CONTROLLER_FILE, LIBRARY_FILE, LINEAGE_FILE
 from roverd.core import modes
 from roverd.core.cases import TrainingCases, thumbnail
+from roverd.core.coaching import PressTally
 from roverd.core.commands import Command
 from roverd.core.controller import Controller
 from roverd.errors import RoverError
 from roverd.ports import CameraSettings, Frame, FrameArray
 
-INTERVENTIONS_KEPT = 1000  # newest coaching presses kept for the interventions-per-minute figure
-INTERVENTION_WINDOW_S = 60.0  # interventions per minute are counted over this much time
 # A decision passes over at most this many frames captured before the motors stopped (a
 # camera whose capture times never catch up decides on the newest anyway, and says so).
 POST_STEP_FRAMES = 5
@@ -58,7 +57,7 @@ class ControlLoop:
         self.samples_lock = asyncio.Lock()  # and road samples; an edit waits for those before it
         # when each of the road library's newest samples was taken (this run's), for an undo
         self.sample_times: deque[float] = deque(maxlen=daemon.state.library.capacity)
-        self.interventions: deque[float] = deque(maxlen=INTERVENTIONS_KEPT)
+        self.presses = PressTally()  # the coaching figures the page shows (presses, not cases)
         self._last_decided_seq = -1
         # the frames of the newest decisions, by sequence number: an approval (recorded a
         # reaction time later) or a correction of a decision stores the frame decided on
@@ -158,7 +157,7 @@ class ControlLoop:
                     self._stored_frames.append(frame.seq)
                     d.spawn("record", self._store_case(frame, effect.command, effect.kind, d.clock.now()))
             elif isinstance(effect, modes.Intervened):
-                self.interventions.append(d.clock.now())
+                self.presses.press(d.clock.now())
                 d.log("intervention", command=effect.command.letter, total=d.machine.interventions)
             elif isinstance(effect, modes.RequestDecision):
                 d.spawn("decision", self._decide(self._interruptions))
@@ -171,6 +170,8 @@ class ControlLoop:
                 d.state.notice = f"mode {effect.new.value}: {effect.reason}"
                 self._interrupted()
                 self.colours.mode_changed(effect.old, effect.new)
+                self.presses.coaching(effect.new is modes.Mode.AUTONOMOUS and d.machine.coaching,
+                                      d.clock.now())
             elif isinstance(effect, modes.ApplyEdit):
                 # after the cases and samples already on their way (the locks are FIFO)
                 d.spawn("edit", self._edit(effect.edit, d.clock.now()))
@@ -406,15 +407,6 @@ class ControlLoop:
     def case_list(self, after: int) -> teaching_data.CasesMessage:
         """The stored cases for a page (the hub's `case_list`)."""
         return teaching_data.case_list(self.daemon.state.cases, after)
-
-    def interventions_per_minute(self) -> float:
-        """Coaching presses in the last minute (over the time since the first, if shorter)."""
-        now = self.daemon.clock.now()
-        recent = [t for t in self.interventions if now - t <= INTERVENTION_WINDOW_S]
-        if not recent:
-            return 0.0
-        span = min(max(now - self.interventions[0], 1.0), INTERVENTION_WINDOW_S)
-        return round(60.0 * len(recent) / span, 2)
 
 
 def _pack(cases: TrainingCases, image: FrameArray) -> tuple[bytes, bytes]:

@@ -64,10 +64,14 @@ class StatusLoop:
             "controller": s.controller is not None,
             "coaching": {
                 "enabled": m.coaching,
-                "corrections": s.cases.corrections,
-                "coached": {"F": coached[0], "L": coached[1], "R": coached[2]},
+                # presses (each a change of the command a person held) and the coached cases
+                # the store keeps (a held press stores a case per step; a full store replaces)
                 "interventions": m.interventions,
-                "per_minute": self.control.interventions_per_minute(),
+                "kept": sum(coached),
+                "corrections": s.cases.corrections,
+                "approvals": sum(coached) - s.cases.corrections,
+                "coached": {"F": coached[0], "L": coached[1], "R": coached[2]},
+                **self.control.presses.status(d.clock.now()),
             },
             "evolution": {**supervisor.progress.as_status(), "error": supervisor.last_error},
             "decision": s.decision.letter if s.decision is not None else None,
