@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Executor
 from concurrent.futures.process import BrokenProcessPool
@@ -55,15 +56,21 @@ class Progress:
     running: bool
     generation: int
     best_fitness: float | None
-    history: list[float]
+    history: list[float]  # the best fitness of each generation, the newest `generation` last
+    case_sets: tuple[int, ...] = ()  # the first generations evolved on a changed case set
 
     def as_status(self) -> dict[str, object]:
-        """The `evolution` entry of the status dict."""
+        """The `evolution` entry of the status dict: the newest STATUS_HISTORY points, and
+        `breaks`, the indices into them where a changed case set begins (a fitness on other
+        cases is not comparable with the one before it)."""
+        shown = self.history[-STATUS_HISTORY:]
+        first = self.generation - len(shown) + 1  # the generation of shown[0]
         return {
             "running": self.running,
             "generation": self.generation,
             "best_fitness": self.best_fitness,
-            "history": self.history[-STATUS_HISTORY:],
+            "history": shown,
+            "breaks": [g - first for g in self.case_sets if 0 < g - first < len(shown)],
         }
 
 
@@ -111,6 +118,9 @@ class EvolutionSupervisor:
         self.deltas_sent = 0
         self.snapshots_sent = 0
         self._scored_version: int | None = None  # the cases the lineage's state was scored on
+        # the open lineage's first generations on a changed case set, newest last (a status
+        # shows the breaks within its STATUS_HISTORY points only)
+        self._case_sets: deque[int] = deque(maxlen=STATUS_HISTORY)
         self._numbered = 0  # the newest lineage number given (or restored): the next is one more
         self._resume = resume
         self.lineage: Lineage | None = None
@@ -164,6 +174,7 @@ class EvolutionSupervisor:
         lineage dropped, if any."""
         old = self.lineage
         self.lineage = None
+        self._case_sets.clear()
         self._carry_on = False
         self._fresh = True
         self._wake.set()
@@ -190,7 +201,7 @@ class EvolutionSupervisor:
     def progress(self) -> Progress:
         """Where evolution stands."""
         history = self.lineage.history if self.lineage is not None else []
-        return Progress(self.running, self.generation, self.best_fitness, history)
+        return Progress(self.running, self.generation, self.best_fitness, history, tuple(self._case_sets))
 
     # ------------------------------------------------------------------ jobs and results
 
@@ -213,6 +224,7 @@ class EvolutionSupervisor:
                               self.config.generations, number=number, spec=self.spec)
             self.lineage = lineage
             self._scored_version = None
+            self._case_sets.clear()
         self._sent_version = None
         self._reference_now = self._reference()
         self.log("evolution_started", resumed=carry, lineage=lineage.name, layout=lineage.layout,
@@ -233,6 +245,12 @@ class EvolutionSupervisor:
         if rescore and self._scored_version is not None:
             # Judged on new cases, the lineage's best is the measure from now on.
             self._reference_now = math.inf
+        if rescore and self._scored_version is not None and self._scored_version >= 0:
+            # The curve restarts: this chunk's generations are scored on other cases. (Not a
+            # restored lineage's first chunk: rescored on the cases it was saved with.)
+            starts = lineage.generation + 1
+            if not self._case_sets or self._case_sets[-1] != starts:  # (a retried chunk)
+                self._case_sets.append(starts)
         return ChunkJob(
             lineage=lineage.name, layout=lineage.layout, params=self.params, seed=lineage.seed,
             state=lineage.state, generations=generations, data_version=self._sent_version or 0,
