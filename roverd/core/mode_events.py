@@ -272,13 +272,21 @@ class StopEvolution:
     reason: str
 
 
+ModeCause = Literal["operator", "takeover", "unwatched", "stop", "reset"]
+"""Why the mode changed: a person asked for it, a press took over from Autonomous (no
+coaching), nobody watched Autonomous any more, a STOP latched, a Reset released it."""
+
+
 @dataclass(frozen=True, slots=True)
 class ModeChanged:
-    """The mode changed; announce it."""
+    """The mode changed; announce it. `reason` is the log's words; `cause` and `detail` (who
+    pressed STOP or Reset, why nobody watches) are what a notice for a person is made of."""
 
     old: Mode
     new: Mode
     reason: str
+    cause: ModeCause = "operator"
+    detail: str = ""
 
 
 @dataclass(frozen=True, slots=True)

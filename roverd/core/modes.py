@@ -76,6 +76,7 @@ from roverd.core.mode_events import (
     Intervened,
     KeepFrame,
     Mode,
+    ModeCause,
     ModeChanged,
     ModeRequested,
     RecordCase,
@@ -112,6 +113,7 @@ __all__ = [
     "Intervened",
     "KeepFrame",
     "Mode",
+    "ModeCause",
     "ModeChanged",
     "ModeMachine",
     "ModeRequested",
@@ -225,7 +227,7 @@ class ModeMachine:
                 # Already latched, motors stopped, nothing can drive: a repeat costs nothing.
                 self.repeated_stops += 1
                 return []
-            return self._estop(f"stop from {event.source}")
+            return self._estop(f"stop from {event.source}", event.source)
         if isinstance(event, ResetPressed):
             return self._reset(event.source)
         if isinstance(event, ModeRequested):
@@ -332,7 +334,7 @@ class ModeMachine:
             return [Rejected(f"drive {command.letter}", "e-stop latched; reset first")]
         effects: list[Effect] = []
         if self.mode is Mode.AUTONOMOUS and not self.coaching:
-            effects.extend(self._set_mode(Mode.IDLE, now, "manual takeover"))
+            effects.extend(self._set_mode(Mode.IDLE, now, "manual takeover", "takeover"))
         if self.held == command:
             return effects  # a repeat: the step schedule carries on in tick()
         self.held = command
@@ -404,7 +406,8 @@ class ModeMachine:
         kept = self._cut_short()
         if self.mode is not Mode.AUTONOMOUS:
             return kept
-        return self._set_mode(Mode.IDLE, now, f"autonomy stopped, nobody watching: {reason}") + kept
+        return self._set_mode(Mode.IDLE, now, f"autonomy stopped, nobody watching: {reason}",
+                              "unwatched", reason) + kept
 
     def _due(self, now: float) -> bool:
         return self._next_step_at is None or now >= self._next_step_at
@@ -421,14 +424,14 @@ class ModeMachine:
         self._step_ends_at = None
         return [StopMotors(f"released: {reason}")]
 
-    def _estop(self, reason: str) -> list[Effect]:
+    def _estop(self, reason: str, source: str = "") -> list[Effect]:
         effects: list[Effect] = [EmergencyStop(reason)]
         effects.extend(self._halt())
         if self.evolving:
             self.evolving = False
             effects.append(StopEvolution("e-stop"))
         if self.mode is not Mode.ESTOP:
-            effects.append(ModeChanged(self.mode, Mode.ESTOP, reason))
+            effects.append(ModeChanged(self.mode, Mode.ESTOP, reason, "stop", source))
             self.mode = Mode.ESTOP
         return effects
 
@@ -436,9 +439,11 @@ class ModeMachine:
         if self.mode is not Mode.ESTOP:
             return []
         self.mode = Mode.IDLE
-        return [ModeChanged(Mode.ESTOP, Mode.IDLE, f"reset from {source}")]
+        return [ModeChanged(Mode.ESTOP, Mode.IDLE, f"reset from {source}", "reset", source)]
 
-    def _set_mode(self, mode: Mode, now: float, reason: str) -> list[Effect]:
+    def _set_mode(
+        self, mode: Mode, now: float, reason: str, cause: ModeCause = "operator", detail: str = ""
+    ) -> list[Effect]:
         if mode is Mode.ESTOP:
             return self._estop(f"mode estop from {reason}")
         if self.mode is Mode.ESTOP:
@@ -464,7 +469,7 @@ class ModeMachine:
         if self.evolving and mode is not Mode.TRAINING and not (self.coaching and mode is Mode.AUTONOMOUS):
             self.evolving = False
             effects.append(StopEvolution(f"mode {mode.value}"))
-        effects.append(ModeChanged(self.mode, mode, reason))
+        effects.append(ModeChanged(self.mode, mode, reason, cause, detail))
         self.mode = mode
         if mode is Mode.AUTONOMOUS:
             self._next_step_at = now

@@ -19,6 +19,7 @@ from roverd.app.daemon import Beat, Daemon, QueueItem, translate
 from roverd.app.loops.camera_watch import CameraWatch
 from roverd.app.loops.learning import Learning
 from roverd.app.loops.motors import Motors
+from roverd.app.notices import mode_notice
 from roverd.app.persistence import CASES_FILE, CONTROLLER_FILE, LIBRARY_FILE, LINEAGE_FILE
 from roverd.core import modes
 from roverd.core.cases import TrainingCases, thumbnail
@@ -167,7 +168,7 @@ class ControlLoop:
                 supervisor.stop(effect.reason)
             elif isinstance(effect, modes.ModeChanged):
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
-                d.state.notice = f"mode {effect.new.value}: {effect.reason}"
+                d.state.notice = mode_notice(effect, d.machine.coaching)
                 self._interrupted()
                 self.colours.mode_changed(effect.old, effect.new)
                 self.presses.coaching(effect.new is modes.Mode.AUTONOMOUS and d.machine.coaching,

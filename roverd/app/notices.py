@@ -1,0 +1,36 @@
+"""The page's notice when the mode changes, in a person's words (the log line keeps the machine's)."""
+
+from __future__ import annotations
+
+from roverd.core.mode_events import Mode, ModeChanged
+
+MODE_NAMES = {
+    Mode.IDLE: "Idle", Mode.TRAIN_VISION: "Train Vision", Mode.TRAINING: "Training",
+    Mode.AUTONOMOUS: "Autonomous", Mode.ESTOP: "STOP",
+}  # as the page's buttons name them
+WHAT_TO_DO = {
+    Mode.IDLE: "drive by hand; nothing is recorded",
+    Mode.TRAIN_VISION: "drive over the road to sample it",
+    Mode.TRAINING: "drive along the road as the rover should; every step is a lesson",
+    Mode.ESTOP: "the rover is stopped; press Reset when it is safe",
+}
+
+
+def mode_notice(change: ModeChanged, coaching: bool) -> str:
+    """What a person reads when the mode changed: what happened, by whom, and what to do now.
+    `coaching`: a press in Autonomous corrects the rover (else it takes over to Idle)."""
+    if change.cause == "stop":
+        who = f" by {change.detail}" if change.detail else ""
+        return f"STOP pressed{who}: {WHAT_TO_DO[Mode.ESTOP]}"
+    if change.cause == "reset":
+        who = f" by {change.detail}" if change.detail else ""
+        return f"STOP released{who}: Idle now; choose a mode to go on"
+    if change.cause == "unwatched":
+        why = f" ({change.detail})" if change.detail else ""
+        return f"Autonomous stopped: nobody is watching{why}; choose Auto again to go on"
+    if change.cause == "takeover":
+        return "Idle: you took over from Autonomous and drive by hand"
+    if change.new is Mode.AUTONOMOUS:
+        press = "hold a direction to correct it" if coaching else "press a direction to take over"
+        return f"Autonomous: the rover drives itself; {press}"
+    return f"{MODE_NAMES[change.new]}: {WHAT_TO_DO[change.new]}"
