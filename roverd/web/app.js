@@ -36,7 +36,9 @@
     casesF: $("cases-f"), casesL: $("cases-l"), casesR: $("cases-r"), casesCap: $("cases-cap"),
     decisionRow: $("decision-row"), decision: $("decision"),
     outs: [$("out-f"), $("out-l"), $("out-r")],
-    coaching: $("coaching"), corrections: $("corrections"), perMinute: $("per-minute"),
+    coaching: $("coaching"), presses: $("presses"), kept: $("kept"), corrections: $("corrections"),
+    approvals: $("approvals"), perMinute: $("per-minute"), rateNote: $("rate-note"),
+    trend: $("press-trend"), trendNote: $("trend-note"), fitnessNote: $("fitness-note"),
     guide: $("guide"),
     takeover: $("takeover"), takeoverText: $("takeover-text"),
     boxes: $("boxes"), boxesList: $("boxes-list"),
@@ -497,7 +499,8 @@
     if (gen > 0) evoText += " · gen " + gen;
     if (typeof best === "number") evoText += " · best " + best.toFixed(3);
     setText(el.evo, evoText);
-    drawFitness(evo.history);
+    const breaks = drawFitness(evo.history, evo.breaks);
+    show(el.fitnessNote, breaks > 0);
 
     // what the status said of the link is old news once the page is cut off from the rover
     const link = state.conn === "open" ? status.link || {} : null;
@@ -524,43 +527,119 @@
       const outs = Array.isArray(status.outputs) ? status.outputs : [];
       el.outs.forEach((meter, i) => { meter.value = num(outs[i], 0); });
     }
-    const coach = status.coaching || {};
-    show(el.coaching, auto && !!coach.enabled);
-    setText(el.corrections, num(coach.corrections, 0));
-    setText(el.perMinute, num(coach.per_minute, 0).toFixed(1));
+    renderCoaching(status.coaching || {}, auto);
   }
 
-  // The best-fitness sparkline; sized to its CSS box, so render repaints it on resize too.
-  function drawFitness(history) {
-    const c = el.fitness;
+  // Coaching: presses and the cases kept apart (a held press stores a case per step), the
+  // press rate (blank until the server says it means something) and presses by minute.
+  // Shown in Autonomous, and after it while there is something to read.
+  function renderCoaching(coach, auto) {
+    const coached = num(coach.coached_s, 0);
+    show(el.coaching, !!coach.enabled && (auto || coached > 0));
+    if (!coach.enabled) return;
+    setText(el.presses, num(coach.interventions, 0));
+    setText(el.kept, num(coach.kept, 0));
+    setText(el.corrections, num(coach.corrections, 0));
+    setText(el.approvals, num(coach.approvals, 0));
+    const rate = coach.per_minute;
+    const windowMin = Math.round(num(coach.window_s, 120) / 6) / 10;
+    setText(el.perMinute, typeof rate === "number" && isFinite(rate) ? rate.toFixed(1) : "–");
+    setText(el.rateNote, typeof rate === "number" ? "over the last " + windowMin + " min of coaching"
+      : "after 30 s of coaching and 3 presses");
+    const trend = Array.isArray(coach.trend) ? coach.trend.map((v) => num(v, 0)) : [];
+    const from = num(coach.trend_from, 0);
+    setText(el.trendNote, trend.length ? "presses per minute of coaching, minutes " + (from + 1) + "–" + (from + trend.length)
+      : "presses per minute of coaching: the chart starts after the first minute");
+    if (!el.coaching.classList.contains("hidden")) drawTrend(trend);
+  }
+
+  function sizedCanvas(c) {
     const dpr = window.devicePixelRatio || 1;
     const cw = Math.max(1, Math.round(c.clientWidth * dpr));
     const ch = Math.max(1, Math.round(c.clientHeight * dpr));
     if (c.width !== cw || c.height !== ch) { c.width = cw; c.height = ch; }
     const g = c.getContext("2d");
     g.clearRect(0, 0, cw, ch);
-    const values = (history || []).filter((v) => typeof v === "number" && isFinite(v));
+    return [g, cw, ch, dpr];
+  }
+
+  // Presses in each whole minute of coaching as bars, the newest at the right: falling bars
+  // are the rover needing fewer corrections. At least 10 slots, so two minutes are not two slabs.
+  function drawTrend(trend) {
+    const c = el.trend;
+    const [g, cw, ch, dpr] = sizedCanvas(c);
+    setData(c, "minutes", trend.length);
+    g.strokeStyle = "#2c333d";
+    g.lineWidth = 1;
+    g.beginPath(); g.moveTo(0, ch - 0.5); g.lineTo(cw, ch - 0.5); g.stroke();
+    if (!trend.length) return;
+    const top = Math.max(1, ...trend);
+    const slots = Math.max(10, trend.length);
+    const w = cw / slots;
+    const pad = 12 * dpr; // room for the scale's label
+    g.fillStyle = "#f0b429";
+    trend.forEach((v, i) => {
+      const h = (ch - pad) * v / top;
+      const x = cw - (trend.length - i) * w;
+      g.fillRect(x + w * 0.15, ch - 1 - h, Math.max(1, w * 0.7), h);
+    });
+    g.fillStyle = "#8a96a3";
+    g.font = Math.round(10 * dpr) + "px system-ui, sans-serif";
+    g.fillText("max " + top + "/min", 2 * dpr, 10 * dpr);
+  }
+
+  // The best-fitness curve on one scale (minimised: it falls as it improves), cut where the
+  // case set changed (`breaks`: the first point on other cases), a dashed line at each cut:
+  // fitness on other cases is not comparable, so the pieces are not joined and only the
+  // newest, on the cases evolution uses now, is drawn bright. Returns the cuts drawn.
+  function drawFitness(history, breaks) {
+    const c = el.fitness;
+    const [g, cw, ch, dpr] = sizedCanvas(c);
+    const points = (history || []).map((v) => (typeof v === "number" && isFinite(v) ? v : null));
+    const values = points.filter((v) => v !== null);
+    const n = points.length;
+    const cuts = (Array.isArray(breaks) ? breaks : []).filter((i) => Number.isInteger(i) && i > 0 && i < n);
+    setData(c, "breaks", cuts.length);
     if (values.length < 2) {
+      setData(c, "segments", 0);
       g.fillStyle = "#5b6672";
       g.font = Math.round(12 * dpr) + "px system-ui, sans-serif";
       g.fillText("best fitness appears here during evolution", 4 * dpr, ch / 2 + 4 * dpr);
-      return;
+      return 0;
     }
     let lo = Math.min(...values), hi = Math.max(...values);
     if (hi - lo < 1e-6) { lo -= 0.05; hi += 0.05; }
     const pad = 4 * dpr;
+    const xOf = (i) => pad + (cw - 2 * pad) * i / Math.max(1, n - 1);
+    const yOf = (v) => ch - pad - (ch - 2 * pad) * (v - lo) / (hi - lo);
     g.strokeStyle = "#2c333d";
     g.lineWidth = 1;
     g.beginPath(); g.moveTo(0, ch - 0.5); g.lineTo(cw, ch - 0.5); g.stroke();
-    g.strokeStyle = "#2fbf71";
-    g.lineWidth = 2 * dpr;
-    g.beginPath();
-    values.forEach((v, i) => {
-      const x = pad + (cw - 2 * pad) * i / (values.length - 1);
-      const y = ch - pad - (ch - 2 * pad) * (v - lo) / (hi - lo); // minimised: falls as it improves
-      if (i === 0) g.moveTo(x, y); else g.lineTo(x, y);
+    g.strokeStyle = "rgba(240, 180, 41, 0.7)";
+    g.setLineDash([3 * dpr, 3 * dpr]);
+    for (const i of cuts) {
+      const x = Math.round((xOf(i - 1) + xOf(i)) / 2) + 0.5;
+      g.beginPath(); g.moveTo(x, 0); g.lineTo(x, ch); g.stroke();
+    }
+    g.setLineDash([]);
+    const starts = [0, ...cuts.slice().sort((a, b) => a - b)];
+    starts.forEach((start, k) => {
+      const end = k + 1 < starts.length ? starts[k + 1] : n;
+      const newest = k === starts.length - 1;
+      g.strokeStyle = g.fillStyle = newest ? "#2fbf71" : "#4d6b5a";
+      g.lineWidth = (newest ? 2 : 1.5) * dpr;
+      g.beginPath();
+      let drawn = 0, last = start;
+      for (let i = start; i < end; i++) {
+        if (points[i] === null) continue;
+        if (drawn++ === 0) g.moveTo(xOf(i), yOf(points[i])); else g.lineTo(xOf(i), yOf(points[i]));
+        last = i;
+      }
+      if (drawn === 1) g.fillRect(xOf(last) - 1.5 * dpr, yOf(points[last]) - 1.5 * dpr, 3 * dpr, 3 * dpr);
+      else if (drawn > 1) g.stroke();
     });
-    g.stroke();
+    setData(c, "segments", starts.length);
+    return cuts.length;
   }
 
   // ------------------------------------------------------------------ hold to drive

@@ -360,3 +360,98 @@ def test_stop_is_always_on_screen(daemon: Daemon, browser: Any, width: int, heig
     assert_stop_in_reach(page, "disconnected")
     page.screenshot(path=str(OUTPUT / f"remote-disconnected-{width}x{height}.png"))
     context.close()
+
+
+COACHED_MINUTES = 12  # the scripted rover's coaching session before the page connects
+COUNTS_RE = re.compile(r"Presses (\d+) · cases kept (\d+) \(corrections (\d+), approvals (\d+)\)")
+INKED_JS = """(id) => {
+  const c = document.getElementById(id);
+  const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+  let inked = 0;
+  for (let i = 3; i < d.length; i += 4) if (d[i] > 0) inked++;
+  return {inked, width: c.width, height: c.height, shown: c.getBoundingClientRect().height};
+}"""
+
+
+def scripted_rover(state: Path, *args: str) -> Daemon:
+    script = Path(__file__).with_name("scripted_rover.py")
+    return Daemon([sys.executable, str(script), "--port", "0", "--state-dir", str(state), *args], state)
+
+
+def coaching_counts(page: Any) -> tuple[int, ...]:
+    match = COUNTS_RE.search(page.locator(".coach-counts").inner_text().replace("\n", " "))
+    assert match is not None, page.locator(".coach-counts").inner_text()
+    return tuple(int(g) for g in match.groups())
+
+
+def press_once(page: Any, selector: str) -> None:
+    page.locator(selector).scroll_into_view_if_needed()
+    page.evaluate("() => window.scrollBy(0, 120)")  # clear of the sticky STOP row
+    hold(page, selector)
+    page.wait_for_selector(f'{selector}[data-held="true"]', timeout=2000)
+    page.wait_for_timeout(300)
+    page.mouse.up()
+
+
+def test_coaching_figures_and_charts_at_390x844(tmp_path: Path, browser: Any) -> None:
+    """Against the scripted rover after a coaching session (the daemon's PressTally and
+    Progress): presses and cases kept apart, the rate over the last 2 minutes, the trend by
+    minute drawn, the fitness curve cut where the cases changed, STOP in reach. A fresh
+    session shows no rate until it means something."""
+    process = scripted_rover(tmp_path / "coached", "--coached-minutes", str(COACHED_MINUTES))
+    try:
+        base, token = process.url()
+        page = phone_page(browser)
+        page.goto(f"{base}/?token={token}")
+        page.wait_for_selector('#role[data-role="driver"]', timeout=20_000)
+        page.wait_for_selector("#coaching:not(.hidden)", timeout=10_000)  # after the session too
+        seeded = sum(max(1, round(10 * 0.8**m)) for m in range(COACHED_MINUTES))
+        presses, kept, corrections, approvals = coaching_counts(page)
+        assert presses == seeded and kept == corrections + approvals > presses
+        assert page.locator("#per-minute").inner_text() == "1.0"  # 2 presses in the last 2 minutes
+        assert page.locator("#rate-note").inner_text() == "over the last 2 min of coaching"
+        assert page.locator("#press-trend").get_attribute("data-minutes") == str(COACHED_MINUTES)
+        assert page.locator("#trend-note").inner_text() == (
+            f"presses per minute of coaching, minutes 1–{COACHED_MINUTES}")
+        trend = page.evaluate(INKED_JS, "press-trend")
+        assert trend["shown"] > 20 and trend["inked"] > 0, trend  # the bars are drawn
+        fitness = page.locator("#fitness")
+        breaks = int(fitness.get_attribute("data-breaks") or 0)
+        assert breaks > 0 and int(fitness.get_attribute("data-segments") or 0) == breaks + 1
+        assert page.locator("#fitness-note").is_visible()
+
+        page.click('button.mode[data-mode="autonomous"]')
+        page.wait_for_selector('body[data-mode="autonomous"]', timeout=10_000)
+        press_once(page, "#btn-l")
+        press_once(page, "#btn-r")
+        deadline = time.monotonic() + 10
+        while coaching_counts(page)[0] < seeded + 2 and time.monotonic() < deadline:
+            page.wait_for_timeout(100)
+        assert coaching_counts(page)[0] == seeded + 2  # two presses, however long each was held
+        assert_stop_in_reach(page, "coaching")
+        # the counters, the fitness curve and the coaching figures in one view
+        page.evaluate("() => window.scrollTo(0, document.querySelector('.counters').offsetTop - 8)")
+        page.wait_for_timeout(300)
+        OUTPUT.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(OUTPUT / "remote-coaching-390x844.png"))
+    finally:
+        process.stop()
+
+    fresh = scripted_rover(tmp_path / "fresh")
+    try:
+        base, token = fresh.url()
+        page = phone_page(browser)
+        page.goto(f"{base}/?token={token}")
+        page.wait_for_selector('#role[data-role="driver"]', timeout=20_000)
+        page.click('button.mode[data-mode="autonomous"]')
+        page.wait_for_selector("#coaching:not(.hidden)", timeout=10_000)
+        press_once(page, "#btn-l")
+        deadline = time.monotonic() + 10
+        while coaching_counts(page)[0] < 1 and time.monotonic() < deadline:
+            page.wait_for_timeout(100)
+        assert coaching_counts(page)[0] == 1
+        assert page.locator("#per-minute").inner_text() == "–"  # not 60/min after one press
+        assert page.locator("#rate-note").inner_text() == "after 30 s of coaching and 3 presses"
+        assert page.locator("#press-trend").get_attribute("data-minutes") == "0"
+    finally:
+        fresh.stop()
