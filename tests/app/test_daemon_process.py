@@ -115,6 +115,7 @@ def test_sigterm_stops_motors_last_and_exits_zero(tmp_path: Path) -> None:
     motor = [e for e in events if e["event"] == "motor"]
     assert motor and motor[-1]["action"] == "stop"
     names = [e["event"] for e in events]
+    assert names[0] == "starting" and names.index("starting") < names.index("state_restored")
     assert names.index("shutdown_requested") < names.index("stopped")
     assert events[-1]["event"] == "stopped" and events[-1]["code"] == "0"
     assert not serving_path(tmp_path).exists()  # a stopped daemon serves nothing

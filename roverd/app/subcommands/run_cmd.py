@@ -220,6 +220,7 @@ def run_daemon(args: argparse.Namespace) -> int:
     check_port(config, args, state_dir)  # before anything starts: no `ready`, then a crash
     log = EventLog(level=config.runtime.log_level)
     route_logging(log)
+    log("starting", state_dir=str(state_dir), config=config_name(args.config), pid=os.getpid())
     store = StateStore(state_dir, log)
     # One daemon per state directory, held until exit; `roverd cases|road|lineage` refuse then.
     lock = StateLock(state_dir)
@@ -319,7 +320,6 @@ def run_daemon(args: argparse.Namespace) -> int:
         loop.add_signal_handler(PUT_BACK_SIGNAL, put_back, "signal")
         return await runtime.run()
 
-    log("starting", state_dir=str(state_dir), config=config_name(args.config), pid=os.getpid())
     try:
         return asyncio.run(main())
     except ExceptionGroup as group:
