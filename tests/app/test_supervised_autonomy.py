@@ -4,6 +4,7 @@ and over the real websocket; and STOP reaches the motors before the event queue.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import time
 from collections.abc import Callable
@@ -86,6 +87,12 @@ class HubRemote:
         assert self.hub is not None
         self.hub.receive(client, message)
 
+    async def ping_every(self, client: str, seconds: float) -> None:
+        """`client` pings every `seconds`, as the page does while it is shown."""
+        for i in itertools.count(1):
+            self.send(client, PingMessage(id=i))
+            await asyncio.sleep(seconds)
+
     def drive_autonomously(self, client: str) -> None:
         """`client` connects, takes the wheel and asks for Autonomous."""
         self.connect(client)
@@ -121,7 +128,10 @@ async def test_autonomous_stops_when_the_last_page_leaves_and_resumes_only_when_
     runtime, camera, link = autonomous_runtime(tmp_path, remote)
     async with Running(runtime), feeding(camera):
         remote.drive_autonomously("web-1")
+        # the page pings while it is open (else a loaded machine may find it silent first)
+        pinging = asyncio.create_task(remote.ping_every("web-1", TIMEOUT_S / 4))
         await wait_until(lambda: drives(link) >= 3, 5.0, "autonomous drives")
+        pinging.cancel()
         left = time.monotonic()
         assert remote.hub is not None
         remote.hub.disconnect("web-1")
@@ -290,9 +300,12 @@ async def test_over_the_websocket_a_page_that_leaves_stops_autonomy(tmp_path: Pa
 async def test_coaching_labels_wait_for_the_person_and_store_the_frame_decided_on(tmp_path: Path) -> None:
     config = small_config(
         remote={"autonomy_timeout_s": 5.0},
-        # a press lag of one decision interval and a bit: a press relabels one or two decisions
+        # the shipped step timing, and a press lag a little short of two decision intervals:
+        # a press relabels the decision under way and the one before it, however late a
+        # loaded machine hands the press over (up to 0.4 s)
+        drive={"step_s": 0.3, "turn_step_s": 0.15, "decision_interval_s": 0.5},
         learning={"coaching": True, "approval_window_s": 30.0, "approval_margin_s": 0.3,
-                  "press_lag_s": 0.1},
+                  "press_lag_s": 0.9},
     )
     camera, link, remote = FakeCamera(), FakeLink(), HubRemote()
     runtime = make_runtime(tmp_path, config, camera, link, [remote])
@@ -336,7 +349,7 @@ async def test_coaching_labels_wait_for_the_person_and_store_the_frame_decided_o
                          "the correction of the decision under way")
         remote.send("web-1", ReleaseMessage())
         # the decision under way began within the press lag: relabelled with the press, as
-        # is the one before if it began within it
+        # is the one before it
         relabelled = cases("correction")[corrections_before:]
         assert {e["command"] for e in relabelled} == {"R"}
         await asyncio.sleep(3 * (interval + margin))
