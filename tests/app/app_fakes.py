@@ -69,6 +69,19 @@ def road_image(rng: np.random.Generator, shift: int = 0) -> np.ndarray:
     return image
 
 
+class StepClock:
+    """Time that moves only when the test says so (a `sleep` moves it at once)."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def now(self) -> float:
+        return self.t
+
+    async def sleep(self, seconds: float) -> None:
+        self.t += max(0.0, seconds)
+
+
 class FakeCamera:
     """A Camera whose frames come from `push` (or from `run_auto`, a frame every `period`)."""
 

@@ -6,25 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from app_fakes import make_runtime, road_image
+from app_fakes import StepClock, make_runtime, road_image
 
 from roverd.app.runtime import Runtime
 from roverd.core import remote as rm
 from roverd.core.coaching import MINUTES_KEPT
 from roverd.core.commands import Command
-
-
-class StepClock:
-    """Time that moves only when the test says so."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def now(self) -> float:
-        return self.t
-
-    async def sleep(self, seconds: float) -> None:
-        self.t += max(0.0, seconds)
 
 
 def coaching(runtime: Runtime) -> dict[str, object]:

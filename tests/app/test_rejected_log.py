@@ -4,23 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app_fakes import make_runtime, memory_log
+from app_fakes import StepClock, make_runtime, memory_log
 
 from roverd.app.loops.control import REJECTED_LOG_EVERY_S
 from roverd.core import modes
-
-
-class StepClock:
-    """Time that moves only when the test says so."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def now(self) -> float:
-        return self.t
-
-    async def sleep(self, seconds: float) -> None:
-        self.t += max(0.0, seconds)
 
 
 async def test_a_held_direction_while_e_stopped_logs_a_line_per_interval(tmp_path: Path) -> None:
