@@ -273,10 +273,15 @@
     const box = status.sample_box;
     if (Array.isArray(box) && box.length === 4) {
       const [x0, y0, x1, y1] = box;
+      // white dashes on a dark line: seen on blue felt, grey floor or a bright frame alike
+      const rect = [x0 * sx, y0 * sy, (x1 - x0) * sx, (y1 - y0) * sy];
+      ctx.lineWidth = 5;
+      ctx.strokeStyle = "rgba(0, 0, 0, 0.75)";
+      ctx.strokeRect(...rect);
       ctx.lineWidth = 3;
       ctx.setLineDash([8, 5]);
-      ctx.strokeStyle = "rgba(63, 167, 255, 1)";
-      ctx.strokeRect(x0 * sx, y0 * sy, (x1 - x0) * sx, (y1 - y0) * sy);
+      ctx.strokeStyle = "rgba(255, 255, 255, 1)";
+      ctx.strokeRect(...rect);
       ctx.setLineDash([]);
     }
   }
