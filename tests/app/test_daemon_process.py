@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from waiting import PATIENCE
 
 from roverd.app.cli import main
 from roverd.app.logs import parse_line
@@ -22,7 +23,9 @@ ROOT = Path(__file__).resolve().parents[2]
 UNIT = ROOT / "systemd" / "roverd.service"
 
 
-@pytest.mark.timeout(60)
+# Six Python processes start in this test (the daemon, token, cases, a second run, put-back),
+# each importing numpy and OpenCV: seconds apiece on a loaded machine.
+@pytest.mark.timeout(45 * PATIENCE)
 def test_sigterm_stops_motors_last_and_exits_zero(tmp_path: Path) -> None:
     # this tree's roverd, whatever the virtualenv has installed (the process runs in tmp_path)
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT))
@@ -38,7 +41,7 @@ def test_sigterm_stops_motors_last_and_exits_zero(tmp_path: Path) -> None:
     lines: list[str] = []
     try:
         assert process.stdout is not None
-        deadline = time.monotonic() + 40
+        deadline = time.monotonic() + 15 * PATIENCE
         while time.monotonic() < deadline:
             line = process.stdout.readline()
             if not line:
