@@ -37,6 +37,7 @@ FPS_SHARE_WARN = 0.8
 # Frame-to-frame spread (relative standard deviation) of the mean brightness or of the
 # blue/red balance of a still camera above which colours are said to drift.
 DRIFT_WARN = 0.02
+DRIFT_FRAMES = 5  # frames the colour check reads at the least, however slow they come
 
 
 @dataclass(frozen=True, slots=True)
@@ -263,9 +264,11 @@ async def check_camera(camera: Camera, config: RoverConfig, seconds: float = 3.0
             return CameraReport(failed, Check("colour", "fail", "no frames to measure", fix))
         frames: list[Frame] = [first]
         end = loop.time() + seconds
+        # `seconds` of frames, but at least DRIFT_FRAMES of them when the camera is slow to
+        # deliver (a loaded board), within open_timeout_s more
         with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout_at(end):
-                while True:
+            async with asyncio.timeout_at(end + open_timeout_s):
+                while loop.time() < end or len(frames) < DRIFT_FRAMES:
                     frames.append(await camera.next_frame(frames[-1].seq))
     finally:
         with contextlib.suppress(Exception):
