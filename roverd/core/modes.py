@@ -180,6 +180,7 @@ class ModeMachine:
         self._pending: list[_Waiting] = []
         self._tags = 0  # frames kept so far (KeepFrame tags)
         self._press_steps = 0  # steps begun since the command held was pressed
+        self.cases_dropped = 0  # held steps' cases a release or a stop said were not wanted
         self.needs_watcher = needs_watcher
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
         self.interventions = 0
@@ -416,7 +417,9 @@ class ModeMachine:
         # letting go reacts to what the person saw a press lag ago: the steps the hold repeated
         # since were no longer wanted (their cases are dropped); the press's own first step
         # (a tap) stays, and approvals wait on
-        self._pending = [w for w in self._pending if not w.repeat or now - w.at > self.press_lag_s]
+        kept = [w for w in self._pending if not w.repeat or now - w.at > self.press_lag_s]
+        self.cases_dropped += len(self._pending) - len(kept)
+        self._pending = kept
         self.held = None
         if not self.mode.manual:
             return []  # an override step in Autonomous runs to its end; the controller resumes
@@ -483,6 +486,7 @@ class ModeMachine:
         approvals are not (nobody had the chance to object)."""
         effects: list[Effect] = [w.case(w.command, w.kind) for w in self._pending
                                  if w.kind != "approval" and not w.repeat]
+        self.cases_dropped += sum(1 for w in self._pending if w.kind != "approval" and w.repeat)
         self._pending.clear()
         return effects
 

@@ -67,5 +67,8 @@ async def test_a_slow_store_refuses_cases_instead_of_queueing_frames(tmp_path: P
     assert runtime.control._storing == 0
     assert runtime.control.cases_refused > 0
     assert memory_log(runtime).events("case_refused")
-    assert len(memory_log(runtime).events("case")) + runtime.control.cases_refused == steps
+    # every step's case was stored, refused, or dropped by the release (a step the hold
+    # repeated within the press lag: a loaded machine may repeat one before the next change)
+    stored = len(memory_log(runtime).events("case"))
+    assert stored + runtime.control.cases_refused + runtime.machine.cases_dropped == steps
     assert 0 < STORING_AT_ONCE <= 2

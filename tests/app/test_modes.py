@@ -389,6 +389,7 @@ def test_a_tap_keeps_its_case_but_a_release_drops_the_steps_the_hold_repeated() 
     m.tick(1.5)  # the hold repeats the step
     m.handle(modes.Released("up"), 1.7)  # reacting to the scene of 1.5: not wanted
     assert recorded(m.tick(5.0)) == [modes.RecordCase(F, "demonstration", None, 2)]
+    assert m.cases_dropped == 1
 
 
 def test_a_stop_records_the_press_s_own_step_and_drops_what_the_hold_repeated() -> None:
