@@ -205,6 +205,11 @@ class ModeMachine:
         """True while the e-stop is latched."""
         return self.mode is Mode.ESTOP
 
+    @property
+    def waiting_cases(self) -> int:
+        """Cases waiting for the press lag or a person's chance to object."""
+        return len(self._pending)
+
     def next_deadline(self) -> float | None:
         """The time at which `tick` has something to do (None: nothing scheduled)."""
         deadlines = []

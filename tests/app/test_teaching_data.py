@@ -79,7 +79,9 @@ async def test_undo_takes_back_the_last_seconds_of_teaching_and_evolution_hears_
         remote.send(rm.SetMode("training", "phone"))
         await wait_until(lambda: rt.machine.mode is Mode.TRAINING, 2, "training")
         await held(remote, Command.LEFT, lambda: rt.state.cases.counts[1] >= 3, "cases")
-        await asyncio.sleep(0.2)  # the release's own case, if any, lands
+        # the release's own case, if any, lands (however slowly a loaded machine stores it)
+        await wait_until(lambda: rt.machine.waiting_cases == 0 and not [
+            t for t in rt._transient if t.get_name() in ("sample", "record")], 5, "the cases on their way")
         stored = rt.state.cases.stored()
         assert all(case.thumbnail[:2] == b"\xff\xd8" for case in stored)  # each case has its picture
         changes = data_changes(rt)
