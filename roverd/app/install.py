@@ -189,6 +189,9 @@ def device_config(shipped: str, camera: CameraChoice, link_port: str = ARDUINO_L
     wanted = {
         ("camera", "source"): f'source = "{camera.source}"',
         ("camera", "backend"): f'backend = "{camera.backend}"',
+        # a real camera meters every frame; held once the road is sampled (docs/experiment.md,
+        # "Colour stability": under a strong drift 81 % of corners unheld, 100 % held)
+        ("camera", "lock"): 'lock = "after_train_vision"',
         ("link", "kind"): 'kind = "serial"',
         ("link", "port"): f'port = "{link_port}"',
     }

@@ -191,6 +191,7 @@ def test_a_camera_module_gets_picamera2_and_a_venv_with_the_system_site_packages
     assert ["python3", "-m", "venv", "--system-site-packages", "/opt/roverd/venv"] in system.commands
     config = load_config(str(root / CONFIG_FILE.lstrip("/")))
     assert (config.camera.backend, config.camera.source) == ("picamera2", "0")
+    assert config.camera.lock == "after_train_vision"  # a real camera's colours held (docs/daemon.md)
 
 
 def test_a_usb_camera_is_named_by_id_and_no_camera_is_an_error_with_the_fix(tmp_path: Path) -> None:
