@@ -321,6 +321,26 @@ class Person:
     def now(self) -> float:
         return asyncio.get_running_loop().time()
 
+    async def _glance(
+        self, track: Track, direction: int, pass_start: float, record: Demonstration | CoachedPass
+    ) -> tuple[Pose, bool] | None:
+        """The next look at the rover on a pass of `track` begun at odometer `pass_start`:
+        None when the person looked away, or found the rover off the felt and put it back on
+        the centreline (counted in `record`); else its pose and whether the pass is done."""
+        await self._next_look(self.params.look_s)
+        if self.attention.away(self.now()):
+            return None
+        pose = self.body.advance()
+        s = track.progress(pose.x, pose.y, direction)
+        if not track.on_track(pose.x, pose.y):
+            self.release()
+            self._put_on_centreline(track, s, direction)
+            record.placements += 1
+            return None
+        done = (self.body.rover.odometer - pass_start >= track.length if track.closed
+                else s >= track.length - END_MARGIN_M)
+        return pose, done
+
     # ------------------------------------------------------------------ demonstrating
 
     async def demonstrate(
@@ -340,19 +360,11 @@ class Person:
                 raise InputError(
                     f"the demonstration took {max_steps} drive steps and is not done; raise "
                     "sim.teacher_max_steps")
-            await self._next_look(self.params.look_s)
-            if self.attention.away(self.now()):
-                continue
             _track, direction, pass_start = self._demo
-            pose = self.body.advance()
-            s = track.progress(pose.x, pose.y, direction)
-            if not track.on_track(pose.x, pose.y):
-                self.release()
-                self._put_on_centreline(track, s, direction)
-                record.placements += 1
+            seen = await self._glance(track, direction, pass_start, record)
+            if seen is None:
                 continue
-            done = (self.body.rover.odometer - pass_start >= track.length if track.closed
-                    else s >= track.length - END_MARGIN_M)
+            pose, done = seen
             if done:  # the end of the felt: turn it round for another pass
                 self.release()
                 direction = -direction
@@ -383,18 +395,10 @@ class Person:
         record = CoachedPass(direction)
         first, odometer = self.steps, self.body.rover.odometer
         while self.steps - first < max_steps:
-            await self._next_look(self.params.look_s)
-            if self.attention.away(self.now()):
+            seen = await self._glance(track, direction, odometer, record)
+            if seen is None:
                 continue
-            pose = self.body.advance()
-            s = track.progress(pose.x, pose.y, direction)
-            if not track.on_track(pose.x, pose.y):
-                self.release()
-                self._put_on_centreline(track, s, direction)
-                record.placements += 1
-                continue
-            record.finished = (self.body.rover.odometer - odometer >= track.length if track.closed
-                               else s >= track.length - END_MARGIN_M)
+            pose, record.finished = seen
             if record.finished:
                 break
             judged = teacher.decide(track, pose, direction, self.judge_rng)
