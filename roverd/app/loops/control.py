@@ -146,8 +146,7 @@ class ControlLoop:
                 frame = self.camera.fresh_frame("training case")
                 if frame is not None:
                     self._kept_frames[effect.tag] = frame
-                    for old in sorted(self._kept_frames)[: -self._kept_bound]:
-                        del self._kept_frames[old]
+                    _keep_newest(self._kept_frames, self._kept_bound)
             elif isinstance(effect, modes.RecordCase):
                 frame = self._frame_for(effect)
                 if frame is not None and self._may_store(frame, effect):
@@ -184,6 +183,10 @@ class ControlLoop:
         if self._still_since is None:
             self._still_since = self.daemon.clock.now()
 
+    def _before_stop(self, frame: Frame) -> bool:
+        """Whether `frame` was captured before the motors last stopped (while a step drove)."""
+        return self._still_since is not None and frame.t < self._still_since
+
     async def _frame_after_step(self) -> Frame:
         """The next frame to decide on: newer than the last decided, and captured once the
         motors were stopped (a frame of the last step's motion is passed over)."""
@@ -191,16 +194,16 @@ class ControlLoop:
         asked = self.daemon.clock.now()
         frame = await camera.next_frame(self._last_decided_seq)
         for _ in range(POST_STEP_FRAMES):
-            if self._still_since is None or frame.t >= self._still_since:
-                self._early_logged = False
+            if not self._before_stop(frame):
                 break
             frame = await camera.next_frame(frame.seq)
-        else:
-            if self._still_since is not None and frame.t < self._still_since and not self._early_logged:
-                self._early_logged = True  # once, until a frame after a stop comes again
-                self.daemon.log("decision_frame_early", level="warning", frame_t=round(frame.t, 3),
-                                stopped=round(self._still_since, 3),
-                                fix="the camera's capture times lag the stop; check [camera] and its clock")
+        still = self._still_since
+        early = still is not None and frame.t < still
+        if still is not None and early and not self._early_logged:  # once, until a good frame
+            self.daemon.log("decision_frame_early", level="warning", frame_t=round(frame.t, 3),
+                            stopped=round(still, 3),
+                            fix="the camera's capture times lag the stop; check [camera] and its clock")
+        self._early_logged = early
         self.decision_wait_ms = round(1000.0 * max(0.0, self.daemon.clock.now() - asked), 1)
         return frame
 
@@ -399,8 +402,7 @@ class ControlLoop:
         command = decider.choose(outputs)
         self._last_decided_seq = frame.seq
         self._decision_frames[frame.seq] = frame
-        for old in sorted(self._decision_frames)[: -self._frames_kept]:
-            del self._decision_frames[old]
+        _keep_newest(self._decision_frames, self._frames_kept)
         d.state.outputs = [float(x) for x in outputs]
         d.state.decision = command
         return command
@@ -413,3 +415,9 @@ class ControlLoop:
 def _pack(cases: TrainingCases, image: FrameArray) -> tuple[bytes, bytes]:
     """A frame's packed cell histograms and its thumbnail (off the loop)."""
     return cases.pack(image), thumbnail(image)
+
+
+def _keep_newest(frames: dict[int, Frame], bound: int) -> None:
+    """Drop all but the `bound` newest frames (by key) of `frames`."""
+    for old in sorted(frames)[:-bound]:
+        del frames[old]
