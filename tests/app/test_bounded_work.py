@@ -61,7 +61,9 @@ async def test_a_slow_store_refuses_cases_instead_of_queueing_frames(tmp_path: P
             await asyncio.sleep(0.025)
         remote.send(rm.Release("up"))
         held_s = loop.time() - start
-        await wait_until(lambda: runtime.control._storing == 0, 10.0, "the stores to finish")
+        # (the release's own step waits the press lag before its case goes to the store)
+        await wait_until(lambda: runtime.machine.waiting_cases == 0 and runtime.control._storing == 0,
+                         10.0, "the stores to finish")
     steps = sum(1 for c in link.calls if c[0] == "drive")
     assert steps <= held_s / config.drive.decision_interval_s + 2  # paced: one step an interval
     assert runtime.control._storing == 0
