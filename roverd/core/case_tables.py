@@ -146,6 +146,27 @@ class RegionValues:
             out[c] = sums.max(axis=-1) / area
         return out
 
+    def columns(self, coords: npt.ArrayLike, out: FloatArray | None = None) -> FloatArray:
+        """`inputs` laid out by column for `forward_columns`: (P, n, C), or (n, C) for the static
+        layout, whose inputs every net shares; a fixed layout's are gathered into `out` when
+        it is given (and of their shape)."""
+        if self.layout.kind == "variable":
+            return np.ascontiguousarray(self.inputs(coords).transpose(0, 2, 1))
+        by_box: FloatArray | None = self.__dict__.get("_by_box")
+        if by_box is None:  # the values box by box (C x 4 bytes a box), made once
+            by_box = self._by_box = np.ascontiguousarray(self.values.T)
+        if self.layout.kind == "static":
+            return by_box
+        c = np.rint(np.asarray(coords)).astype(np.int64)
+        pts = c.reshape(c.shape[0], -1, 2)
+        xs = np.clip(pts[..., 0], 0, GRID_W - 1)
+        ys = np.clip(pts[..., 1], 0, GRID_H - 1)
+        boxes = ys * GRID_W + xs
+        if out is None or out.shape != (*boxes.shape, by_box.shape[1]):
+            out = np.empty((*boxes.shape, by_box.shape[1]), dtype=by_box.dtype)
+        gathered: FloatArray = np.take(by_box, boxes, axis=0, out=out, mode="clip")  # in range already
+        return gathered
+
     def inputs(self, coords: npt.ArrayLike) -> FloatArray:
         """Net inputs (P, C, n) for a population's coordinate genes (P, n_coord_genes)."""
         c = np.rint(np.asarray(coords)).astype(np.int64)

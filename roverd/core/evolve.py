@@ -27,7 +27,8 @@ from roverd.core.fitness import CATEGORIES as CATEGORIES
 from roverd.core.fitness import MARGIN as MARGIN
 from roverd.core.fitness import fitness as fitness
 from roverd.core.fitness import fitness_batch as fitness_batch
-from roverd.core.net import backprop, forward, n_weights
+from roverd.core.fitness import fitness_columns
+from roverd.core.net import backprop, forward, forward_columns, n_weights
 from roverd.core.regions import GRID_H, GRID_W, RegionLayout
 from roverd.core.settings import GAParams as GAParams  # the GA settings live with the other core sections
 from roverd.errors import InputError
@@ -176,11 +177,20 @@ def ask(state: EvolutionState, params: GAParams) -> EvolutionState:
     mutation_step] (the thesis); `"self_adaptive"` by N(0, step), each child's step its first
     parent's perturbed log-normally, so steps that make better children spread.
     """
-    p, population, fitness_ = params, state.population, state.fitness
-    if population.shape[0] != p.population:
-        raise InputError(f"evolution state has {population.shape[0]} individuals, the GA settings "
-                         f"a population of {p.population}")
-    rng, layout = state.generator(), RegionLayout.parse(state.layout)
+    if state.population.shape[0] != params.population:
+        raise InputError(f"evolution state has {state.population.shape[0]} individuals, the GA settings "
+                         f"a population of {params.population}")
+    rng = state.generator()
+    asked, asked_steps = _breed(state.population, state.fitness, state.steps, params, rng,
+                                RegionLayout.parse(state.layout))
+    return replace(state, asked=asked, asked_steps=asked_steps, rng_state=_rng_text(rng))
+
+
+def _breed(
+    population: Array, fitness_: Array, parent_steps: Array, p: GAParams, rng: np.random.Generator,
+    layout: RegionLayout,
+) -> tuple[Array, Array]:
+    """`ask`'s next generation and its steps, drawn from `rng` (advanced)."""
     order = np.argsort(fitness_, kind="stable")
     m = p.population - p.elitism
     contestants = rng.integers(0, p.population, size=(m, p.tournament))
@@ -189,7 +199,7 @@ def ask(state: EvolutionState, params: GAParams) -> EvolutionState:
     second = np.take_along_axis(contestants, ranked[:, 1:2], axis=1)[:, 0]
     take_first = rng.random((m, population.shape[1])) < 0.5
     children = np.where(take_first, population[first], population[second])
-    steps = state.steps[first]
+    steps = parent_steps[first]
     if p.optimiser == "self_adaptive":
         steps = np.clip(steps * np.exp(TAU * rng.standard_normal(m)), STEP_MIN, STEP_MAX)
     w = n_weights(layout.n)
@@ -205,8 +215,7 @@ def ask(state: EvolutionState, params: GAParams) -> EvolutionState:
         coords = children[:, w:] + np.where(hit[:, w:], moves, 0)
         children[:, w:] = np.clip(coords, 0, np.tile([GRID_W - 1, GRID_H - 1], layout.n_coord_genes // 2))
     elite = order[: p.elitism]
-    return replace(state, asked=np.concatenate([population[elite], children]),
-                   asked_steps=np.concatenate([state.steps[elite], steps]), rng_state=_rng_text(rng))
+    return np.concatenate([population[elite], children]), np.concatenate([parent_steps[elite], steps])
 
 
 def tell(state: EvolutionState, fitness: npt.ArrayLike, population: Array | None = None) -> EvolutionState:
@@ -312,6 +321,7 @@ class Evolution:
         self.layout, self.params, self.state, self.table = layout, params, state, table
         self.n_weights = n_weights(layout.n)
         self._values = self._values_of(table)
+        self._buffers: dict[str, npt.NDArray[Any]] = {}
 
     @classmethod
     def resume(
@@ -352,29 +362,63 @@ class Evolution:
     def evaluate(self, population: Array) -> tuple[Array, Array]:
         """Fitness of each genome; the backprop variant also returns its trained weights."""
         w = self.n_weights
+        if self.params.weights != "backprop":  # the nets laid out by column (`forward_columns`)
+            p, n, c = population.shape[0], self.layout.n, len(self.table.labels)
+            buffer = self._scratch
+            inputs = self._values.columns(population[:, w:], buffer("inputs", (p, n, c), np.float32))
+            layers = (buffer("hidden", (p, 3, c), np.float32), buffer("outputs", (p, 3, c), np.float32))
+            outputs = forward_columns(population[:, :w].astype(np.float32), inputs, layers)
+            scratch = (buffer("lead", (p, 3, c), np.float64), buffer("cases", (2, p, c), np.float64))
+            return population, fitness_columns(outputs, self.table.labels, scratch)
         inputs = self._values.inputs(population[:, w:])
-        weights = population[:, :w]
-        if self.params.weights == "backprop":
-            weights = backprop(
-                weights, inputs, self.table.labels, self.params.backprop_iterations, self.params.backprop_rate
-            )
-            population = np.concatenate([weights, population[:, w:]], axis=1)
+        weights = backprop(
+            population[:, :w], inputs, self.table.labels, self.params.backprop_iterations,
+            self.params.backprop_rate,
+        )
+        population = np.concatenate([weights, population[:, w:]], axis=1)
         outputs = forward(weights.astype(np.float32), inputs)
         return population, fitness_batch(outputs, self.table.labels)
+
+    def _scratch(self, name: str, shape: tuple[int, ...], dtype: type[np.generic]) -> npt.NDArray[Any]:
+        """A buffer evaluation reuses every generation (new when the cases change its shape):
+        a generation then allocates nothing of the cases' size, which a worker whose malloc
+        maps every large block on its own (roverd.workers.tune_malloc) would pay for in page
+        faults, generation after generation."""
+        buffer = self._buffers.get(name)
+        if buffer is None or buffer.shape != shape or buffer.dtype != dtype:
+            buffer = self._buffers[name] = np.empty(shape, dtype=dtype)
+        return buffer
 
     def run(
         self, generations: int, on_generation: Callable[[GenerationReport], None] | None = None
     ) -> list[GenerationReport]:
-        """Evolve `generations` more generations; returns one report per generation."""
+        """Evolve `generations` more generations; returns one report per generation.
+
+        The same generations as `generations` rounds of `ask`, evaluate and `tell`, bit for bit;
+        the RNG and the state are carried as they are between generations and made a state once.
+        """
+        start = self.state
+        if start.population.shape[0] != self.params.population:
+            raise InputError(f"evolution state has {start.population.shape[0]} individuals, the GA "
+                             f"settings a population of {self.params.population}")
+        rng = start.generator()
+        population, scores, steps = start.population, start.fitness, start.steps
+        history, generation = list(start.history), start.generation
         reports = []
         for _ in range(generations):
-            asked = ask(self.state, self.params)
-            population, scores = self.evaluate(asked.candidates)
-            self.state = tell(asked, scores, population)
-            report = GenerationReport(self.state.generation, self.state.history[-1], float(scores.mean()))
+            asked, steps = _breed(population, scores, steps, self.params, rng, self.layout)
+            population, scores = self.evaluate(asked)
+            generation += 1
+            history.append(float(scores.min()))
+            report = GenerationReport(generation, history[-1], float(scores.mean()))
             reports.append(report)
             if on_generation is not None:
                 on_generation(report)
+            if len(history) > 2 * HISTORY_TAIL:
+                del history[:-HISTORY_TAIL]
+        if generations > 0:
+            self.state = EvolutionState(start.layout, population, scores, steps, _rng_text(rng), generation,
+                                        tuple(history[-HISTORY_TAIL:]))
         return reports
 
     @property

@@ -60,6 +60,15 @@ def sigmoid(x: Array) -> Array:
     return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)), dtype=x.dtype)
 
 
+def _sigmoid_in_place(x: Array) -> Array:
+    """`sigmoid(x)` written into `x` (the same operations, so the same numbers, no scratch)."""
+    np.multiply(x, 0.5, out=x)
+    np.tanh(x, out=x)
+    np.add(x, 1.0, out=x)
+    np.multiply(x, 0.5, out=x)
+    return x
+
+
 def forward_hidden(weights: Array, inputs: Array) -> tuple[Array, Array]:
     """Hidden and output activations: weights (P, W), inputs (P, C, n) -> (P, C, 3) twice."""
     if weights.ndim != 2 or inputs.ndim != 3 or inputs.shape[0] != weights.shape[0]:
@@ -73,6 +82,33 @@ def forward_hidden(weights: Array, inputs: Array) -> tuple[Array, Array]:
     hidden = sigmoid(inputs @ layers.w1.transpose(0, 2, 1) + layers.b1[:, None, :])
     outputs = sigmoid(hidden @ layers.w2.transpose(0, 2, 1) + layers.b2[:, None, :])
     return hidden, outputs
+
+
+def forward_columns(
+    weights: Array, inputs: Array, out: tuple[Array, Array] | None = None
+) -> Array:
+    """Outputs (P, 3, C) of P nets on C cases laid out by column: inputs (P, n, C), or (n, C)
+    shared by every net. The same net as `forward`, shaped for evolution: a generation's
+    matrix products are (3 x n) @ (n x C), and the activations are computed in place, into
+    `out` (two (P, 3, C) arrays of the inputs' dtype: the hidden layer's, the outputs') when
+    given, so a generation allocates nothing of the cases' size."""
+    shared = inputs.ndim == 2
+    if weights.ndim != 2 or inputs.ndim not in (2, 3) or (not shared and inputs.shape[0] != weights.shape[0]):
+        raise InputError(
+            f"forward: weights must be (P, W) and inputs (P, n, C) or (n, C); got {weights.shape} "
+            f"and {inputs.shape}"
+        )
+    n = inputs.shape[-2]
+    if weights.shape[1] != n_weights(n):
+        raise InputError(f"forward: {n} inputs need {n_weights(n)} weights, got {weights.shape[1]}")
+    layers = unpack(weights, n)
+    hidden, outputs = out if out is not None else (None, None)
+    hidden = np.matmul(layers.w1, inputs, out=hidden)
+    hidden += layers.b1[:, :, None]
+    _sigmoid_in_place(hidden)
+    outputs = np.matmul(layers.w2, hidden, out=outputs)
+    outputs += layers.b2[:, :, None]
+    return _sigmoid_in_place(outputs)
 
 
 def forward(weights: Array, inputs: Array) -> Array:

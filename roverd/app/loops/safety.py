@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 from collections import deque
 
 from roverd.app.daemon import Daemon
@@ -59,7 +60,8 @@ class SafetyLoop:
     def loop_lag_ms(self, window_s: float = LAG_WINDOW_S) -> dict[str, float]:
         """How late the loop woke over the last `window_s`: p99 and max, in ms."""
         now = asyncio.get_running_loop().time()
-        recent = sorted(lag for t, lag in self.lags if now - t <= window_s)
+        recent = sorted(lag for _, lag in itertools.takewhile(lambda e: now - e[0] <= window_s,
+                                                              reversed(self.lags)))
         if not recent:
             return {"p99": 0.0, "max": 0.0, "samples": 0.0}
         p99 = recent[min(len(recent) - 1, int(0.99 * len(recent)))]
