@@ -106,10 +106,10 @@ def tune_malloc(arenas: int = MALLOC_ARENAS) -> bool:
         return False
 
 
-def _init_worker(parent: int) -> None:
-    """Worker initializer: one thread per compute library, malloc that gives memory back,
-    and an end with the parent."""
-    if os.environ.get("ROVERD_MALLOC", "") != "default":
+def _init_worker(parent: int, give_back: bool = True) -> None:
+    """Worker initializer: one thread per compute library, malloc that gives memory back
+    (`give_back`), and an end with the parent."""
+    if give_back and os.environ.get("ROVERD_MALLOC", "") != "default":
         tune_malloc()
     pin_threads()
     _watch_parent(parent)
@@ -132,12 +132,18 @@ def _watch_parent(parent: int) -> None:
     threading.Thread(target=watch, name="roverd-parent-watch", daemon=True).start()
 
 
-def spawn_pool(workers: int = 1) -> ProcessPoolExecutor:
+def spawn_pool(workers: int = 1, *, give_back_memory: bool = True) -> ProcessPoolExecutor:
     """A pool with the spawn start method (no fork of a threaded process) whose workers run
-    one BLAS and one OpenCV thread each and end by themselves when this process dies."""
+    one BLAS and one OpenCV thread each and end by themselves when this process dies.
+
+    `give_back_memory` tunes the workers' malloc (`tune_malloc`): right for the daemon's
+    evolution worker, which counts against the rover's memory budget; wrong for a worker
+    that renders a whole simulated story, where every frame-sized array would be mapped and
+    faulted in anew (a quarter of an experiment's CPU time went to the kernel).
+    """
     return ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(os.getpid(),),
+        initargs=(os.getpid(), give_back_memory),
     )

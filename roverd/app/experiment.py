@@ -242,9 +242,10 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float]:
 
 
 def local_executor(workers: int | None = None) -> ProcessPoolExecutor:
-    """A spawn process pool (safe with OpenCV and threads) whose workers end with this process."""
+    """A spawn process pool (safe with OpenCV and threads) whose workers end with this process;
+    each runs whole training sets, which are not the rover's memory budget (malloc untuned)."""
     n = workers if workers is not None else (os.cpu_count() or 1)
-    return spawn_pool(max(1, n))
+    return spawn_pool(max(1, n), give_back_memory=False)
 
 
 @contextmanager

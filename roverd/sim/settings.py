@@ -59,7 +59,7 @@ class SimConfig(Section):
     person_lookaway_per_min: float = Field(1.0, ge=0.0, le=60.0)
     person_lookaway_s: float = Field(1.0, ge=0.0, le=60.0)
     # evolution's modeled compute rate on the rover (a Raspberry Pi 4, docs/simulator.md)
-    evolution_generations_per_s: float = Field(50.0, gt=0.0, le=1_000_000.0)
+    evolution_generations_per_s: float = Field(140.0, gt=0.0, le=1_000_000.0)
     seed: int = Field(1, ge=0)
 
     @model_validator(mode="after")
