@@ -7,6 +7,7 @@ import contextlib
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pytest
@@ -22,6 +23,9 @@ from app_fakes import (
     wait_until,
 )
 
+from roverd.app.daemon import Daemon
+from roverd.app.loops.motors import Motors
+from roverd.app.loops.safety import LAG_WINDOW_S, SafetyLoop
 from roverd.core import modes
 from roverd.core import remote as rm
 from roverd.core.commands import Command
@@ -276,3 +280,14 @@ async def test_the_status_reports_the_loops_own_lag(tmp_path: Path) -> None:
         time.sleep(0.2)  # stall the loop on purpose
         await wait_until(lambda: lag().get("max", 0) >= 150, 3, "the stall in the status")
         assert lag()["p99"] <= lag()["max"]
+
+
+async def test_the_lag_figures_cover_only_their_window() -> None:
+    """Samples older than the window are not read (the status reads the newest ones only)."""
+    safety = SafetyLoop(cast(Daemon, None), cast(Motors, None))
+    now = asyncio.get_running_loop().time()
+    safety.lags.extend([(now - 3 * LAG_WINDOW_S, 0.5), (now - 2 * LAG_WINDOW_S, 0.4)])
+    safety.lags.extend([(now - LAG_WINDOW_S / 2, 0.010), (now, 0.020)])
+    assert safety.loop_lag_ms() == {"p99": 20.0, "max": 20.0, "samples": 2.0}
+    safety.lags.clear()
+    assert safety.loop_lag_ms()["samples"] == 0.0
