@@ -126,6 +126,7 @@ class SetResult:
     # per case kind, (labels the noise-free rule agrees with, labels): the label audit
     label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
     demonstration_presses: int = 0
+    cases_refused: int = 0  # recorded cases the control loop refused (two on their way already)
 
     @property
     def success(self) -> float:
@@ -154,7 +155,7 @@ def run_set(task: RunTask) -> SetResult:
 _FROM_SESSION = (
     "corners_passed", "corners_total", "coverage", "middle_third", "best_fitness", "seconds",
     "profile", "presses", "teaching_minutes", "interventions", "noise_presses", "learning_seconds",
-    "label_agreement", "demonstration_presses",
+    "label_agreement", "demonstration_presses", "cases_refused",
 )
 
 

@@ -176,6 +176,10 @@ class Restored:
     quarantined: list[Path] = field(default_factory=list)
 
 
+LogFn = Callable[..., None]
+"""What a store says with: the EventLog's call, `log(event, **fields)`."""
+
+
 class StateStore:
     """Reads and writes the files of one state directory."""
 
@@ -211,33 +215,38 @@ class StateStore:
         """The path of a state file."""
         return self.directory / name
 
-    def set_aside(self, name: str, data: SetAside) -> None:
+    def set_aside(self, name: str, data: SetAside, log: LogFn | None = None) -> None:
         """Move the state file `name` aside (`<name>.set-aside-<time>`, if there is one), then
-        write what `data` puts in its place, if anything."""
+        write what `data` puts in its place, if anything. `log` (the store's by default) says
+        what was done; a writer in a thread passes one that hands the lines to the loop."""
+        say = log if log is not None else self.log
         if self.path(name).exists():
             self.quarantine(name, data.reason, "set-aside",
                             fix=f"nothing to do; to take it back, move it back to {name} while "
-                                "roverd is stopped")
+                                "roverd is stopped", log=say)
         if data.then is not None:
             atomic_write(self.path(name), data.then, self.before_rename)
-            self.log("state_saved", file=name, bytes=len(data.then))
+            say("state_saved", file=name, bytes=len(data.then))
 
-    def write(self, name: str, data: bytes | Appended | Rewritten) -> None:
+    def write(self, name: str, data: bytes | Appended | Rewritten, log: LogFn | None = None) -> None:
         """Atomically replace the state file `name`, or append to it (`Appended`, to the
-        file it names), or replace several files in order (`Rewritten`)."""
+        file it names), or replace several files in order (`Rewritten`); `log` as for
+        `set_aside`."""
+        say = log if log is not None else self.log
         if isinstance(data, Appended):
             if data.data:
                 target = data.file or name
                 append_durably(self.path(target), data.data)
-                self.log("state_saved", file=target, bytes=len(data.data), appended=True)
+                say("state_saved", file=target, bytes=len(data.data), appended=True)
             return
         for file, content in data.files if isinstance(data, Rewritten) else ((name, data),):
             atomic_write(self.path(file), content, self.before_rename)
-            self.log("state_saved", file=file, bytes=len(content))
+            say("state_saved", file=file, bytes=len(content))
 
     def quarantine(
         self, name: str, reason: str, label: str = "corrupt",
         fix: str = "the daemon starts without it; delete the moved file once inspected",
+        log: LogFn | None = None,
     ) -> Path:
         """Move a bad state file aside (`<name>.<label>-<time>`) under a name that does not
         exist yet; log it."""
@@ -250,7 +259,7 @@ class StateStore:
             target = source.with_name(f"{name}.{label}-{stamp}-{n}")
         os.replace(source, target)
         fsync_dir(self.directory)
-        self.log(
+        (log if log is not None else self.log)(
             "state_quarantined",
             level="warning",
             file=str(source),

@@ -75,6 +75,7 @@ class TrainingSetResult:
     # The label audit: per case kind, (labels the noise-free rule agrees with at the case's
     # frame, labels given); every case the daemon recorded, kept or not.
     label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
+    cases_refused: int = 0  # recorded cases the control loop refused (2 on their way already)
 
     @property
     def presses(self) -> int:
@@ -129,6 +130,7 @@ class TrainingSetResult:
             "virtual_seconds": round(self.virtual_seconds, 3),
             "frames_rendered": self.frames_rendered,
             "label_agreement": {kind: list(pair) for kind, pair in self.label_agreement.items()},
+            "cases_refused": self.cases_refused,
             "laps": [
                 {
                     "direction": lap.direction,

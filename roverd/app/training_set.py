@@ -391,6 +391,7 @@ class _Story:
             virtual_seconds=loop.time(),
             frames_rendered=camera.rendered,
             label_agreement={kind: (agree, total) for kind, (agree, total) in sorted(self.labels.items())},
+            cases_refused=runtime.control.cases_refused,
         )
 
     async def _switch(self, person: Person, runtime: Runtime, mode: ModeName) -> None:

@@ -16,6 +16,7 @@ from roverd.app.persistence import (
     CASES_JOURNAL_FILE,
     LIBRARY_FILE,
     Appended,
+    LogFn,
     Rewritten,
     StateStore,
     encode_training_cases,
@@ -48,8 +49,8 @@ class Counted:
         self.real = rt.store.write
         rt.store.write = self.write  # type: ignore[method-assign]
 
-    def write(self, name: str, data: bytes | Appended | Rewritten) -> None:
-        self.real(name, data)
+    def write(self, name: str, data: bytes | Appended | Rewritten, log: LogFn | None = None) -> None:
+        self.real(name, data, log)
         if isinstance(data, Appended):
             self.appended += len(data.data)
         elif isinstance(data, Rewritten):
@@ -210,7 +211,7 @@ async def test_an_append_that_failed_half_way_is_followed_by_a_compaction(
     await save(rt)
     real = rt.store.write
 
-    def full_disk(name: str, data: bytes | Appended | Rewritten) -> None:
+    def full_disk(name: str, data: bytes | Appended | Rewritten, log: LogFn | None = None) -> None:
         assert isinstance(data, Appended)
         with open(tmp_path / CASES_JOURNAL_FILE, "ab") as handle:
             handle.write(data.data[: len(data.data) // 2])

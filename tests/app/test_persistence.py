@@ -17,6 +17,7 @@ from roverd.app.persistence import (
     HISTORY_FILE,
     LIBRARY_FILE,
     Appended,
+    LogFn,
     Rewritten,
     StateStore,
     encode_cases,
@@ -231,10 +232,10 @@ async def test_a_change_made_while_its_file_is_written_stays_dirty(tmp_path: Pat
     entered, gate = threading.Event(), threading.Event()
     real_write = runtime.store.write
 
-    def slow_write(name: str, data: bytes | Appended | Rewritten) -> None:
+    def slow_write(name: str, data: bytes | Appended | Rewritten, log: LogFn | None = None) -> None:
         entered.set()
         gate.wait(5.0)
-        real_write(name, data)
+        real_write(name, data, log)
 
     runtime.store.write = slow_write  # type: ignore[method-assign]
     saving = asyncio.create_task(runtime.saver.save(runtime.saver.dirty()))

@@ -8,7 +8,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from roverd.app.case_journal import CaseJournal
 from roverd.app.daemon import Daemon
@@ -156,13 +156,16 @@ class StateSaver:
             for name in names - {name for name, _, _ in copies}:
                 self._written[name] = self._changed.get(name, 0)  # nothing there to save (no lineage)
             for name, version, encode in copies:
+                said: list[tuple[str, dict[str, Any]]] = []
                 try:
-                    await asyncio.to_thread(self._write, name, version, encode)
+                    await asyncio.to_thread(self._write, name, version, encode, said)
                 except OSError as error:
+                    self._say(said)
                     failed = True
                     self._dirty.set()  # still dirty: the loop tries again
                     self._failed(name, error)
                 else:
+                    self._say(said)
                     self._written[name] = max(self._written.get(name, 0), version)
                     pending = self._set_aside.get(name)
                     if pending is not None and version >= pending[0]:
@@ -198,18 +201,33 @@ class StateSaver:
         return True
 
     def _write(
-        self, name: str, version: int, encode: Callable[[], bytes | Appended | Rewritten | SetAside]
+        self, name: str, version: int, encode: Callable[[], bytes | Appended | Rewritten | SetAside],
+        said: list[tuple[str, dict[str, Any]]],
     ) -> None:
-        """In a thread: encode and write version `version` of `name` unless a newer one is on disk."""
+        """In a thread: encode and write version `version` of `name` unless a newer one is on disk.
+
+        What the store says goes into `said`, for the loop to log once the job is back: a line
+        logged from this thread would land among the loop's lines wherever the thread happened
+        to be, and two runs of the same story would log differently.
+        """
+
+        def say(event: str, **fields: Any) -> None:
+            said.append((event, fields))
+
         data = encode()
         with self._write_lock:
             if self._on_disk.get(name, 0) >= version > 0:
                 return
             if isinstance(data, SetAside):
-                self.store.set_aside(name, data)
+                self.store.set_aside(name, data, log=say)
             else:
-                self.store.write(name, data)
+                self.store.write(name, data, log=say)
             self._on_disk[name] = version
+
+    def _say(self, said: list[tuple[str, dict[str, Any]]]) -> None:
+        """Log, on the loop, what the store said in a writer thread."""
+        for event, fields in said:
+            self.store.log(event, **fields)
 
     def _failed(self, name: str, error: OSError) -> None:
         """Count a failed save; log it the first time, when its error changes, and then at
