@@ -410,7 +410,8 @@ class _Story:
             lineage = supervisor.lineage
             if lineage is not None and lineage.generation >= lineage.budget and not supervisor.running:
                 return
-            if not runtime.machine.evolving:
+            if not runtime.machine.evolving or (supervisor.last_error and not supervisor.running):
+                # a failed chunk leaves the supervisor waiting for new data, which never comes
                 raise InputError(f"evolution stopped before its budget: {supervisor.last_error}")
             await asyncio.sleep(WAIT_POLL_S)
 

@@ -247,9 +247,12 @@ class PackedCases:
     def __len__(self) -> int:
         return len(self.cells)
 
-    def _keys(self, library: RoadLibrary, cache: dict[tuple[int, str], Any]) -> list[tuple[int, str]]:
-        """Each case's cache key under `library`, after the checks both forms need; `cache` is
-        pruned in place to these keys (entries of dropped cases or another road library go)."""
+    def _keys(
+        self, library: RoadLibrary, cache: dict[tuple[int, str], Any], scope: str = ""
+    ) -> list[tuple[int, str]]:
+        """Each case's cache key under `library` (and `scope`: what else the cached value
+        depends on), after the checks both forms need; `cache` is pruned in place to these
+        keys (entries of dropped cases, another road library or another scope go)."""
         if not self.cells:
             raise InputError("no training cases yet: drive in Training mode first")
         if library.spec != self.spec:
@@ -257,7 +260,7 @@ class PackedCases:
                 f"library: road histograms use {library.spec} but the cases were binned with "
                 f"{self.spec}; build both from the same [vision] settings"
             )
-        fingerprint = library.fingerprint()
+        fingerprint = library.fingerprint() + scope
         keys = [(serial, fingerprint) for serial in self.serials]
         live = set(keys)
         for key in [key for key in cache if key not in live]:
@@ -280,8 +283,10 @@ class PackedCases:
         self, library: RoadLibrary, layout: RegionLayout, cache: ValuesCache, *, mirror: bool = False
     ) -> CaseValues:
         """The cases' box values under `layout` (and their mirrors'), computed one case at a time
-        and kept in `cache` per serial and road library; no table of integrals is ever built."""
-        keys = self._keys(library, cache)
+        and kept in `cache` per serial, road library and layout (a process that evolves one
+        layout after another, as an experiment's worker does, must not take one layout's
+        values for another's); no table of integrals is ever built."""
+        keys = self._keys(library, cache, scope=f"/{layout.name}")
         for key, packed, label in zip(keys, self.cells, self.labels, strict=True):
             if key not in cache:
                 integral = library.integrals_from_cells([unpack_cells(packed, self.spec)])
@@ -294,4 +299,4 @@ class PackedCases:
         if mirror:
             rows += [cache[key][1] for key in keys]
             labels = np.concatenate([labels, MIRRORED_COMMAND[labels]])
-        return CaseValues(RegionValues.stacked(layout, rows), labels, keys[0][1])
+        return CaseValues(RegionValues.stacked(layout, rows), labels, library.fingerprint())

@@ -124,3 +124,20 @@ def test_a_delta_that_rebuilds_another_snapshot_is_refused(world: World) -> None
     assert [kind for kind, _ in sent][:3] == ["CaseSnapshot", "CaseDelta", "CaseSnapshot"]
     assert states(results) == states(whole)
     assert np.all(np.isfinite([r.best_fitness for r in results]))
+
+
+def test_a_worker_keeps_each_layouts_values_apart(world: World) -> None:
+    """One process may evolve one layout after another on the same cases (an experiment's
+    worker runs fixed10 and then static32 on one seed): its cache of box values must not give
+    one layout's values for another's."""
+    from roverd.core.regions import RegionLayout
+
+    cases, library, _ = world
+    packed = cases.packed()
+    cache: dict[tuple[int, str], tuple[np.ndarray, np.ndarray]] = {}
+    fixed = packed.values(library, RegionLayout.parse("fixed3"), cache, mirror=True)
+    static = packed.values(library, RegionLayout.parse("static32"), cache, mirror=True)
+    alone = packed.values(library, RegionLayout.parse("static32"), {}, mirror=True)
+    assert fixed.values.values.shape[1] == 24 * 32
+    np.testing.assert_array_equal(static.values.values, alone.values.values)
+    assert static.fingerprint == alone.fingerprint == library.fingerprint()
