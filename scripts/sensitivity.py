@@ -3,7 +3,7 @@
 
 For each misjudgement (0, 2, 4 degrees) and case recording (newest = "oldest" replacement,
 first-15 = "first", "spread") it runs `static32` and `fixed10@300` on the testing loop with
-the thesis profile (10 sets each, about 15 minutes on 2 cores), prints the Markdown table and
+the thesis profile (10 sets each by default; 5 sets took 7 minutes on 2 cores), prints the Markdown table and
 draws the plot. `--from DIR` draws from `roverd experiment --json` outputs already in DIR
 (files named `T_n<deg>_<recording>.json`) instead of running.
 
@@ -118,7 +118,8 @@ def plot(cells: dict[tuple[float, str], list[dict[str, Any]]], path: Path) -> No
         x = 60 + 200 * i
         cv2.line(img, (x, h - 18), (x + 30, h - 18), colours[replacement], 3)
         cv2.putText(img, f"cases: {label}", (x + 38, h - 13), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1)
-    cv2.putText(img, "corners passed on the testing loop, 10 sets", (w - 380, h - 13),
+    sets = len(next(iter(cells.values()))[0]["per_set"])
+    cv2.putText(img, f"corners passed on the testing loop, {sets} sets", (w - 380, h - 13),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1)
     if not cv2.imwrite(str(path), img):
         raise SystemExit(f"{path}: could not write the plot")
