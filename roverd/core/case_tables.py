@@ -9,6 +9,7 @@ evolution worker is sent, and `CaseValues` what it keeps (box values only).
 
 from __future__ import annotations
 
+import functools
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -146,22 +147,37 @@ class RegionValues:
             out[c] = sums.max(axis=-1) / area
         return out
 
+    @functools.cached_property
+    def _by_box(self) -> FloatArray:
+        """A fixed or static layout's values box by box, (boxes, C): C x 4 bytes a box, made once."""
+        return np.ascontiguousarray(self.values.T)
+
+    @staticmethod
+    def _grid_points(coords: npt.ArrayLike) -> tuple[IntArray, IntArray]:
+        """The grid cells (x, y), each (P, points), that a population's coordinate genes name."""
+        c = np.rint(np.asarray(coords)).astype(np.int64)
+        pts = c.reshape(c.shape[0], -1, 2)
+        return np.clip(pts[..., 0], 0, GRID_W - 1), np.clip(pts[..., 1], 0, GRID_H - 1)
+
+    def _variable_values(self, xs: IntArray, ys: IntArray) -> FloatArray:
+        """A variable layout's values (C, P, n) of the rectangles between each pair of points."""
+        xa, xb = xs[:, 0::2], xs[:, 1::2]
+        ya, yb = ys[:, 0::2], ys[:, 1::2]
+        xi = self._xpair[np.minimum(xa, xb), np.maximum(xa, xb) + 1]
+        yi = self._ypair[np.minimum(ya, yb), np.maximum(ya, yb) + 1]
+        gathered: FloatArray = self.values[:, yi, xi]
+        return gathered
+
     def columns(self, coords: npt.ArrayLike, out: FloatArray | None = None) -> FloatArray:
         """`inputs` laid out by column for `forward_columns`: (P, n, C), or (n, C) for the static
         layout, whose inputs every net shares; a fixed layout's are gathered into `out` when
         it is given (and of their shape)."""
-        if self.layout.kind == "variable":
-            return np.ascontiguousarray(self.inputs(coords).transpose(0, 2, 1))
-        by_box: FloatArray | None = self.__dict__.get("_by_box")
-        if by_box is None:  # the values box by box (C x 4 bytes a box), made once
-            by_box = self._by_box = np.ascontiguousarray(self.values.T)
         if self.layout.kind == "static":
-            return by_box
-        c = np.rint(np.asarray(coords)).astype(np.int64)
-        pts = c.reshape(c.shape[0], -1, 2)
-        xs = np.clip(pts[..., 0], 0, GRID_W - 1)
-        ys = np.clip(pts[..., 1], 0, GRID_H - 1)
-        boxes = ys * GRID_W + xs
+            return self._by_box
+        xs, ys = self._grid_points(coords)
+        if self.layout.kind == "variable":
+            return np.ascontiguousarray(self._variable_values(xs, ys).transpose(1, 2, 0))
+        by_box, boxes = self._by_box, ys * GRID_W + xs
         if out is None or out.shape != (*boxes.shape, by_box.shape[1]):
             out = np.empty((*boxes.shape, by_box.shape[1]), dtype=by_box.dtype)
         gathered: FloatArray = np.take(by_box, boxes, axis=0, out=out, mode="clip")  # in range already
@@ -169,20 +185,14 @@ class RegionValues:
 
     def inputs(self, coords: npt.ArrayLike) -> FloatArray:
         """Net inputs (P, C, n) for a population's coordinate genes (P, n_coord_genes)."""
-        c = np.rint(np.asarray(coords)).astype(np.int64)
         if self.layout.kind == "static":
-            return np.broadcast_to(self.values[None], (c.shape[0], *self.values.shape))
-        pts = c.reshape(c.shape[0], -1, 2)
-        xs = np.clip(pts[..., 0], 0, GRID_W - 1)
-        ys = np.clip(pts[..., 1], 0, GRID_H - 1)
+            p = np.asarray(coords).shape[0]
+            return np.broadcast_to(self.values[None], (p, *self.values.shape))
+        xs, ys = self._grid_points(coords)
         if self.layout.kind == "fixed":
             gathered = self.values[:, ys * GRID_W + xs]  # (C, P, n)
         else:
-            xa, xb = xs[:, 0::2], xs[:, 1::2]
-            ya, yb = ys[:, 0::2], ys[:, 1::2]
-            xi = self._xpair[np.minimum(xa, xb), np.maximum(xa, xb) + 1]
-            yi = self._ypair[np.minimum(ya, yb), np.maximum(ya, yb) + 1]
-            gathered = self.values[:, yi, xi]
+            gathered = self._variable_values(xs, ys)
         return np.ascontiguousarray(gathered.transpose(1, 0, 2))
 
 

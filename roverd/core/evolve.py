@@ -28,7 +28,7 @@ from roverd.core.fitness import MARGIN as MARGIN
 from roverd.core.fitness import fitness as fitness
 from roverd.core.fitness import fitness_batch as fitness_batch
 from roverd.core.fitness import fitness_columns
-from roverd.core.net import backprop, forward, forward_columns, n_weights
+from roverd.core.net import HIDDEN, OUTPUTS, backprop, forward, forward_columns, n_weights
 from roverd.core.regions import GRID_H, GRID_W, RegionLayout
 from roverd.core.settings import GAParams as GAParams  # the GA settings live with the other core sections
 from roverd.errors import InputError
@@ -177,13 +177,18 @@ def ask(state: EvolutionState, params: GAParams) -> EvolutionState:
     mutation_step] (the thesis); `"self_adaptive"` by N(0, step), each child's step its first
     parent's perturbed log-normally, so steps that make better children spread.
     """
-    if state.population.shape[0] != params.population:
-        raise InputError(f"evolution state has {state.population.shape[0]} individuals, the GA settings "
-                         f"a population of {params.population}")
+    _check_population(state, params)
     rng = state.generator()
     asked, asked_steps = _breed(state.population, state.fitness, state.steps, params, rng,
                                 RegionLayout.parse(state.layout))
     return replace(state, asked=asked, asked_steps=asked_steps, rng_state=_rng_text(rng))
+
+
+def _check_population(state: EvolutionState, params: GAParams) -> None:
+    """InputError unless the state holds the population the GA settings breed."""
+    if state.population.shape[0] != params.population:
+        raise InputError(f"evolution state has {state.population.shape[0]} individuals, the GA settings "
+                         f"a population of {params.population}")
 
 
 def _breed(
@@ -366,9 +371,10 @@ class Evolution:
             p, n, c = population.shape[0], self.layout.n, len(self.table.labels)
             buffer = self._scratch
             inputs = self._values.columns(population[:, w:], buffer("inputs", (p, n, c), np.float32))
-            layers = (buffer("hidden", (p, 3, c), np.float32), buffer("outputs", (p, 3, c), np.float32))
+            layers = (buffer("hidden", (p, HIDDEN, c), np.float32),
+                      buffer("outputs", (p, OUTPUTS, c), np.float32))
             outputs = forward_columns(population[:, :w].astype(np.float32), inputs, layers)
-            scratch = (buffer("lead", (p, 3, c), np.float64), buffer("cases", (2, p, c), np.float64))
+            scratch = (buffer("lead", (p, OUTPUTS, c), np.float64), buffer("cases", (2, p, c), np.float64))
             return population, fitness_columns(outputs, self.table.labels, scratch)
         inputs = self._values.inputs(population[:, w:])
         weights = backprop(
@@ -398,9 +404,7 @@ class Evolution:
         the RNG and the state are carried as they are between generations and made a state once.
         """
         start = self.state
-        if start.population.shape[0] != self.params.population:
-            raise InputError(f"evolution state has {start.population.shape[0]} individuals, the GA "
-                             f"settings a population of {self.params.population}")
+        _check_population(start, self.params)
         rng = start.generator()
         population, scores, steps = start.population, start.fitness, start.steps
         history, generation = list(start.history), start.generation

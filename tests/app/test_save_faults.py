@@ -17,6 +17,7 @@ from app_fakes import (
     FakeLink,
     FakeRemote,
     Running,
+    StepClock,
     feeding,
     make_runtime,
     memory_log,
@@ -82,17 +83,6 @@ def disk(monkeypatch: pytest.MonkeyPatch) -> FullDisk:
     return full
 
 
-class ManualClock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-    async def sleep(self, seconds: float) -> None:
-        self.t += seconds
-
-
 def a_library(samples: int) -> RoadLibrary:
     library = RoadLibrary(capacity=30)
     for i in range(samples):
@@ -116,7 +106,7 @@ def test_a_write_on_a_full_disk_leaves_no_temp_file_and_the_old_file_intact(
 
 
 async def test_state_save_failed_is_rate_limited_per_file(tmp_path: Path, disk: FullDisk) -> None:
-    clock = ManualClock()
+    clock = StepClock()
     runtime = make_runtime(tmp_path, small_config(), clock=clock)
     saver, log = runtime.saver, memory_log(runtime)
     tries = 100

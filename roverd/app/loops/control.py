@@ -197,8 +197,7 @@ class ControlLoop:
             if not self._before_stop(frame):
                 break
             frame = await camera.next_frame(frame.seq)
-        still = self._still_since
-        early = still is not None and frame.t < still
+        still, early = self._still_since, self._before_stop(frame)
         if still is not None and early and not self._early_logged:  # once, until a good frame
             self.daemon.log("decision_frame_early", level="warning", frame_t=round(frame.t, 3),
                             stopped=round(still, 3),
