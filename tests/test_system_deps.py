@@ -27,9 +27,11 @@ def test_the_rover_gets_no_test_only_package_and_the_tests_get_the_firmware_tool
     assert firmware <= test  # the firmware tests build the sketch
     assert {"chromium", "simavr", "libsimavr-dev", "libsimavrparts1", "systemd"} <= test
     assert packages("picamera2") == {"python3-picamera2"}
+    # scripts/arm64-run's own: the emulator and the root's builder, no test's and no rover's
+    assert packages("arm64") == {"qemu-user-static", "mmdebstrap"}
 
 
 def test_an_unknown_group_names_the_groups() -> None:
     result = listed("robot")
     assert result.returncode == 2
-    assert "unknown group 'robot'; use rover, picamera2, firmware or test" in result.stderr
+    assert "unknown group 'robot'; use rover, picamera2, firmware, test or arm64" in result.stderr
