@@ -11,6 +11,7 @@ import pytest
 
 from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
+from roverd.app.lab.agreement import demonstration
 from roverd.app.lab.training_set import TrainingSetSpec, run_training_set
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
@@ -182,17 +183,41 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     of 0.55 s on average), fixed10 with a first budget of 300 and 10 generations per case
     (the per-case schedule), on the daemon's Runtime. Reduced so it runs in well under a
     minute: one coaching pass, the hexagonal loop as the test track, and a constant modeled
-    evolution rate of 10 generations a second, too slow to keep up with a case a step (so
-    the owed generations reach their cap of 300 and the oldest are dropped). Virtual time
-    makes it bit-reproducible, with the person's default hands (one thumb, taps) and the rule
-    that a press keeps its command: measured 12 of 12 corners, 64 of the demonstration presses
-    taps (with the hands alone, before that rule and schedule, 11 of 12). The full sets,
-    `roverd sim` seeds 1-3, are in docs/simulator.md."""
+    evolution rate of 10 generations a second (1/14 of the 142 a second the shipped Pi 4 cost
+    model gives fixed10 on a full library, 1/33 of its 333 on a first one of 30 cases), too
+    slow to keep up with a case a step, so the owed generations reach their cap of 300 and
+    the oldest are dropped. With the person's default hands (one thumb, taps) and the rule
+    that a press keeps its command it passes 12 of 12 corners (with the hands alone, before
+    that rule and schedule, 11 of 12). The full sets, `roverd sim` seeds 1-3, are in
+    docs/simulator.md.
+
+    On one machine the story is bit-reproducible (virtual time). scripts/arm64-run runs this
+    test on aarch64 (Debian 12's CPython 3.11, cortex-a72, the rover's wheels), where the
+    floor raster, OpenCV's HSV on saturation ties and the evolution's float32 last bits round
+    differently (roverd.app.lab.agreement) and the genetic algorithm turns that into another
+    run of the same story. So the pin is in two parts:
+
+    - exact, on every CPU: the demonstration (`agreement.DEMONSTRATION`: road samples, cases
+      per command, the person's steps, presses and taps, when evolution started), one
+      coaching pass, and the outcome, 12 of 12 corners: measured the same on x86-64 and on
+      aarch64;
+    - within a stated tolerance, what the evolution's own run decides: the presses of the
+      coaching pass 15 +- 3 (x86-64 15, aarch64 AARCH_PRESSES), the best fitness 0.40 +- 0.05
+      (0.396 and AARCH_FITNESS; Algorithm 2, lower is better, a first generation scores about
+      0.9) and the teaching time 3.5 +- 0.1 simulated minutes (3.43 and AARCH_MINUTES: the
+      coaching pass lasts as long as the controller takes to drive it)."""
     config = parse_config({"learning": {"coaching_laps": 1},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed10", generations=300, seed=1, track=str(loop_file))
     result = run_training_set(spec, config)
+    record = result.to_dict()
     assert result.profile == "roverd" and result.reaction_s == pytest.approx(0.55)
-    assert result.case_counts == (25, 25, 25) and len(result.interventions) == 1
-    assert result.hands == "touch" and result.demonstration_taps == 64
+    assert demonstration(record) == {
+        "road_samples": 30, "case_counts": [25, 25, 25], "teacher_steps": 296, "demonstration_presses": 111,
+        "demonstration_taps": 64, "hands": "touch", "evolution_started_at": 45}
+    assert len(result.interventions) == 1
     assert result.corners_passed == 12, [lap.failed for lap in result.laps]
+    learned = {key: record[key] for key in ("interventions", "best_fitness", "teaching_minutes")}
+    assert abs(learned["interventions"][0] - 15) <= 3, learned
+    assert learned["best_fitness"] == pytest.approx(0.40, abs=0.05), learned
+    assert learned["teaching_minutes"] == pytest.approx(3.5, abs=0.1), learned
