@@ -202,10 +202,12 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
       coaching pass, and the outcome, 12 of 12 corners: measured the same on x86-64 and on
       aarch64;
     - within a stated tolerance, what the evolution's own run decides: the presses of the
-      coaching pass 15 +- 3 (x86-64 15, aarch64 AARCH_PRESSES), the best fitness 0.40 +- 0.05
-      (0.396 and AARCH_FITNESS; Algorithm 2, lower is better, a first generation scores about
-      0.9) and the teaching time 3.5 +- 0.1 simulated minutes (3.43 and AARCH_MINUTES: the
-      coaching pass lasts as long as the controller takes to drive it)."""
+      coaching pass 15 +- 3, the best fitness 0.40 +- 0.05 (Algorithm 2, lower is better; a
+      first generation scores about 0.9) and the teaching time 3.5 +- 0.1 simulated minutes
+      (the coaching pass lasts as long as the controller takes to drive it). Measured on
+      x86-64: 15, 0.396 and 3.43; on aarch64 inside all three (scripts/arm64-run); with a
+      floor raster made the same on both CPUs (tried, not kept) the two gave 16 and 16,
+      0.381 and 0.417, 3.47 and 3.52: the spread the tolerances allow for."""
     config = parse_config({"learning": {"coaching_laps": 1},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed10", generations=300, seed=1, track=str(loop_file))
