@@ -56,7 +56,9 @@ def test_default_command_is_wheels_only_for_arm64_cpython_311(capsys: pytest.Cap
     (command,) = run.commands
     assert command[:4] == [sys.executable, "-m", "pip", "download"]
     assert "--only-binary=:all:" in command
-    assert values_of(command, "--platform") == ["manylinux_2_17_aarch64", "manylinux2014_aarch64"]
+    # every manylinux tag Debian 12's glibc 2.36 accepts, newest first
+    expected = [f"manylinux_2_{m}_aarch64" for m in range(36, 16, -1)] + ["manylinux2014_aarch64"]
+    assert values_of(command, "--platform") == expected
     assert values_of(command, "--python-version") == ["3.11"]
     assert values_of(command, "--implementation") == ["cp"]
     # every runtime dependency, and none of the test tools (the rover does not install them)
@@ -77,7 +79,7 @@ def test_platforms_python_and_extras_are_passed_through() -> None:
 
 def test_a_missing_wheel_fails_naming_the_target(capsys: pytest.CaptureFixture[str]) -> None:
     assert script.main([], run=Recorder(code=1)) == 1
-    target = "manylinux_2_17_aarch64/manylinux2014_aarch64, CPython 3.11"
+    target = "manylinux_2_36_aarch64/.../manylinux2014_aarch64, CPython 3.11"
     assert f"no wheel for {target}" in capsys.readouterr().err
 
 

@@ -165,13 +165,21 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     assert [p["floor"] for p in passes] == list(result.coaching_floor)
     assert [p["putbacks"] for p in passes] == list(result.coaching_placements)
     assert [len(p["needed_at_m"]) for p in passes] == list(result.coaching_needed)
-    # pinned, as the reduced set below: the presses of the demonstration and of each pass
-    assert (result.presses, result.teacher_steps, result.interventions) == (418, 397, (12, 9))
+    # pinned as the reduced set below is: the demonstration exactly, on every CPU (the person
+    # before any learned controller drives), and the first pass, which follows the first
+    # controller (12 presses on x86-64 and on aarch64); the second follows what evolution made
+    # of the first pass's cases, which another CPU's float32 last bits make another run (9 on
+    # x86-64, 13 on aarch64 under scripts/arm64-run): 9 +- 5
+    assert demonstration(result.to_dict()) == {
+        "road_samples": 30, "case_counts": [25, 25, 25], "teacher_steps": 397, "demonstration_presses": 120,
+        "demonstration_taps": 67, "hands": "touch", "evolution_started_at": 47}
+    assert result.interventions[0] == 12 and abs(result.interventions[1] - 9) <= 5, result.interventions
     assert result.coaching_steps > sum(result.interventions)  # most steps the rover drove itself
     assert 0 < result.corrections_kept <= result.coaching_steps
     assert result.mean_reaction_s > 0.3  # a person's reaction times were drawn
-    # the teaching took 5.3 minutes of the story's 9.5 simulated ones (the rest: test laps)
-    assert result.teaching_minutes == pytest.approx(5.275)
+    # the teaching took 5.3 minutes of the story's 9.5 simulated ones (the rest: test laps;
+    # 5.275 on x86-64): a pass lasts as long as its controller takes to drive it, so +- 0.5
+    assert result.teaching_minutes == pytest.approx(5.275, abs=0.5)
     assert result.teaching_minutes * 60 < result.virtual_seconds
     again = run_training_set(spec, config)
     wall = {"seconds": 0, "learning_seconds": 0, "floor_seconds": 0}
