@@ -9,16 +9,20 @@ from roverd.core.commands import Command
 
 @dataclass
 class NoiseTally:
-    """One coaching pass against the noise-free rule (`Teacher.intended` at the pose the
-    person judged). Looks are judgements, one every step or `look_s`; a press is one gesture
-    (a held button counts once however many looks it lasts).
+    """One coaching pass against the noise-free rule (`Teacher.intended`). Looks are
+    judgements, one every step or `look_s`; a press is one gesture (a held button counts
+    once however many looks it lasts).
 
-    Each press is exactly one of:
-    - needed: the rover's step differed from the rule and the press agrees with the rule;
+    A press is judged against the rule at the pose of the look it reacts to; the rover's step
+    against the rule at the pose where that step began (where the rover decided it: it
+    stands between steps, so that is its decision frame's pose). Each press is exactly one of:
+    - needed: the rover's step differed from the rule where it began (or no step was seen),
+      and the press agrees with the rule;
     - noise: the press differs from the rule (the person's own misjudgement or wrong button);
-    - agreeing: the press agrees with the rule and so did the rover's step (a press can only
-      differ from the step it answers, so in the person's coach pass this stays 0; it is
-      counted so that a change of protocol that makes one is seen, not filed elsewhere).
+    - agreeing: the press agrees with the rule and the rover's step agreed with it where it
+      began: the scene changed under a right step (a look after the step, before the next
+      decision), and the rover would have decided afresh at its next step.
+    So a rover that drives the rule exactly gets no needed press, whoever coaches it.
     """
 
     looks: int = 0  # judgements made
@@ -33,12 +37,15 @@ class NoiseTally:
         self.looks += 1
         self.differed += int(judged != intended)
 
-    def pressed(self, pressed: Command, step: Command | None, intended: Command, s: float) -> None:
-        """A press of `pressed` against the rover's step `step` (None: none seen) where the
-        noise-free rule says `intended`, at arc length `s` of the pass."""
+    def pressed(
+        self, pressed: Command, step: Command | None, step_rule: Command | None, intended: Command, s: float
+    ) -> None:
+        """A press of `pressed` where the noise-free rule says `intended`, at arc length `s`
+        of the pass, against the rover's step `step` (None: none seen), which the rule said
+        `step_rule` where it began."""
         if pressed != intended:
             self.noise += 1
-        elif step != intended:
+        elif step is None or step != step_rule:
             self.needed += 1
             self.needed_at.append(round(s, 3))
         else:

@@ -393,7 +393,7 @@ class Person:
             judged, error = teacher.judge(track, pose, direction, self.judge_rng)
             intended = teacher.intended(track, pose, direction)
             record.rule.judged(judged, intended)
-            held, doing = self.held, self.doing
+            held, doing, began = self.held, self.doing, self.step_pose
             if held is None:
                 wanted = None if judged == doing or doing is None else judged
             else:
@@ -403,8 +403,10 @@ class Person:
                 if wanted is None:
                     self.release()
                 else:
-                    # sorted by the moment it reacts to: the step then begun, the rule there
-                    record.rule.pressed(wanted, doing, intended, track.progress(pose.x, pose.y, 1))
+                    # sorted by the moment it reacts to (the rule there) and the step then
+                    # begun (the rule where it began)
+                    step_rule = None if began is None else teacher.intended(track, began, direction)
+                    record.rule.pressed(wanted, doing, step_rule, intended, track.progress(pose.x, pose.y, 1))
                     await self._press(wanted, error, record)
         self.release()
         record.steps = self.steps - first

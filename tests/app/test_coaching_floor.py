@@ -41,18 +41,21 @@ def floor_passes(config: RoverConfig, tmp_path: Path, laps: int = 1) -> tuple[Co
 def test_a_person_without_noise_presses_a_rover_driving_the_rule_only_for_its_lag(tmp_path: Path) -> None:
     """With the misjudgement and the wrong buttons off, the person's judgement is the rule: a
     rover that steps the rule (decided at its frames' poses, through the daemon's parts) gets
-    no noise press and few needed ones, those only where the person looks after a step ended
-    and before the next began (the rule there differs from the step it saw begin)."""
+    no noise press and no needed one. It is still pressed now and then, where the person
+    looks after a step began and before the next decision (the rule there differs from the
+    right step it saw begin): those presses agree with the rule, and so did the step."""
     quiet = parse_config({"sim": {"teacher_noise_deg": 0.0, "teacher_wrong_rate": 0.0}}, profile="roverd")
     (coached,) = floor_passes(quiet, tmp_path)
     assert coached.finished and coached.steps > 50 and coached.placements == 0
     assert coached.rule.differed == 0 and coached.rule.noise == 0
-    assert 0 <= coached.rule.needed <= 0.12 * coached.steps, coached.rule
+    assert coached.rule.needed == 0, coached.rule
+    assert coached.rule.agreeing == coached.presses > 0
 
 
 def test_the_floor_of_the_person_is_its_own_noise(tmp_path: Path) -> None:
     """The default person, same seed, same passes: it presses the rule-driving rover, mostly
-    off the rule (noise); the rest is the lag's (needed, as without noise); repeatable."""
+    off the rule (noise) or for its lag (agreeing); needed only where its own off-rule press
+    drove the rover off the rule first; repeatable."""
     config = parse_config({}, profile="roverd")
     first = floor_passes(config, tmp_path / "a", laps=2)
     again = floor_passes(config, tmp_path / "b", laps=2)
@@ -61,9 +64,10 @@ def test_the_floor_of_the_person_is_its_own_noise(tmp_path: Path) -> None:
     presses = sum(p.presses for p in first)
     assert presses > 0
     noise, needed = sum(p.rule.noise for p in first), sum(p.rule.needed for p in first)
-    assert noise > needed and noise + needed == presses
-    assert needed <= 0.12 * sum(p.steps for p in first)  # the lag's, as without noise
-    assert sum(p.rule.agreeing for p in first) == 0
+    agreeing = sum(p.rule.agreeing for p in first)
+    assert noise + needed + agreeing == presses
+    assert noise > needed and agreeing > needed
+    assert needed <= sum(p.rule.noise for p in first)  # each follows a noise press of its own
 
 
 def test_the_tagging_renderer_knows_the_pose_of_each_image_it_rendered() -> None:

@@ -157,8 +157,8 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     assert [n + o + a for n, o, a in zip(result.coaching_needed, result.coaching_noise,
                                          result.coaching_agreeing, strict=True)] == list(result.interventions)
     assert len(result.coaching_floor) == 2 and all(f > 0 for f in result.coaching_floor)
-    floors = zip(result.floor_needed, result.floor_noise, strict=True)
-    assert [n + o for n, o in floors] == list(result.coaching_floor)
+    floors = zip(result.floor_needed, result.floor_noise, result.floor_agreeing, strict=True)
+    assert [n + o + a for n, o, a in floors] == list(result.coaching_floor)
     passes = result.to_dict()["coaching_passes"]
     assert [p["presses"] for p in passes] == list(result.interventions)
     assert [p["floor"] for p in passes] == list(result.coaching_floor)

@@ -125,9 +125,11 @@ class SetResult:
     # (roverd.app.lab.training_result.TrainingSetResult has the definitions)
     coaching_needed: tuple[int, ...] = ()
     coaching_noise: tuple[int, ...] = ()
+    coaching_agreeing: tuple[int, ...] = ()
     coaching_floor: tuple[int, ...] = ()
     floor_needed: tuple[int, ...] = ()
     floor_noise: tuple[int, ...] = ()
+    floor_agreeing: tuple[int, ...] = ()
     coaching_placements: tuple[int, ...] = ()
     needed_at: tuple[tuple[float, ...], ...] = ()
     looks_off_rule: tuple[int, ...] = ()
@@ -165,12 +167,14 @@ _FROM_SESSION = (
     "corners_passed", "corners_total", "coverage", "middle_third", "best_fitness", "seconds",
     "profile", "presses", "teaching_minutes", "interventions", "learning_seconds",
     "label_agreement", "demonstration_presses", "cases_refused", "coaching_needed", "coaching_noise",
-    "coaching_floor", "floor_needed", "floor_noise", "coaching_placements", "needed_at", "looks_off_rule",
+    "coaching_agreeing", "coaching_floor", "floor_needed", "floor_noise", "floor_agreeing",
+    "coaching_placements", "needed_at", "looks_off_rule",
 )
 
-PASS_FIGURES = ("interventions", "coaching_needed", "coaching_noise", "coaching_floor", "floor_needed",
-                "floor_noise", "coaching_placements")
-PASS_NAMES = ("presses", "needed", "noise", "floor", "floor_needed", "floor_noise", "putbacks")
+PASS_FIGURES = ("interventions", "coaching_needed", "coaching_noise", "coaching_agreeing", "coaching_floor",
+                "floor_needed", "floor_noise", "floor_agreeing", "coaching_placements")
+PASS_NAMES = ("presses", "needed", "noise", "agreeing", "floor", "floor_needed", "floor_noise",
+              "floor_agreeing", "putbacks")
 
 
 @dataclass(frozen=True)
@@ -370,8 +374,9 @@ def format_table(rows: Sequence[ConfigurationResult]) -> str:
         )
     coached = [row for row in rows if row.coaching_passes()]
     if coached:
-        lines += ["", "| configuration | sets | pass | presses | needed | noise | floor | floor: needed | "
-                  "floor: noise | put back |", "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += ["", "| configuration | sets | pass | presses | needed | noise | agreeing | floor | "
+                  "floor: needed | floor: noise | floor: agreeing | put back |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for row in coached:
             for number, sums in enumerate(row.coaching_passes(), start=1):
                 cells = " | ".join(str(sums.get(name, "—")) for name in PASS_NAMES)

@@ -71,6 +71,7 @@ class TrainingSetResult:
     coaching_floor: tuple[int, ...] = ()
     floor_needed: tuple[int, ...] = ()
     floor_noise: tuple[int, ...] = ()
+    floor_agreeing: tuple[int, ...] = ()
     floor_placements: tuple[int, ...] = ()
     floor_seconds: float = 0.0  # wall time of the floor's passes
     corrections_kept: int = 0
@@ -125,6 +126,7 @@ class TrainingSetResult:
             "floor": at(self.coaching_floor, i),
             "floor_needed": at(self.floor_needed, i),
             "floor_noise": at(self.floor_noise, i),
+            "floor_agreeing": at(self.floor_agreeing, i),
             "putbacks": at(self.coaching_placements, i),
             "floor_putbacks": at(self.floor_placements, i),
             "looks": at(self.coaching_looks, i),

@@ -151,13 +151,15 @@ def run_training_set(
                                     Path(state_dir)), VirtualTimeLoop())
     for number, coached in enumerate(passes):
         say(f"floor pass {number + 1} of {laps} (the rover driving the noise-free rule): "
-            f"{coached.presses} presses ({coached.rule.needed} needed, {coached.rule.noise} noise), "
+            f"{coached.presses} presses ({coached.rule.needed} needed, {coached.rule.noise} noise, "
+            f"{coached.rule.agreeing} agreeing), "
             f"{coached.placements} put back")
     return replace(
         result,
         coaching_floor=tuple(p.presses for p in passes),
         floor_needed=tuple(p.rule.needed for p in passes),
         floor_noise=tuple(p.rule.noise for p in passes),
+        floor_agreeing=tuple(p.rule.agreeing for p in passes),
         floor_placements=tuple(p.placements for p in passes),
         floor_seconds=time.perf_counter() - t0,
     )
