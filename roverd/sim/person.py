@@ -57,6 +57,7 @@ from roverd.sim.settings import SimConfig
 from roverd.sim.teacher import END_MARGIN_M, Teacher, start_of
 from roverd.sim.track import Pose, Track, wrap_angle
 
+STANDING_POLL_S = 0.02  # how often a step-by-step person checks that the rover stands
 CLIENT = "person"
 PING_S = 0.25  # the page pings this often while it is shown (roverd/web/app.js)
 # The shape of a choice reaction time: ex-Gaussian (a Gaussian plus an exponential tail),
@@ -78,6 +79,7 @@ class PersonParams:
     look_s: float = 0.5  # with nothing happening, it looks again this long after its last look
     placement_noise_m: float = 0.02
     placement_noise_deg: float = 4.0
+    step_by_step: bool = False  # demonstrating, it taps one step at a time, the rover standing
 
     def __post_init__(self) -> None:
         for name in ("reaction_s", "lookaway_per_min", "lookaway_s", "placement_noise_m",
@@ -92,7 +94,7 @@ class PersonParams:
     def from_config(cls, config: SimConfig, look_s: float = 0.5) -> PersonParams:
         return cls(config.person_reaction_s, config.person_lookaway_per_min,
                    config.person_lookaway_s, look_s, config.placement_noise_m,
-                   config.placement_noise_deg)
+                   config.placement_noise_deg, config.person_pace == "step_by_step")
 
 
 def reaction_time(rng: np.random.Generator, mean_s: float) -> float:
@@ -249,11 +251,14 @@ class Person:
         """Let go of every button."""
         self.hands.let_go()
 
-    async def _press(self, command: Command, error: float, record: Demonstration | CoachedPass) -> None:
-        """Press `command`, judged with the road `error` radians off: a short turn is tapped."""
+    async def _press(
+        self, command: Command, error: float, record: Demonstration | CoachedPass, *, tap: bool = False
+    ) -> None:
+        """Press `command`, judged with the road `error` radians off: a short turn is tapped
+        (and every press with `tap`)."""
         tolerance = self.teacher.params.tolerance
-        tap = command is not Command.FORWARD and (
-            abs(error) - tolerance <= math.radians(self.hands.params.tap_margin_deg))
+        tap = tap or (command is not Command.FORWARD and (
+            abs(error) - tolerance <= math.radians(self.hands.params.tap_margin_deg)))
         taps = self.hands.taps
         await self.hands.press(command, tap=tap)
         record.presses += 1
@@ -283,6 +288,12 @@ class Person:
             except TimeoutError:
                 return self.steps != seen
         return True
+
+    async def _until_standing(self) -> None:
+        """Wait until the rover's tracks stand still (the step begun last is over)."""
+        while self.body.wheels != (0.0, 0.0):
+            await asyncio.sleep(STANDING_POLL_S)
+            self.body.advance()  # the firmware's watchdog stops the wheels in advance()
 
     async def react(self) -> None:
         """The time between seeing and pressing."""
@@ -318,6 +329,8 @@ class Person:
         None when the person looked away, or found the rover off the felt and put it back on
         the centreline (counted in `record`); else its pose and whether the pass is done."""
         await self._next_look(self.params.look_s)
+        if self.params.step_by_step and isinstance(record, Demonstration):
+            await self._until_standing()
         if self.attention.away(self.now()):
             return None
         pose = self.body.advance()
@@ -363,11 +376,11 @@ class Person:
                 self.audit.teaching = (track, direction)
                 continue
             judged, error = teacher.judge(track, pose, direction, self.judge_rng)
-            if judged != self.held:
+            if judged != self.held or self.params.step_by_step:
                 await self.react()
                 if until():
                     break
-                await self._press(judged, error, record)
+                await self._press(judged, error, record, tap=self.params.step_by_step)
         self.release()
         record.steps += self.steps - first
         self.audit.teaching = None

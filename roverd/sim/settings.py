@@ -68,6 +68,10 @@ class SimConfig(Section):
     person_tap_margin_deg: float = Field(7.5, ge=0.0, le=90.0)
     person_tap_s: tuple[Seconds, Seconds] = (0.05, 0.15)
     person_travel_s: tuple[Seconds, Seconds] = (0.15, 0.40)
+    # how the person demonstrates: "taps_and_holds" (taps short turns, holds the rest, looks
+    # as the rover moves) or "step_by_step" (the thesis's rover moved one step a command:
+    # it waits for the rover to stand, looks, and taps one step, forward included)
+    person_pace: Literal["taps_and_holds", "step_by_step"] = "taps_and_holds"
     # evolution's modeled compute on the rover (docs/simulator.md): a cost model by layout,
     # population and cases, from `cost_model` (a file `roverd bench` wrote; empty: the shipped
     # Raspberry Pi 4 figures), or, when this is above 0, a constant rate instead

@@ -196,3 +196,23 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     assert result.case_counts == (25, 25, 25) and len(result.interventions) == 1
     assert result.hands == "touch" and result.demonstration_taps == 64
     assert result.corners_passed == 12, [lap.failed for lap in result.laps]
+
+
+def test_a_step_by_step_person_taps_every_step_and_labels_the_scene_it_judged(loop_file: Path) -> None:
+    """The thesis profile taught by a person who waits for the rover to stand, looks and taps
+    one step (`[sim] person_pace = "step_by_step"`), against the default person, same seed:
+    every demonstration press is a tap, and the labels agree with the noise-free rule at
+    their frame more often (the frame stored is the standing scene the person judged, not
+    one its reaction time has moved past)."""
+    def demonstrated(pace: str) -> tuple[int, int, float]:
+        config = parse_config({"sim": {"person_pace": pace, "evolution_generations_per_s": 10.0},
+                               "cases": {"per_command": 6, "min_per_command": 6}}, profile="thesis")
+        spec = TrainingSetSpec(regions="fixed3", generations=4, seed=3, track=str(loop_file))
+        result = run_training_set(spec, config)
+        agreeing, labels = result.label_agreement["demonstration"]
+        return result.demonstration_presses, result.demonstration_taps, agreeing / labels
+
+    presses, taps, agreement = demonstrated("step_by_step")
+    _, default_taps, default_agreement = demonstrated("taps_and_holds")
+    assert presses == taps > default_taps
+    assert agreement > default_agreement + 0.05, (agreement, default_agreement)

@@ -268,7 +268,8 @@ track and pressed where its own judgement differed from the step the rover began
 Against the noise-free rule at the moment each press reacts to, {", ".join(map(str, r.coaching_needed))}
 were needed (the rover's step was off the rule where it began, the press on it),
 {", ".join(map(str, r.coaching_noise))} were noise (the press off the rule) and
-{", ".join(map(str, r.coaching_agreeing))} agreeing (a right step the scene changed under); {floor} What a press drives is stored as a correction and the steps the
+{", ".join(map(str, r.coaching_agreeing))} agreeing (a right step the scene changed under);
+{floor} What a press drives is stored as a correction and the steps the
 rover drove while watched as approvals; evolution ran on through the passes, each better
 controller swapped in as it landed. The test laps below are unaided.
 
