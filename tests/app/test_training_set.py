@@ -11,6 +11,8 @@ import pytest
 
 from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
+from roverd.app.lab.charts import FitnessChart
+from roverd.app.lab.pictures import RegionPicture
 from roverd.app.lab.training_set import TrainingSetSpec, run_training_set
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
@@ -79,9 +81,13 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
         assert image is not None and image.size > 0, name
         assert f"({name})" in report
     drawn = cv2.imread(str(out / "frame_regions.png"))
-    assert drawn is not None and drawn.shape == (480, 640, 3)
+    # the frame on top, the legend of its three regions below
+    assert drawn is not None and drawn.shape == (*RegionPicture(tuple(summary["boxes"])).size[::-1], 3)
+    assert drawn.shape[0] > 480 and drawn.shape[1] == 640
     full = json.loads((out / "result.json").read_text(encoding="utf-8"))
+    # the whole run's curve: every generation (no thinning in a short run)
     assert len(full["fitness_curve"]) == summary["generations"]
+    assert full["fitness_generations"] == list(range(1, summary["generations"] + 1))
     assert set(full["paths"]) == {"cw", "ccw"}
     assert json.loads((out / "controller.json").read_text(encoding="utf-8"))["layout"] == "fixed3"
 
@@ -196,3 +202,9 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     assert result.case_counts == (25, 25, 25) and len(result.interventions) == 1
     assert result.hands == "touch" and result.demonstration_taps == 64
     assert result.corners_passed == 12, [lap.failed for lap in result.laps]
+    # the report's curve is the whole run (the daemon's history, thinned), where the
+    # evolution state keeps only its last 1,000 generations
+    chart = FitnessChart.of(result)
+    assert result.generations > 1000 and chart.whole and chart.x_range[0] == 1
+    assert len(result.fitness_curve) == len(result.fitness_generations) >= 1000
+    assert result.case_changes and all(1 < g <= result.generations for g in result.case_changes)

@@ -26,6 +26,7 @@ class ModeledChunks(ModeledExecutor):
         self.rows = 0  # the case rows the worker holds
         self.sent: list[tuple[float, int]] = []  # (virtual time, generations) of every chunk
         self.seconds_sent = 0.0  # their modeled seconds
+        self.case_changes: list[int] = []  # the first generation of each chunk on changed cases
 
     def _seconds(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> float:
         if fn is not run_chunk:
@@ -34,6 +35,8 @@ class ModeledChunks(ModeledExecutor):
         if job.data is not None:
             self.rows = len(job.data.cases) if isinstance(job.data, CaseSnapshot) else len(job.data.kept)
             self.rows *= 2 if job.data.mirror else 1
+        if job.rescore and job.state is not None:  # scored anew: its generations are on new cases
+            self.case_changes.append(job.state.generation + 1)
         generations = int(job.generations)
         self.sent.append((asyncio.get_running_loop().time(), generations))
         if self.model is None:

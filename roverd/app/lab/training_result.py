@@ -46,7 +46,7 @@ class TrainingSetResult:
     middle_third: float
     best_fitness: float
     boxes: tuple[tuple[int, int, int, int], ...]
-    fitness_curve: tuple[float, ...]
+    fitness_curve: tuple[float, ...]  # the best fitness of the drawn generations (the daemon's history)
     evolution_started_at: int
     generations_while_training: int
     road_samples: int
@@ -95,6 +95,8 @@ class TrainingSetResult:
     # frame, labels given); every case the daemon recorded, kept or not.
     label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
     cases_refused: int = 0  # recorded cases the control loop refused (2 on their way already)
+    fitness_generations: tuple[int, ...] = ()  # each fitness_curve point's generation (empty: 1, 2, ...)
+    case_changes: tuple[int, ...] = ()  # the first generations evolved on changed cases
 
     @property
     def presses(self) -> int:
@@ -190,5 +192,7 @@ class TrainingSetResult:
         }
         if full:
             out["fitness_curve"] = list(self.fitness_curve)
+            out["fitness_generations"] = list(self.fitness_generations)
+            out["case_changes"] = list(self.case_changes)
             out["paths"] = {lap.direction: [list(map(list, s)) for s in lap.path] for lap in self.laps}
         return out

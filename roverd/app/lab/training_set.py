@@ -325,7 +325,7 @@ class _Story:
         person.mode("idle")
         await asyncio.sleep(0)
         boxes = controller.boxes
-        lineage = runtime.supervisor.lineage
+        history = state.history  # the daemon's record of the lineage: the whole run, thinned
         loop = asyncio.get_running_loop()
         return TrainingSetResult(
             track=test_track.name,
@@ -339,7 +339,9 @@ class _Story:
             middle_third=float(middle_third_share(boxes)),
             best_fitness=float(controller.fitness),
             boxes=tuple((int(b[0]), int(b[1]), int(b[2]), int(b[3])) for b in boxes),
-            fitness_curve=tuple(float(f) for f in (lineage.history if lineage is not None else [])),
+            fitness_curve=tuple(history.fitness),
+            fitness_generations=tuple(history.generations),
+            case_changes=tuple(self.chunks.case_changes),
             evolution_started_at=self.started_at,
             generations_while_training=while_training,
             road_samples=len(state.library),
