@@ -13,6 +13,7 @@ from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
 from roverd.app.lab.charts import FitnessChart
 from roverd.app.lab.pictures import RegionPicture
+from roverd.app.lab.story_console import SWAP_SUMMARY_S
 from roverd.app.lab.training_set import TrainingSetSpec, run_training_set
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
@@ -57,6 +58,14 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
     assert "evolution starts" in captured.err and "test cw" in captured.err
+    # the console keeps the order of events: evolution starts before its first hot swap
+    lines = captured.err.splitlines()
+    starts = next(i for i, line in enumerate(lines) if "evolution starts" in line)
+    swaps = [i for i, line in enumerate(lines) if "hot swap" in line]
+    assert swaps and starts < swaps[0], lines
+    assert captured.err.count("lower is better") == 1
+    # hot swaps summed up: a line a simulated minute at most, and one before each other line
+    assert len(swaps) <= summary["virtual_seconds"] / SWAP_SUMMARY_S + len(lines) - len(swaps)
     assert summary["corners_total"] == 12  # six corners, both ways
     # pinned (virtual time makes the story reproducible): 4 generations barely evolve a
     # controller, so 3 of 12 corners; the count is the laps' own corners, the share of 12

@@ -33,7 +33,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
             "track, evolution from 10 cases per command on, timed by a cost model (the shipped "
             "Raspberry Pi 4 figures, or a rover's own with --cost-model), "
             "coaching passes, then the clockwise and counter-clockwise test laps (thesis 4.2.3). "
-            "Progress on stderr."
+            "Progress on stderr, in the order of events; hot swaps summed up at most once a "
+            "minute of simulated time, with the trend of the best fitness (lower is better)."
         ),
     )
     parser.add_argument(

@@ -49,6 +49,7 @@ from roverd.app.daemon.runtime import Runtime
 from roverd.app.lab.coaching_floor import PoseTaggingRenderer, RuleController, rule_of
 from roverd.app.lab.modeled_chunks import ModeledChunks
 from roverd.app.lab.rig import Rig, load_track, step_cap, switch, world_for
+from roverd.app.lab.story_console import StoryConsole, Swap
 from roverd.app.lab.training_result import LapRecord as LapRecord
 from roverd.app.lab.training_result import TrainingSetResult as TrainingSetResult
 from roverd.app.lab.virtual_time import VirtualTimeLoop, run
@@ -138,10 +139,11 @@ def run_training_set(
             "generations": spec.generations}),
         "runtime": config.runtime.model_copy(update={"save_delay_s": STORY_SAVE_DELAY_S}),
     })
-    say = progress if progress is not None else (lambda _line: None)
-    story = _Story(spec, config, executor or InlineExecutor(), say, on_controller)
+    console = StoryConsole(progress if progress is not None else (lambda _line: None))
+    story = _Story(spec, config, executor or InlineExecutor(), console, on_controller)
     with tempfile.TemporaryDirectory(prefix="roverd-sim-") as state_dir:
         result = run(story.run(Path(state_dir)), VirtualTimeLoop())
+    console.flush()
     laps = len(result.interventions)
     if not (floor and laps and story.controller is not None):
         return result
@@ -150,7 +152,7 @@ def run_training_set(
         passes = run(coaching_floor(spec, config, story.controller, laps, story.pass_cap,
                                     Path(state_dir)), VirtualTimeLoop())
     for number, coached in enumerate(passes):
-        say(f"floor pass {number + 1} of {laps} (the rover driving the noise-free rule): "
+        console.line(f"floor pass {number + 1} of {laps} (the rover driving the noise-free rule): "
             f"{coached.presses} presses ({coached.rule.needed} needed, {coached.rule.noise} noise), "
             f"{coached.placements} put back")
     return replace(
@@ -199,12 +201,12 @@ class _Story:
     """One training set: the runtime, the person, and the steps of the story."""
 
     def __init__(
-        self, spec: TrainingSetSpec, config: RoverConfig, executor: Executor, say: Progress,
+        self, spec: TrainingSetSpec, config: RoverConfig, executor: Executor, console: StoryConsole,
         on_controller: Callable[[Controller], None] | None,
     ) -> None:
         self.spec = spec
         self.config = config
-        self.say = say
+        self.console = console
         self.on_controller = on_controller
         self.chunks = ModeledChunks(executor, config.sim)
         self.started_at = 0  # cases when evolution started
@@ -222,14 +224,21 @@ class _Story:
             self.person.audit.stored(int(str(fields.get("frame"))), str(fields.get("kind")),
                                      str(fields.get("command")))
         elif event == "evolution_started" and not self.started_at:
+            # said as it happens: a hot swap can land before the person's next step
             self.started_at = len(runtime.state.cases)
+            self.say(f"training: every command has {self.config.cases.min_per_command} cases "
+                     f"({_counts(runtime.state.cases)}): evolution starts")
         elif event == "controller_swapped":
-            fitness = fields.get("fitness")
-            shown = f"{fitness:.4f}" if isinstance(fitness, float) else str(fitness)
-            self.say(f"evolution: generation {fields.get('generation')}: controller hot-swapped, "
-                     f"best fitness {shown}")
+            fitness, generation = fields.get("fitness"), fields.get("generation")
+            if isinstance(fitness, float) and isinstance(generation, int):
+                self.console.swap(Swap(asyncio.get_running_loop().time(), generation, fitness,
+                                       len(runtime.state.cases)))
             if self.on_controller is not None and runtime.state.controller is not None:
                 self.on_controller(runtime.state.controller)
+
+    def say(self, line: str) -> None:
+        """A line of the story, at the story's time (the hot swaps before it summed up first)."""
+        self.console.line(line, asyncio.get_running_loop().time())
 
     async def run(self, state_dir: Path) -> TrainingSetResult:
         t0 = time.perf_counter()
@@ -258,19 +267,9 @@ class _Story:
         # 2. Training: every step stores a case; evolution starts when the mode machine says
         await switch(person, runtime, "training")
         cases, per_command = state.cases, config.cases.per_command
-
-        said = False
-
-        def full() -> bool:
-            nonlocal said
-            if self.started_at and not said:
-                said = True
-                say(f"training: every command has {config.cases.min_per_command} cases "
-                    f"({_counts(cases)}): evolution starts")
-            return min(cases.counts) >= per_command
-
         try:
-            await person.demonstrate(track, full, sim.teacher_max_steps, demo)
+            await person.demonstrate(track, lambda: min(cases.counts) >= per_command,
+                                     sim.teacher_max_steps, demo)
         except InputError:
             raise InputError(
                 f"after {demo.steps - vision_steps} drive steps the cases are {_counts(cases)}, "
