@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -12,7 +13,12 @@ from roverd.app.cli.command import main
 
 def test_bench_vision_reports_every_layout_as_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--only", "vision", "--json"]) == 0
-    result = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)  # stdout is the JSON alone; the progress is on stderr
+    started, ended = captured.err.splitlines()
+    assert started == "bench: vision (1 of 1) ..."
+    done = re.fullmatch(r"bench: vision done in (\d+\.\d) s", ended)
+    assert done is not None and float(done.group(1)) >= 0
     assert set(result["vision"]) == {"static32", "fixed10", "variable10"}
     for row in result["vision"].values():
         assert row["as_written_ms"] > 0 and row["roverd_ms"] > 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -260,12 +261,13 @@ def run(args: argparse.Namespace) -> int:
     cv2.setNumThreads(1)
     chosen = [s for s in sections() if not args.only or s[0] in args.only]
     results: dict[str, Any] = {}
-    for name, measure in chosen:
-        if not args.json:
-            print(f"[measuring {name}]", file=sys.stderr, flush=True)
+    for number, (name, measure) in enumerate(chosen, 1):  # progress on stderr, --json or not
+        print(f"bench: {name} ({number} of {len(chosen)}) ...", file=sys.stderr, flush=True)
+        started = time.perf_counter()
         results[name] = measure()
         if name == "cost_model":
             results[name]["written"] = str(save_cost_model(results[name], args))
+        print(f"bench: {name} done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
         if not args.json:
             PRINTERS.get(name, lambda r, n=name: _print_generic(n, r))(results[name])
     if args.json:
