@@ -80,7 +80,8 @@ def test_every_mark_of_any_figures_is_inside_and_drawn() -> None:
 def test_no_floor_measured_draws_no_floor() -> None:
     chart = CoachingChart((3,), (2,), (0,))
     assert [what for what, _i, _row in chart.marks()] == ["needed", "noise", "agreeing"]
-    assert chart.y_max == 10 and inside(chart)  # 5 presses and room for their count above
+    assert chart.y_max == 5 and inside(chart)
+    assert [line for line, _at in chart.pass_labels(0)] == ["pass 1: 5 presses"]
 
 
 def daemon_history(total: int, seed: int = 3) -> FitnessHistory:
@@ -148,7 +149,8 @@ def test_a_window_of_the_run_is_labelled_as_one() -> None:
 
 @pytest.mark.parametrize("seed", range(40))
 def test_every_coaching_mark_is_drawn_inside_the_axes(seed: int) -> None:
-    """By the pixels: no bar, floor line or count label outside the axes, whatever the figures."""
+    """By the pixels: no bar or floor line outside the axes, whatever the figures; each pass's
+    counts written under its own bar."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 6))
     needed, noise, agreeing, floor = (tuple(int(v) for v in rng.integers(0, 60, n)) for _ in range(4))
@@ -156,10 +158,15 @@ def test_every_coaching_mark_is_drawn_inside_the_axes(seed: int) -> None:
     image = draw_interventions(chart, 240)
     for what, colour in COACHING_COLOURS.items():
         assert outside(pixels_of(image, colour), chart.plot) == 0, what
+    x0, _y0, x1, y1 = chart.plot
     for i in range(n):
-        label, origin = chart.count_label(i)
-        assert within(text_box(label, origin, 0.45), chart.plot), (i, chart)
-        assert origin[1] < min(row for _what, j, row in chart.marks() if j == i)  # above its marks
+        labels = chart.pass_labels(i)
+        assert labels[0][0] == f"pass {i + 1}: {chart.presses[i]} presses"
+        floor_line = [f"floor {chart.floor[i]}"] if i < len(chart.floor) else []
+        assert [line for line, _at in labels[1:]] == floor_line
+        slot = (x0 + (x1 - x0) * i // n, y1 + 1, x0 + (x1 - x0) * (i + 1) // n, chart.size[1])
+        for line, at in labels:  # under the axis, in its own pass's slot, on the picture
+            assert within(text_box(line, at, 0.4), slot), (line, slot)
     if any(needed):
         assert pixels_of(image, COACHING_COLOURS["needed"]).any()
 

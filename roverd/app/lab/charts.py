@@ -128,10 +128,14 @@ class FitnessChart:
         inner = [(self.px(g, 0)[0], f"{g:,}") for g in range(math.ceil(g0 / step) * step, g1, step)]
         return sorted(ends + [t for t in inner if min(abs(t[0] - e[0]) for e in ends) > 50])
 
+    def changes_shown(self) -> list[int]:
+        """The case changes inside the x range (their first generations)."""
+        g0, g1 = self.x_range
+        return sorted({g for g in self.case_changes if g0 <= g <= g1})
+
     def change_ticks(self) -> list[int]:
         """The pixel columns of the case changes inside the x range."""
-        g0, g1 = self.x_range
-        return sorted({self.px(g, 0)[0] for g in self.case_changes if g0 <= g <= g1})
+        return sorted({self.px(g, 0)[0] for g in self.changes_shown()})
 
     def mark_lines(self) -> list[tuple[int, str]]:
         """The labelled generations inside the x range: (pixel column, label)."""
@@ -173,8 +177,9 @@ def draw_fitness_curve(chart: FitnessChart) -> Image:
     if points:
         cv2.polylines(img, [np.array(points, np.int32)], False, CURVE, 2, cv2.LINE_AA)
     text(img, f"best fitness per generation (lower is better): {chart.shown()}", (x0, 18), 0.5, INK)
-    text(img, "green ticks at the bottom: the cases changed; the fitness is then measured on them anew,",
-         (x0, 36), 0.4, GREY)
+    changes = len(chart.changes_shown())
+    text(img, f"green ticks at the bottom ({changes}): the cases changed; the fitness is then measured "
+         "on them anew,", (x0, 36), 0.4, GREY)
     text(img, "so it can rise (a controller is swapped in only for a better one on the same cases)",
          (x0, 52), 0.4, GREY)
     text(img, "generation", (x0 + (x1 - x0) // 2 - 40, h - 8), 0.45, INK)
@@ -184,15 +189,15 @@ def draw_fitness_curve(chart: FitnessChart) -> Image:
 @dataclass(frozen=True)
 class CoachingChart:
     """interventions.png's marks in presses and the y-axis that holds them all: per pass the
-    presses as a bar stacked needed (bottom), noise, agreeing, its count above it, and the
-    floor as a line."""
+    presses as a bar stacked needed (bottom), noise, agreeing, and the floor as a line; the
+    counts are written under the axis."""
 
     needed: tuple[int, ...]
     noise: tuple[int, ...]
     agreeing: tuple[int, ...]
     floor: tuple[int, ...] = ()  # empty: not measured
     size: tuple[int, int] = (720, 380)
-    margins: tuple[int, int, int, int] = (60, 20, 58, 45)  # left, right, top, bottom
+    margins: tuple[int, int, int, int] = (60, 20, 58, 48)  # left, right, top, bottom
 
     @classmethod
     def of(cls, result: TrainingSetResult) -> CoachingChart:
@@ -205,12 +210,9 @@ class CoachingChart:
 
     @property
     def y_max(self) -> int:
-        """The axis's top in presses: above the largest mark by a count label's height,
-        rounded up to a multiple of 5."""
+        """The axis's top in presses: the largest mark, rounded up to a multiple of 5."""
         largest = max((*self.presses, *self.floor), default=0)
-        _x0, y0, _x1, y1 = self.plot
-        room = 20 / (y1 - y0)  # the share of the axis a count label takes
-        return max(5, math.ceil(largest / (1 - room) / 5) * 5)
+        return max(5, math.ceil(largest / 5) * 5)
 
     @property
     def plot(self) -> Rect:
@@ -241,11 +243,18 @@ class CoachingChart:
                 out.append(("floor", i, self.row(self.floor[i])))
         return out
 
-    def count_label(self, i: int) -> tuple[str, tuple[int, int]]:
-        """Pass `i`'s count and where it is drawn: above its bar and its floor line."""
-        bx0, _bx1 = self.columns(i)
-        tops = [row for what, j, row in self.marks() if j == i]
-        return str(self.presses[i]), (bx0 + 4, min(tops) - 6)
+    def pass_labels(self, i: int) -> list[tuple[str, tuple[int, int]]]:
+        """Pass `i`'s lines under the axis and their origins: its presses, and its floor."""
+        bx0, bx1 = self.columns(i)
+        lines = [f"pass {i + 1}: {self.presses[i]} presses"]
+        if i < len(self.floor):
+            lines.append(f"floor {self.floor[i]}")
+        _x0, _y0, _x1, y1 = self.plot
+        out = []
+        for k, line in enumerate(lines):
+            width = text_box(line, (0, 0), 0.4)[2]
+            out.append((line, ((bx0 + bx1 - width) // 2, y1 + 16 + 15 * k)))
+        return out
 
 
 def draw_interventions(chart: CoachingChart, steps: int) -> Image:
@@ -272,9 +281,8 @@ def draw_interventions(chart: CoachingChart, steps: int) -> Image:
         if ("floor", i) in rows:  # 2 px thick: a floor of 0 is drawn just above the axis
             y = min(max(rows[("floor", i)], y0 + 2), y1 - 2)
             cv2.line(img, (bx0 - 8, y), (bx1 + 8, y), COACHING_COLOURS["floor"], 2)
-        label, origin = chart.count_label(i)
-        text(img, label, origin, 0.45, INK)
-        text(img, f"pass {i + 1}", ((bx0 + bx1) // 2 - 22, y1 + 18), 0.4, INK)
+        for line, origin in chart.pass_labels(i):
+            text(img, line, origin, 0.4, INK)
     text(img, "presses", (4, y0 - 8), 0.4, INK)
     text(img, "operator presses per coaching pass (training track, rover driving)", (x0, 18), 0.5, INK)
     text(img, f"{steps} steps watched; green: needed (rover off the rule, press on it); orange: noise",
