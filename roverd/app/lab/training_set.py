@@ -153,8 +153,8 @@ def run_training_set(
                                     Path(state_dir)), VirtualTimeLoop())
     for number, coached in enumerate(passes):
         console.line(f"floor pass {number + 1} of {laps} (the rover driving the noise-free rule): "
-            f"{coached.presses} presses ({coached.rule.needed} needed, {coached.rule.noise} noise), "
-            f"{coached.placements} put back")
+                     f"{coached.presses} presses ({coached.rule.needed} needed, "
+                     f"{coached.rule.noise} noise), {coached.placements} put back")
     return replace(
         result,
         coaching_floor=tuple(p.presses for p in passes),
