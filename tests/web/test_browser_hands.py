@@ -13,8 +13,8 @@ against the scripted rover's real WebRemote and RemoteHub.
 from __future__ import annotations
 
 import asyncio
-import itertools
 import json
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -171,6 +171,28 @@ def runs(sent: Recorded) -> list[str]:
     return [what for _at, what in run_starts(sent)]
 
 
+def run_lateness(sent: Recorded) -> list[float]:
+    """Per run of `run_lengths`, the seconds its repeats came later than every REPEAT_S."""
+    late: list[float] = []
+    for i, (at, what) in enumerate(sent):
+        if i and sent[i - 1][1] == what != "release":
+            late[-1] += max(0.0, at - sent[i - 1][0] - REPEAT_S)
+        else:
+            late.append(0.0)
+    return late
+
+
+def run_lengths(sent: Recorded) -> list[int]:
+    """How many messages each run of `run_starts` collapsed (1 for a release)."""
+    lengths: list[int] = []
+    for i, (_at, what) in enumerate(sent):
+        if i and sent[i - 1][1] == what != "release":
+            lengths[-1] += 1
+        else:
+            lengths.append(1)
+    return lengths
+
+
 def test_the_page_and_the_model_send_the_same_for_one_gesture_script(tmp_path: Path, browser: Any) -> None:  # noqa: F811
     with ThreadPoolExecutor(1) as thread:  # Playwright's sync API runs a loop in this one
         model, touches = thread.submit(modelled).result()
@@ -202,19 +224,21 @@ def test_the_page_and_the_model_send_the_same_for_one_gesture_script(tmp_path: P
     # number depends on when the touches really came)...
     assert runs(on_page) == runs(model), (on_page, model)
     # ...and, for the touches as the page saw them, the model's messages are the page's:
-    # type for type, in order, each within a repeat interval
-    # That holds while the page keeps time: on a machine so loaded that the page's own repeat
-    # timer ran more than two intervals late, the touch times it recorded are not when it
-    # handled them, and only the check above (the same messages, repeats aside) is judged.
-    repeats = [b - a for (a, was), (b, now) in itertools.pairwise(on_page) if was == now != "release"]
-    page_kept_time = max(repeats, default=0.0) < 2.5 * REPEAT_S
+    # each gesture message (a run's first drive, a release) in order and within a repeat
+    # interval of the model's; each run repeated as often, give or take the one repeat that
+    # a page timer a little late, or a release just after a repeat was due, moves across
+    # the release (the page's setInterval is not the model's exact 100 ms)
     with ThreadPoolExecutor(1) as thread:
         expected = thread.submit(replay_touches, HandParams(), touched).result()
-    if page_kept_time:
-        assert [w for _at, w in on_page] == [w for _at, w in expected], (on_page, expected)
-        for (at_page, what), (at_model, _what) in zip(on_page, expected, strict=True):
-            assert abs(at_page - at_model) < REPEAT_S, (what, at_page, at_model)
-    else:
-        print(f"the page's repeat timer ran {max(repeats):.3f} s late: timing not judged")
+    page_starts, model_starts = run_starts(on_page), run_starts(expected)
+    assert [w for _at, w in page_starts] == [w for _at, w in model_starts], (on_page, expected)
+    for (at_page, what), (at_model, _what) in zip(page_starts, model_starts, strict=True):
+        assert abs(at_page - at_model) < REPEAT_S, (what, at_page, at_model)
+    # a page timer that ran late (a loaded machine) fits fewer repeats in a hold: each run
+    # may lose, beyond that one, the repeats its own measured lateness accounts for
+    late = run_lateness(on_page)
+    for page_run, model_run, lost in zip(run_lengths(on_page), run_lengths(expected), late, strict=True):
+        allowed = 1 + math.ceil(lost / REPEAT_S)
+        assert -allowed <= page_run - model_run <= 1, (run_lengths(on_page), run_lengths(expected), late)
     sent_data = [data for _at, data in sent]
     assert [f for f in frames if f in sent_data] == sent_data  # what left the page is what was recorded
