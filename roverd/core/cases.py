@@ -31,6 +31,7 @@ from roverd.core.case_tables import mirror_integrals as mirror_integrals
 from roverd.core.case_tables import pack_cells as pack_cells
 from roverd.core.case_tables import unpack_cells as unpack_cells
 from roverd.core.commands import COMMANDS, Command
+from roverd.core.replaced import Replaced
 from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
 from roverd.errors import InputError, StateError
 
@@ -93,7 +94,8 @@ class TrainingCases:
     command's library, but evolution no longer sees it (`packed`, `table`, `counts`,
     `ready`) until it is included again. When a library is over-full its oldest excluded
     case goes first, before the replacement rule picks among the others. `remove` deletes
-    cases (an undo), `clear` all of them; each change bumps `version`.
+    cases, `undo_since` the ones recorded since a time and brings back the ones they
+    replaced (`Replaced`: for the longest undo), `clear` all of them; each change bumps `version`.
     """
 
     per_command: int = 15
@@ -106,6 +108,7 @@ class TrainingCases:
     _serial: int = field(init=False, default=0, repr=False)
     _version: int = field(init=False, default=0, repr=False)
     _cache: dict[tuple[int, str], FloatArray] = field(init=False, default_factory=dict, repr=False)
+    _replaced: Replaced[_Case] = field(init=False, default_factory=Replaced, repr=False)
 
     def __post_init__(self) -> None:
         if not 1 <= self.min_per_command <= self.per_command:
@@ -158,8 +161,11 @@ class TrainingCases:
         bucket.append(case)
         if len(bucket) > (self.coached_per_command if coached else self.per_command):
             victim = self._victim(bucket)
+            gone = bucket[victim]
             del bucket[victim]
-            return victim != len(bucket)
+            if gone is not case:
+                self._replaced.record(at, gone.at, gone)
+            return gone is not case
         return True
 
     # ------------------------------------------------------------------ a person's changes
@@ -196,10 +202,29 @@ class TrainingCases:
             self._version += 1
         return removed
 
+    def undo_since(self, t: float) -> tuple[int, int]:
+        """Delete the cases recorded at `t` or later and bring back the ones they replaced;
+        (deleted, brought back). A full library ends as it was at `t`."""
+        removed = self.remove(self.recorded_since(t))
+        back = 0
+        for case in self._replaced.take_since(t):
+            coached = case.source != "demonstration"
+            bucket = (self._coached if coached else self._cases)[case.command]
+            if len(bucket) < (self.coached_per_command if coached else self.per_command):
+                bucket.append(case)
+                ordered = sorted(bucket, key=lambda c: c.serial)
+                bucket.clear()
+                bucket.extend(ordered)
+                back += 1
+        if back:
+            self._version += 1
+        return removed, back
+
     def clear(self) -> int:
         """Delete every case; how many there were. Serials go on counting (a new case is never
         given an old one's serial by this store)."""
         count = len(self)
+        self._replaced.clear()
         for bucket in (*self._cases.values(), *self._coached.values()):
             bucket.clear()
         if count:

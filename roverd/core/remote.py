@@ -43,6 +43,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from roverd.core.commands import Command
 from roverd.core.mode_events import TeachingEdit
+from roverd.core.replaced import KEPT_S
 
 PROTOCOL_VERSION = 1
 """The `v` field every message carries; a client speaking another version gets an error."""
@@ -152,8 +153,9 @@ class UnpairMessage(_Message):
     address: BleAddress
 
 
-MAX_UNDO_S = 60.0
-"""The longest undo a page may ask for, in seconds."""
+MAX_UNDO_S = KEPT_S
+"""The longest undo a page may ask for, in seconds: as long as the libraries remember what
+their newest entries replaced (roverd.core.replaced), so an undo brings all of it back."""
 
 
 class UndoMessage(_Message):

@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.core.regions import CELL, clip_boxes
+from roverd.core.replaced import Replaced
 from roverd.errors import InputError
 
 ColourSpace = Literal["hsv", "bgr", "lab", "ycrcb", "hls", "rgb", "luv", "gray"]
@@ -189,17 +190,24 @@ def quantise_model(histogram: FloatArray) -> FloatArray:
 
 @dataclass
 class RoadLibrary:
-    """A bounded library of max-normalised road colour histograms (oldest goes when full)."""
+    """A bounded library of max-normalised road colour histograms (oldest goes when full).
+
+    Each histogram keeps when it was sampled (None: restored), so `undo_since` removes the
+    ones of the last seconds and brings back the ones they replaced (`Replaced`)."""
 
     spec: HistogramSpec = field(default_factory=HistogramSpec)
     capacity: int = 30
     _hists: deque[FloatArray] = field(init=False, repr=False)
+    _times: deque[float | None] = field(init=False, repr=False)
     _version: int = field(init=False, default=0, repr=False)
+    _replaced: Replaced[tuple[FloatArray, float | None]] = field(init=False, default_factory=Replaced,
+                                                                 repr=False)
 
     def __post_init__(self) -> None:
         if self.capacity < 1:
             raise InputError(f"capacity {self.capacity}: a road library holds at least 1 histogram")
         self._hists = deque(maxlen=self.capacity)
+        self._times = deque(maxlen=self.capacity)
 
     @classmethod
     def from_histograms(
@@ -214,6 +222,7 @@ class RoadLibrary:
         library = cls(spec, capacity)
         for h in hists:
             library._hists.append(h.copy())
+            library._times.append(None)
         library._version += 1
         return library
 
@@ -271,28 +280,52 @@ class RoadLibrary:
         """Add the max-normalised histogram of any BGR patch; returns it."""
         return self.add_histogram(self.patch_histogram(patch_bgr))
 
-    def add_histogram(self, histogram: FloatArray) -> FloatArray:
-        """Add a max-normalised histogram of this library's spec (from `sample_histogram`)."""
+    def add_histogram(self, histogram: FloatArray, at: float | None = None) -> FloatArray:
+        """Add a max-normalised histogram of this library's spec (from `sample_histogram`),
+        sampled at `at` (what `undo_since` looks at)."""
         hist = np.asarray(histogram, dtype=np.float32)
         if hist.shape != self.spec.bins or not np.isfinite(hist).all() or hist.min() < 0 or hist.max() != 1:
             raise InputError(f"histogram: expected a max-normalised {self.spec.bins} histogram")
+        if len(self._hists) == self.capacity:
+            self._replaced.record(at, self._times[0], (self._hists[0], self._times[0]))
         self._hists.append(hist)
+        self._times.append(at)
         self._version += 1
         return hist
 
     def drop_newest(self, n: int) -> int:
-        """Remove the `n` newest histograms (an undo of the last samples); how many went."""
+        """Remove the `n` newest histograms; how many went."""
         dropped = 0
         while self._hists and dropped < n:
             self._hists.pop()
+            self._times.pop()
             dropped += 1
         if dropped:
             self._version += 1
         return dropped
 
+    def undo_since(self, t: float) -> tuple[int, int]:
+        """Remove the histograms sampled at `t` or later and bring back the ones they
+        replaced; (removed, brought back). A full library ends as it was at `t`."""
+        newest = 0
+        while newest < len(self._times) and (at := self._times[-1 - newest]) is not None and at >= t:
+            newest += 1
+        dropped = self.drop_newest(newest)
+        back = self._replaced.take_since(t)
+        room = self.capacity - len(self._hists)  # (all of them, but for a clock that went back)
+        back = back[len(back) - room:] if room else []
+        for hist, at in reversed(back):
+            self._hists.appendleft(hist)
+            self._times.appendleft(at)
+        if back:
+            self._version += 1
+        return dropped, len(back)
+
     def clear(self) -> int:
         """Remove every histogram; how many there were."""
         count = len(self._hists)
+        self._replaced.clear()
+        self._times.clear()
         self._hists.clear()
         if count:
             self._version += 1

@@ -121,6 +121,33 @@ async def test_an_undo_older_than_what_was_taught_keeps_it(tmp_path: Path) -> No
         assert rt.state.cases.serials == kept, (rt.state.cases.serials, kept)
 
 
+async def test_an_undo_in_a_full_store_brings_back_what_it_replaced_and_saves_it(tmp_path: Path) -> None:
+    """Forward cases up to the bound, then more that replace some: the undo of the later ones
+    leaves the store as it was before them, on disk too (25 of 25, not 23)."""
+    camera, remote = FakeCamera(), FakeRemote()
+    config = small_config(cases={"per_command": 3, "min_per_command": 1, "replacement": "oldest"})
+    rt = make_runtime(tmp_path, config, camera, FakeLink(), [remote])
+    async with Running(rt), feeding(camera):
+        remote.send(rm.SetMode("training", "phone"))
+        await wait_until(lambda: rt.machine.mode is Mode.TRAINING, 2, "training")
+        await held(remote, Command.FORWARD, lambda: rt.state.cases.counts[0] >= 3, "a full library")
+        await asyncio.sleep(0.3 + rt.config.learning.press_lag_s)  # every one of them stored
+        full = rt.state.cases.serials
+        mark = rt.clock.now()
+        await asyncio.sleep(0.5)
+        await held(remote, Command.FORWARD, lambda: min(rt.state.cases.serials) > min(full), "a replacement")
+        await asyncio.sleep(0.3 + rt.config.learning.press_lag_s)
+        assert rt.state.cases.counts[0] == 3 and rt.state.cases.serials != full
+        remote.send(rm.EditData(ev.TeachingEdit("undo", seconds=rt.clock.now() - mark - 0.25), "phone"))
+        await wait_until(lambda: bool(memory_log(rt).events("teaching_edit")), 5, "undo carried out")
+        edit = memory_log(rt).events("teaching_edit")[0]
+        assert int(edit["cases_back"]) == int(edit["cases_removed"]) > 0, edit
+        assert rt.state.cases.serials == full
+        assert f"brought back the {edit['cases_back']} case" in rt.state.notice, rt.state.notice
+    again = make_runtime(tmp_path, config)
+    assert again.state.cases.serials == full  # saved as it is now
+
+
 async def test_an_excluded_case_leaves_evolution_at_once_and_the_page_lists_it(
     tmp_path: Path, frames: list[np.ndarray]
 ) -> None:

@@ -10,7 +10,6 @@ data the same way.
 from __future__ import annotations
 
 import base64
-from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -25,17 +24,25 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class EditOutcome:
     """What an edit changed: cases removed, cases whose exclusion changed, road samples
-    removed, and one line for the person (the page's notice, the command's output)."""
+    removed, one line for the person (the page's notice, the command's output), and what an
+    undo brought back."""
 
     cases_removed: int = 0
     cases_flagged: int = 0
     road_removed: int = 0
     text: str = ""
+    cases_back: int = 0  # brought back by an undo: the cases the removed ones had replaced
+    road_back: int = 0
 
     @property
     def cases_changed(self) -> bool:
         """Whether the case store changed (it must be saved, evolution told)."""
-        return bool(self.cases_removed or self.cases_flagged)
+        return bool(self.cases_removed or self.cases_flagged or self.cases_back)
+
+    @property
+    def road_changed(self) -> bool:
+        """Whether the road library changed (it must be saved, evolution told)."""
+        return bool(self.road_removed or self.road_back)
 
 
 def case_list(cases: TrainingCases, after: int) -> CasesMessage:
@@ -65,26 +72,25 @@ def _samples(n: int) -> str:
     return f"{n} road sample{'' if n == 1 else 's'}"
 
 
-def undo_since(
-    cases: TrainingCases, library: RoadLibrary, sample_times: deque[float], since: float, seconds: float
-) -> EditOutcome:
-    """Remove the cases recorded at `since` or later and the road samples taken then
-    (`sample_times`: when each of the library's newest samples was taken, oldest first; the
-    times of those removed are dropped from it)."""
-    removed = cases.remove(cases.recorded_since(since))
-    samples = 0
-    while sample_times and sample_times[-1] >= since:
-        sample_times.pop()
-        samples += 1
-    samples = library.drop_newest(samples)
-    return EditOutcome(removed, 0, samples,
-                       f"undo {seconds:g} s: removed {_cases(removed)} and {_samples(samples)}")
+def undo_since(cases: TrainingCases, library: RoadLibrary, since: float, seconds: float) -> EditOutcome:
+    """Remove the cases recorded at `since` or later and the road samples taken then, and
+    bring back what they replaced in a full library: both end as they were at `since`."""
+    removed, cases_back = cases.undo_since(since)
+    samples, samples_back = library.undo_since(since)
+    text = f"undo {seconds:g} s: removed {_cases(removed)} and {_samples(samples)}"
+    if cases_back or samples_back:
+        back = " and ".join(what for n, what in ((cases_back, _cases(cases_back)),
+                                                 (samples_back, _samples(samples_back))) if n)
+        text += f"; brought back the {back} they had replaced"
+    return EditOutcome(removed, 0, samples, text, cases_back, samples_back)
 
 
 def undo_newest(cases: TrainingCases, n: int) -> EditOutcome:
-    """Remove the `n` newest cases."""
+    """Remove the `n` newest cases (of a store read from disk: what they replaced was not
+    saved, so it cannot come back, and the text says so)."""
     removed = cases.remove(cases.newest(n))
-    return EditOutcome(removed, text=f"removed the {_cases(removed)} stored last")
+    return EditOutcome(removed, text=f"removed the {_cases(removed)} stored last (cases they replaced "
+                                     "in a full library are not kept, so they do not come back)")
 
 
 def exclude(cases: TrainingCases, serials: tuple[int, ...], excluded: bool) -> EditOutcome:
@@ -106,9 +112,7 @@ def clear_cases(cases: TrainingCases) -> EditOutcome:
     return EditOutcome(removed, text=f"removed all {_cases(removed)}")
 
 
-def clear_road(library: RoadLibrary, sample_times: deque[float] | None = None) -> EditOutcome:
+def clear_road(library: RoadLibrary) -> EditOutcome:
     """Remove every road sample."""
-    if sample_times is not None:
-        sample_times.clear()
     removed = library.clear()
     return EditOutcome(road_removed=removed, text=f"removed all {_samples(removed)}")

@@ -57,8 +57,6 @@ class ControlLoop:
         self.colours = ColourLock(daemon)  # [camera] lock, and what changed since the road was sampled
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
         self.samples_lock = asyncio.Lock()  # and road samples; an edit waits for those before it
-        # when each of the road library's newest samples was taken (this run's), for an undo
-        self.sample_times: deque[float] = deque(maxlen=daemon.state.library.capacity)
         self.presses = PressTally()  # the coaching figures the page shows (presses, not cases)
         self._last_decided_seq = -1
         # the frames of the newest decisions, by sequence number: an approval (recorded a
@@ -261,8 +259,7 @@ class ControlLoop:
             async with self.samples_lock:
                 # the histogram is computed off the loop; the library changes only on the loop
                 hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
-                d.state.library.add_histogram(hist)
-                self.sample_times.append(at)
+                d.state.library.add_histogram(hist, at)
         except RoverError as error:
             d.log("rejected", request="road sample", reason=str(error))
             return
@@ -333,14 +330,15 @@ class ControlLoop:
                 return
         d.log("teaching_edit", request=edit.request, cases_removed=outcome.cases_removed,
               cases_flagged=outcome.cases_flagged, road_removed=outcome.road_removed,
+              cases_back=outcome.cases_back, road_back=outcome.road_back,
               F=d.state.cases.counts[0], L=d.state.cases.counts[1], R=d.state.cases.counts[2],
               road=len(d.state.library))
         d.state.notice = outcome.text
         if outcome.cases_changed:
             self.mark(CASES_FILE)
-        if outcome.road_removed:
+        if outcome.road_changed:
             self.mark(LIBRARY_FILE)
-        if outcome.cases_changed or outcome.road_removed:
+        if outcome.cases_changed or outcome.road_changed:
             self.learning.supervisor.data_changed()
             cases = d.state.cases
             d.events.put_nowait(mode_events.CasesChanged(cases.counts, cases.ready))
@@ -348,14 +346,13 @@ class ControlLoop:
     def _carry_out(self, edit: mode_events.TeachingEdit, now: float) -> teaching_data.EditOutcome:
         s = self.daemon.state
         if edit.kind == "undo":
-            return teaching_data.undo_since(s.cases, s.library, self.sample_times, now - edit.seconds,
-                                            edit.seconds)
+            return teaching_data.undo_since(s.cases, s.library, now - edit.seconds, edit.seconds)
         if edit.kind in ("exclude", "include"):
             return teaching_data.exclude(s.cases, edit.serials, edit.kind == "exclude")
         if edit.kind == "clear_cases":
             return teaching_data.clear_cases(s.cases)
         if edit.kind == "clear_road":
-            return teaching_data.clear_road(s.library, self.sample_times)
+            return teaching_data.clear_road(s.library)
         return self._fresh_lineage()
 
     def _fresh_lineage(self) -> teaching_data.EditOutcome:
