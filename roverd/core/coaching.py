@@ -121,9 +121,12 @@ class PressTally:
     def status(self, now: float) -> dict[str, object]:
         """The figures as the status's `coaching` entry carries them (docs/remote.md)."""
         first, minutes = self.trend(now)
+        rate = self.per_minute(now)
         return {
-            "per_minute": self.per_minute(now),
+            "per_minute": rate,
             "window_s": self.window_s,
+            # the coached time the rate is over: the window, or all of it while shorter
+            "rate_span_s": round(min(self.window_s, self.coached_s(now)), 1) if rate is not None else None,
             "coached_s": round(self.coached_s(now), 1),
             "trend": minutes,
             "trend_from": first,

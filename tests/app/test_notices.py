@@ -6,11 +6,22 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from app_fakes import make_runtime, memory_log
+from app_fakes import (
+    FakeCamera,
+    FakeLink,
+    FakeRemote,
+    Running,
+    feeding,
+    make_runtime,
+    memory_log,
+    small_config,
+    wait_until,
+)
 
 from roverd.app.daemon.runtime import Runtime
 from roverd.core import remote as rm
 from roverd.core.commands import Command
+from roverd.core.mode_events import Mode
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -66,3 +77,27 @@ async def test_without_coaching_a_press_takes_over(tmp_path: Path) -> None:
     assert await served(runtime, rm.Drive(Command.LEFT, "web-1")) == (
         "Idle: you took over from Autonomous and drive by hand")
     assert last_mode_line(runtime)["reason"] == "manual takeover"
+
+
+async def test_train_vision_says_when_the_road_library_is_full(tmp_path: Path) -> None:
+    """Once the library holds all it can, "drive over the road" is no longer what to do: the
+    notice says so when it fills, and when Train Vision is chosen with it full."""
+    camera, remote = FakeCamera(), FakeRemote()
+    runtime = make_runtime(tmp_path, small_config(vision={"capacity": 3}), camera, FakeLink(), [remote])
+    full = ("Train Vision: the road library is full (3 of 3); more driving replaces its oldest "
+            "samples. Choose Training next")
+    async with Running(runtime), feeding(camera):
+        remote.send(rm.SetMode("train_vision", "web-1"))
+        await wait_until(lambda: runtime.machine.mode is Mode.TRAIN_VISION, 2, "train vision")
+        assert runtime.state.notice == "Train Vision: drive over the road to sample it"
+        remote.send(rm.Drive(Command.FORWARD, "web-1"))
+        try:
+            await wait_until(lambda: len(runtime.state.library) == 3, 10, "a full library")
+        finally:
+            remote.send(rm.Release("released"))
+        await wait_until(lambda: runtime.state.notice == full, 5, "the notice that it is full")
+        told = runtime.state.notice_seq
+        remote.send(rm.SetMode("idle", "web-1"))
+        remote.send(rm.SetMode("train_vision", "web-1"))
+        await wait_until(lambda: runtime.state.notice_seq >= told + 2, 5, "two mode notices")
+        assert runtime.state.notice == full

@@ -103,8 +103,11 @@ def test_status_carries_the_figures() -> None:
     tally = coached()
     for t in (1.0, 2.0, 3.0):
         tally.press(t)
-    assert tally.status(90.0) == {"per_minute": 2.0, "window_s": 120.0, "coached_s": 90.0,
-                                  "trend": [3], "trend_from": 0}
+    # 1.5 minutes coached: the rate is over those 1.5 minutes, and says so (not "2 min")
+    assert tally.status(90.0) == {"per_minute": 2.0, "window_s": 120.0, "rate_span_s": 90.0,
+                                  "coached_s": 90.0, "trend": [3], "trend_from": 0}
+    assert tally.status(600.0)["rate_span_s"] == 120.0  # later, the whole window
+    assert coached().status(10.0)["rate_span_s"] is None  # no rate, no span
 
 
 @pytest.mark.parametrize("kw", [{"window_s": 0.0}, {"minute_s": -1.0}, {"min_coached_s": 200.0},

@@ -25,6 +25,7 @@ from roverd.app.daemon.loops.motors import Motors
 from roverd.app.daemon.loops.safety import SafetyLoop
 from roverd.app.daemon.loops.saver import StateSaver
 from roverd.app.daemon.loops.status import StatusLoop
+from roverd.app.daemon.notices import restored_notice
 from roverd.app.daemon.remote_hub import RemoteHub
 from roverd.app.daemon.sdnotify import Notifier
 from roverd.app.daemon.shared import Daemon, DaemonState, Devices, QueueItem
@@ -127,7 +128,10 @@ class Runtime:
         self.state.restore_warning = restore_warning(restored.cases_lost, restored.cases_lost_why)
         self.saver.case_journal.restored(restored.cases_journal, restored.cases)
         if restored.controller is not None:
-            self.state.controller = restored.controller
+            self.state.controller = self.learning.restored = restored.controller
+            made = restored.controller.provenance
+            self.state.tell(restored_notice(made.get("generation", "?"), made.get("lineage", "?"),
+                                            restored.controller.fitness))
         if restored.history is not None:
             self.state.history = restored.history
         self.supervisor.restore(restored.lineage, restored.lineage_number)

@@ -57,13 +57,23 @@ class DaemonState:
     history: FitnessHistory = field(default_factory=FitnessHistory)
     decision: Command | None = None
     outputs: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # the newest notice for a person (`tell`), and how many were told: one told twice is news twice
     notice: str = ""
+    notice_seq: int = 0
+    # the newest routine line (a controller swapped in): shown apart, never in a notice's place
+    routine: str = ""
     decider: Decider | None = None
     # the camera settings the newest road sample was taken under (kept with the library)
     road_camera: CameraSettings | None = None
     # what the restore at start could not read back (training cases lost, and why), shown
     # on every page until the daemon restarts; "" when nothing was lost
     restore_warning: str = ""
+
+    def tell(self, text: str) -> None:
+        """A notice for the person (what they did, and what became of it; a refusal, a
+        failure): every page shows it at least 5 s, whatever comes after it."""
+        self.notice = text
+        self.notice_seq += 1
 
 
 def translate(item: QueueItem) -> mode_events.Event | Beat:

@@ -73,7 +73,7 @@ class CameraWatch:
         d = self.daemon
         frame = d.devices.camera.latest()
         if frame is None or self.stale:
-            d.state.notice = f"{what}: no fresh camera frame"
+            d.state.tell(f"{what}: no fresh camera frame")
             d.log("rejected", request=what, reason="no fresh camera frame")
             return None
         return frame

@@ -17,7 +17,7 @@ from roverd.app.daemon.colour_lock import ColourLock
 from roverd.app.daemon.loops.camera_watch import CameraWatch
 from roverd.app.daemon.loops.learning import Learning
 from roverd.app.daemon.loops.motors import Motors
-from roverd.app.daemon.notices import mode_notice, untaught_notice
+from roverd.app.daemon.notices import mode_notice, road_full_notice, untaught_notice
 from roverd.app.daemon.shared import Beat, Daemon, QueueItem, translate
 from roverd.app.state import teaching_data
 from roverd.app.state.persistence import CASES_FILE, CONTROLLER_FILE, LIBRARY_FILE, LINEAGE_FILE
@@ -171,7 +171,8 @@ class ControlLoop:
                 supervisor.stop(effect.reason)
             elif isinstance(effect, mode_events.ModeChanged):
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
-                d.state.notice = mode_notice(effect, d.machine.coaching)
+                library = d.state.library
+                d.state.tell(mode_notice(effect, d.machine.coaching, (len(library), library.capacity)))
                 self._interrupted()
                 self.colours.mode_changed(effect.old, effect.new)
                 self.presses.coaching(effect.new is mode_events.Mode.AUTONOMOUS and d.machine.coaching,
@@ -181,7 +182,7 @@ class ControlLoop:
                 d.spawn("edit", self._edit(effect.edit, d.clock.now()))
             elif isinstance(effect, mode_events.Rejected):
                 self._log_rejected(effect)
-                d.state.notice = f"{effect.request}: {effect.reason}"
+                d.state.tell(f"{effect.request}: {effect.reason}")
 
     def _stopped(self) -> None:
         if self._still_since is None:
@@ -259,6 +260,7 @@ class ControlLoop:
             async with self.samples_lock:
                 # the histogram is computed off the loop; the library changes only on the loop
                 hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
+                filled = len(d.state.library) == d.state.library.capacity - 1
                 d.state.library.add_histogram(hist, at)
         except RoverError as error:
             d.log("rejected", request="road sample", reason=str(error))
@@ -266,8 +268,10 @@ class ControlLoop:
         except Exception as error:  # an OpenCV or numpy error: lose this sample, not the daemon
             d.log("road_sample_failed", level="error", error=f"{type(error).__name__}: {error}",
                   fix="the sample was not stored; press again, and report the error if it repeats")
-            d.state.notice = f"road sample failed: {type(error).__name__}"
+            d.state.tell(f"road sample failed: {type(error).__name__}")
             return
+        if filled and d.machine.mode is mode_events.Mode.TRAIN_VISION:  # "drive over the road" is done
+            d.state.tell(road_full_notice(d.state.library.capacity))
         self.colours.sampled(settings, d.machine.mode)
         d.log("road_sample", road=len(d.state.library))
         self.mark(LIBRARY_FILE)
@@ -304,7 +308,7 @@ class ControlLoop:
             return
         except Exception as error:  # an odd frame (an OpenCV error) must not end the daemon
             d.log("case_failed", level="error", reason=f"{type(error).__name__}: {error}")
-            d.state.notice = "a training case could not be stored; see the log"
+            d.state.tell("a training case could not be stored; see the log")
             return
         finally:
             self._storing -= 1
@@ -326,14 +330,14 @@ class ControlLoop:
                 outcome = self._carry_out(edit, now)
             except RoverError as error:
                 d.log("rejected", request=edit.request, reason=str(error))
-                d.state.notice = f"{edit.request}: {error}"
+                d.state.tell(f"{edit.request}: {error}")
                 return
         d.log("teaching_edit", request=edit.request, cases_removed=outcome.cases_removed,
               cases_flagged=outcome.cases_flagged, road_removed=outcome.road_removed,
               cases_back=outcome.cases_back, road_back=outcome.road_back,
               F=d.state.cases.counts[0], L=d.state.cases.counts[1], R=d.state.cases.counts[2],
               road=len(d.state.library))
-        d.state.notice = outcome.text
+        d.state.tell(outcome.text)
         if outcome.cases_changed:
             self.mark(CASES_FILE)
         if outcome.road_changed:

@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Executor
 
+from roverd.app.daemon.notices import swap_line
 from roverd.app.daemon.shared import Daemon
 from roverd.app.learning.evolution_supervisor import EvolutionSupervisor, Progress
 from roverd.app.learning.evolution_worker import CaseSnapshot, ChunkResult, snapshot_of
@@ -24,6 +25,7 @@ class Learning:
         """`mark(name)`: the state behind state file `name` changed (the saver's)."""
         self.daemon = daemon
         self.mark = mark
+        self.restored: Controller | None = None  # the controller read back at start, if any
         c = daemon.config
         self.supervisor = EvolutionSupervisor(
             c.evolution,
@@ -56,7 +58,13 @@ class Learning:
         d.state.history.swap(result.generation, result.best_fitness, time.time())
         d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
               previous=previous.fitness if previous is not None else None)
-        d.state.notice = f"new controller: generation {result.generation}, fitness {result.best_fitness:.4f}"
+        # no generation evolved since the one in use: the same lineage's best, scored on the
+        # cases now (a restored controller's first chunk, or new cases): not a new controller
+        rescored = previous is not None and result.generation <= previous.provenance.get("generation", -1)
+        cases = d.state.cases
+        d.state.routine = swap_line(result.generation, result.best_fitness,
+                                    sum(cases.counts) + sum(cases.coached_counts),
+                                    rescored=rescored, restored=previous is self.restored)
         self.mark(CONTROLLER_FILE)
         self.mark(HISTORY_FILE)
 

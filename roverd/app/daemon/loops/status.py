@@ -93,6 +93,8 @@ class StatusLoop:
             "faults": {**m.faults, **self.faults()},
             "loop_lag_ms": self.safety.loop_lag_ms(),
             "notice": s.notice,
+            "notice_seq": s.notice_seq,
+            "routine": s.routine,
             "restore_warning": s.restore_warning,
             # the newest step the motors began (a remote, or a person model, sees steps begin
             # without tapping the motor link): how many, its command, its time on the loop clock
