@@ -4,7 +4,8 @@
 // the only function that writes the DOM. The camera canvas is painted by draw(), from render
 // and when a decoded frame arrives. `io` holds what no pixel depends on: the socket, the timers,
 // the decoded frame, the backoff, the frame counters and the case thumbnails received. What the
-// page knows of its link (pings, pongs, the pending STOP) is link.js's RoverLink.
+// page knows of its link (pings, pongs, the pending STOP) is link.js's RoverLink; the notices
+// a person is shown, each for at least NOTICE_MIN_MS, are notices.js's NoticeBoard.
 "use strict";
 
 (function () {
@@ -29,13 +30,15 @@
     fresh_lineage: "Tap again: start over",
   };
   const KEYS = { ArrowUp: "F", ArrowLeft: "L", ArrowRight: "R", KeyW: "F", KeyA: "L", KeyD: "R" };
+  const NOTICE_MIN_MS = 5000; // a notice stays at least this long, whatever comes after it
+  const NOTICES_KEPT = 4; // the newest and those younger than NOTICE_MIN_MS, at most this many
 
   const $ = (id) => document.getElementById(id);
   const body = document.body;
   const el = {
     conn: $("conn"), role: $("role"), link: $("link"), banner: $("banner"),
     view: $("view"), modeTag: $("mode-tag"), fps: $("fps"), estop: $("estop"), notice: $("notice"),
-    untaught: $("untaught"),
+    untaught: $("untaught"), routine: $("routine"), dock: $("dock"),
     road: $("road"), roadMeter: $("road-meter"), fitness: $("fitness"), evo: $("evo"),
     casesF: $("cases-f"), casesL: $("cases-l"), casesR: $("cases-r"), casesCap: $("cases-cap"),
     decisionRow: $("decision-row"), decision: $("decision"),
@@ -80,6 +83,7 @@
   };
 
   const link = new window.RoverLink(LOST_MS, REOPEN_MS); // pings, pongs and the pending STOP (link.js)
+  const notices = new window.NoticeBoard(NOTICE_MIN_MS, NOTICES_KEPT); // what a person is told (notices.js)
 
   const io = {
     ws: null,
@@ -95,6 +99,7 @@
     casesAsked: null,       // {version, at}: the case list asked for last
     seen: null,             // the newest status seq shown: the pings say it (watching means seeing)
     confirmTimer: null,
+    noticeTimer: null,      // renders when an older notice has stayed its NOTICE_MIN_MS
   };
 
   function update(patch) {
@@ -137,6 +142,7 @@
       io.thumbs.clear(); // another daemon run may number its cases afresh
       io.casesAsked = null;
       io.seen = null; // another daemon run numbers its statuses afresh
+      notices.reconnected(); // and its notices
       state.cases = null;
       setConn("open", "connected");
       clearInterval(io.pingTimer);
@@ -220,6 +226,7 @@
           status, role: msg.role, hasDriver: msg.has_driver, clients: msg.clients, roleReason: null,
         });
         if ((status.camera || {}).stale) state.fpsText = "camera stale";
+        noteNotice(status, performance.now());
         if (!state.autoClaimed) {
           // Only the first status after connecting: nobody drives, so take the wheel once. Later,
           // nobody driving may be a box's radio dropout; its wheel waits for it (or a Take over).
@@ -260,6 +267,21 @@
       default:
         break;
     }
+  }
+
+  // A notice the status brings, and a render when an older one's time is up.
+  function noteNotice(status, now) {
+    if (notices.note(status.notice_seq, String(status.notice || ""), now)) armNoticeTimer(now);
+  }
+
+  function armNoticeTimer(now) {
+    clearTimeout(io.noticeTimer);
+    const due = notices.nextChange(now);
+    if (due === null) return;
+    io.noticeTimer = setTimeout(() => {
+      render(state);
+      armNoticeTimer(performance.now());
+    }, due + 20);
   }
 
   // The stored cases, while the review is open: asked for when the status says they changed
@@ -398,7 +420,43 @@
     if (s.status) renderStatus(s.status);
     renderBoxes(s.status && s.status.ble, driving);
     renderReview(s, editable);
+    renderNotices(s.status || {});
+    // what scrolls ends above the dock, however tall STOP's words make it
+    const dockH = el.dock.offsetHeight + "px";
+    if (body.style.getPropertyValue("--dock-h") !== dockH) body.style.setProperty("--dock-h", dockH);
     draw();
+  }
+
+  // The notices: the conditions that hold now (faults, a failed evolution, the colours, what
+  // the restore lost), then the server's notices newest first, each shown at least
+  // NOTICE_MIN_MS (an Undo's result is not replaced within a second). Routine lines (a
+  // controller swapped in) are not notices: they have their own line (#routine).
+  function renderNotices(status) {
+    const lines = [];
+    if (status.faults && typeof status.faults === "object") {
+      for (const [name, detail] of Object.entries(status.faults)) lines.push(["fault", name + ": " + detail]);
+    }
+    const evo = status.evolution || {};
+    if (evo.error) lines.push(["fault", "evolution failed: " + String(evo.error)]);
+    if (status.colour_warning) lines.push(["warn", String(status.colour_warning)]);  // the road's colours may no longer match
+    if (status.restore_warning) lines.push(["warn", String(status.restore_warning)]);  // teaching the restore lost
+    notices.shown(performance.now()).forEach((text, i) => lines.push([i === 0 ? "notice" : "old", text]));
+    const key = JSON.stringify(lines);
+    if (el.notice.dataset.key !== key) {
+      el.notice.dataset.key = key;
+      el.notice.replaceChildren(...lines.map(([kind, text]) => {
+        const p = document.createElement("p");
+        p.className = "notice";
+        p.dataset.kind = kind === "old" ? "notice" : kind;
+        p.dataset.age = kind === "old" ? "old" : "new";
+        p.textContent = text;
+        return p;
+      }));
+    }
+    show(el.notice, lines.length > 0);
+    const routine = String(status.routine || "");
+    setText(el.routine, routine);
+    show(el.routine, routine !== "");
   }
 
   // The stored cases (newest first), each its thumbnail, command and source; a tap excludes it
@@ -496,6 +554,12 @@
     for (const b of el.boxesList.querySelectorAll("button")) b.disabled = !driving;
   }
 
+  // The directions with fewer than cases_min cases: the guide's rule, marked on the counters.
+  function shortOf(st) {
+    const cases = st.cases || {}, need = num(st.cases_min, 10);
+    return CMD_NAMES.filter((c) => num(cases[c], 0) < need);
+  }
+
   // The one line that says what to do next, from the connection and the rover's status.
   // Returns [text, tone]: tone "" (a step of the way), "warn" or "stop".
   function nextStep(s) {
@@ -511,7 +575,7 @@
     const mode = st.mode || "idle";
     const road = num(st.road, 0), roadCap = num(st.road_capacity, 30);
     const cases = st.cases || {}, need = num(st.cases_min, 10);
-    const short = CMD_NAMES.filter((c) => num(cases[c], 0) < need);
+    const short = shortOf(st);
     if (mode === "autonomous") return ["The rover drives itself. Hold a direction to correct it; STOP at any time.", ""];
     if (s.role !== "driver") return ["You are watching. Press Take over to drive.", ""];
     if (road < roadCap) {
@@ -545,20 +609,30 @@
     el.roadMeter.max = roadCap;
     el.roadMeter.value = road;
 
+    // the counters mark what the guide's rule counts: a direction short of cases_min
     const cases = status.cases || {};
-    setText(el.casesF, num(cases.F, 0));
-    setText(el.casesL, num(cases.L, 0));
-    setText(el.casesR, num(cases.R, 0));
-    setText(el.casesCap, "/" + num(status.cases_capacity, 15));
+    const short = shortOf(status);
+    for (const [node, c] of [[el.casesF, "F"], [el.casesL, "L"], [el.casesR, "R"]]) {
+      setText(node, num(cases[c], 0));
+      setData(node, "short", short.includes(c));
+    }
+    setText(el.casesCap, num(status.cases_min, 10) + " each to start · keeps " + num(status.cases_capacity, 15));
 
+    // The fitness is an error (0 is perfect), on the cases evolution has now: it rises when
+    // harder cases arrive, which is no step back, so it is named with its cases.
     const evo = status.evolution || {};
     const gen = num(evo.generation, 0);
     const best = evo.best_fitness;
-    const ready = !evo.running && gen > 0 && !!status.controller;
-    let evoText = evo.running ? "running" : ready ? "ready: try Auto" : (gen > 0 ? "paused" : "waiting for cases");
+    const coached = (status.coaching || {}).coached || {};
+    const used = CMD_NAMES.reduce((n, c) => n + num(cases[c], 0) + num(coached[c], 0), 0);
+    let evoText;
     if (evo.error) evoText = "failed";
+    else if (mode === "autonomous") evoText = evo.running ? "learning from your corrections" : "paused while the rover drives";
+    else if (evo.running) evoText = "running";
+    else if (gen > 0 && status.controller) evoText = "done: try Auto";
+    else evoText = gen > 0 ? "paused" : "waiting for cases";
     if (gen > 0) evoText += " · gen " + gen;
-    if (typeof best === "number") evoText += " · best " + best.toFixed(3);
+    if (typeof best === "number") evoText += " · error " + best.toFixed(3) + " on " + used + " cases (lower is better)";
     setText(el.evo, evoText);
     const breaks = drawFitness(evo.history, evo.breaks);
     show(el.fitnessNote, breaks > 0);
@@ -570,16 +644,6 @@
     el.link.title = motors ? motors.detail || "motor link" : "no connection to the rover";
     setData(body, "cameraStale", !!(status.camera || {}).stale);
 
-    const notes = [];
-    if (status.faults && typeof status.faults === "object") {
-      for (const [name, detail] of Object.entries(status.faults)) notes.push(name + ": " + detail);
-    }
-    if (evo.error) notes.push("evolution failed: " + String(evo.error));
-    if (status.notice) notes.push(String(status.notice));
-    if (status.colour_warning) notes.push(String(status.colour_warning));  // the road's colours may no longer match
-    if (status.restore_warning) notes.push(String(status.restore_warning));  // teaching the restore lost
-    setText(el.notice, notes.join(" · "));
-    show(el.notice, notes.length > 0);
     renderUntaught(status.labels || {});
 
     const auto = mode === "autonomous";
@@ -616,16 +680,22 @@
     setText(el.kept, num(coach.kept, 0));
     setText(el.corrections, num(coach.corrections, 0));
     setText(el.approvals, num(coach.approvals, 0));
-    const rate = coach.per_minute;
-    const windowMin = Math.round(num(coach.window_s, 120) / 6) / 10;
-    setText(el.perMinute, typeof rate === "number" && isFinite(rate) ? rate.toFixed(1) : "–");
-    setText(el.rateNote, typeof rate === "number" ? "over the last " + windowMin + " min of coaching"
+    const rate = typeof coach.per_minute === "number" && isFinite(coach.per_minute) ? coach.per_minute : null;
+    const span = num(coach.rate_span_s, num(coach.window_s, 120)); // the coached time it is over
+    setText(el.perMinute, rate !== null ? rate.toFixed(1) : "–");
+    setText(el.rateNote, rate !== null ? "over the last " + spanText(span) + " of coaching"
       : "after 30 s of coaching and 3 presses");
     const trend = Array.isArray(coach.trend) ? coach.trend.map((v) => num(v, 0)) : [];
     const from = num(coach.trend_from, 0);
     setText(el.trendNote, trend.length ? "presses per minute of coaching, minutes " + (from + 1) + "–" + (from + trend.length)
+      + (rate !== null ? "; dashed: the rate" : "")
       : "presses per minute of coaching: the chart starts after the first minute");
-    if (!el.coaching.classList.contains("hidden")) drawTrend(trend);
+    if (!el.coaching.classList.contains("hidden")) drawTrend(trend, rate);
+  }
+
+  // "45 s", "1.5 min", "2 min"
+  function spanText(seconds) {
+    return seconds < 60 ? Math.round(seconds) + " s" : Math.round(seconds / 6) / 10 + " min";
   }
 
   function sizedCanvas(c) {
@@ -640,27 +710,40 @@
 
   // Presses in each whole minute of coaching as bars, the newest at the right: falling bars
   // are the rover needing fewer corrections. At least 10 slots, so two minutes are not two slabs.
-  function drawTrend(trend) {
+  // The rate (`rate`, over the newest coached time, the minute under way too) is a dashed line
+  // on the same scale, whose top is the larger of the bars and the rate: the figure beside the
+  // chart is never above the chart's own top.
+  function drawTrend(trend, rate) {
     const c = el.trend;
     const [g, cw, ch, dpr] = sizedCanvas(c);
     setData(c, "minutes", trend.length);
     g.strokeStyle = "#2c333d";
     g.lineWidth = 1;
     g.beginPath(); g.moveTo(0, ch - 0.5); g.lineTo(cw, ch - 0.5); g.stroke();
-    if (!trend.length) return;
-    const top = Math.max(1, ...trend);
+    const top = Math.max(1, ...trend, rate === null ? 0 : rate);
+    setData(c, "top", trend.length || rate !== null ? top : "");
+    setData(c, "rate", rate === null ? "" : rate);
+    if (!trend.length && rate === null) return;
     const slots = Math.max(10, trend.length);
     const w = cw / slots;
     const pad = 12 * dpr; // room for the scale's label
+    const yOf = (v) => ch - 1 - (ch - pad) * v / top;
     g.fillStyle = "#f0b429";
     trend.forEach((v, i) => {
-      const h = (ch - pad) * v / top;
       const x = cw - (trend.length - i) * w;
-      g.fillRect(x + w * 0.15, ch - 1 - h, Math.max(1, w * 0.7), h);
+      g.fillRect(x + w * 0.15, yOf(v), Math.max(1, w * 0.7), ch - 1 - yOf(v));
     });
+    if (rate !== null) {
+      g.strokeStyle = "#3fa7ff";
+      g.lineWidth = 1.5 * dpr;
+      g.setLineDash([4 * dpr, 3 * dpr]);
+      const y = Math.round(yOf(rate)) + 0.5;
+      g.beginPath(); g.moveTo(0, y); g.lineTo(cw, y); g.stroke();
+      g.setLineDash([]);
+    }
     g.fillStyle = "#8a96a3";
     g.font = Math.round(10 * dpr) + "px system-ui, sans-serif";
-    g.fillText("max " + top + "/min", 2 * dpr, 10 * dpr);
+    g.fillText("top " + (Math.round(top * 10) / 10) + "/min", 2 * dpr, 10 * dpr);
   }
 
   // The best-fitness curve on one scale (minimised: it falls as it improves), cut where the
@@ -679,7 +762,7 @@
       setData(c, "segments", 0);
       g.fillStyle = "#5b6672";
       g.font = Math.round(12 * dpr) + "px system-ui, sans-serif";
-      g.fillText("best fitness appears here during evolution", 4 * dpr, ch / 2 + 4 * dpr);
+      g.fillText("error by generation: lower is better", 4 * dpr, ch / 2 + 4 * dpr);
       return 0;
     }
     let lo = Math.min(...values), hi = Math.max(...values);

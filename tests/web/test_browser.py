@@ -386,7 +386,6 @@ def coaching_counts(page: Any) -> tuple[int, ...]:
 
 def press_once(page: Any, selector: str) -> None:
     page.locator(selector).scroll_into_view_if_needed()
-    page.evaluate("() => window.scrollBy(0, 120)")  # clear of the sticky STOP row
     hold(page, selector)
     page.wait_for_selector(f'{selector}[data-held="true"]', timeout=2000)
     page.wait_for_timeout(300)
@@ -412,7 +411,7 @@ def test_coaching_figures_and_charts_at_390x844(tmp_path: Path, browser: Any) ->
         assert page.locator("#rate-note").inner_text() == "over the last 2 min of coaching"
         assert page.locator("#press-trend").get_attribute("data-minutes") == str(COACHED_MINUTES)
         assert page.locator("#trend-note").inner_text() == (
-            f"presses per minute of coaching, minutes 1–{COACHED_MINUTES}")
+            f"presses per minute of coaching, minutes 1–{COACHED_MINUTES}; dashed: the rate")
         trend = page.evaluate(INKED_JS, "press-trend")
         assert trend["shown"] > 20 and trend["inked"] > 0, trend  # the bars are drawn
         fitness = page.locator("#fitness")
