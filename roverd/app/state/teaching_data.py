@@ -81,7 +81,7 @@ def undo_since(cases: TrainingCases, library: RoadLibrary, since: float, seconds
     if cases_back or samples_back:
         back = " and ".join(what for n, what in ((cases_back, _cases(cases_back)),
                                                  (samples_back, _samples(samples_back))) if n)
-        text += f"; brought back the {back} they had replaced"
+        text += f"; brought back the {back} {'it' if removed + samples == 1 else 'they'} had replaced"
     return EditOutcome(removed, 0, samples, text, cases_back, samples_back)
 
 
