@@ -17,7 +17,7 @@ from roverd.app.daemon.colour_lock import ColourLock
 from roverd.app.daemon.loops.camera_watch import CameraWatch
 from roverd.app.daemon.loops.learning import Learning
 from roverd.app.daemon.loops.motors import Motors
-from roverd.app.daemon.notices import mode_notice, untaught_notice
+from roverd.app.daemon.notices import mode_notice, road_full_notice, untaught_notice
 from roverd.app.daemon.shared import Beat, Daemon, QueueItem, translate
 from roverd.app.state import teaching_data
 from roverd.app.state.persistence import CASES_FILE, CONTROLLER_FILE, LIBRARY_FILE, LINEAGE_FILE
@@ -57,8 +57,6 @@ class ControlLoop:
         self.colours = ColourLock(daemon)  # [camera] lock, and what changed since the road was sampled
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
         self.samples_lock = asyncio.Lock()  # and road samples; an edit waits for those before it
-        # when each of the road library's newest samples was taken (this run's), for an undo
-        self.sample_times: deque[float] = deque(maxlen=daemon.state.library.capacity)
         self.presses = PressTally()  # the coaching figures the page shows (presses, not cases)
         self._last_decided_seq = -1
         # the frames of the newest decisions, by sequence number: an approval (recorded a
@@ -173,7 +171,8 @@ class ControlLoop:
                 supervisor.stop(effect.reason)
             elif isinstance(effect, mode_events.ModeChanged):
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
-                d.state.notice = mode_notice(effect, d.machine.coaching)
+                library = d.state.library
+                d.state.tell(mode_notice(effect, d.machine.coaching, (len(library), library.capacity)))
                 self._interrupted()
                 self.colours.mode_changed(effect.old, effect.new)
                 self.presses.coaching(effect.new is mode_events.Mode.AUTONOMOUS and d.machine.coaching,
@@ -183,7 +182,7 @@ class ControlLoop:
                 d.spawn("edit", self._edit(effect.edit, d.clock.now()))
             elif isinstance(effect, mode_events.Rejected):
                 self._log_rejected(effect)
-                d.state.notice = f"{effect.request}: {effect.reason}"
+                d.state.tell(f"{effect.request}: {effect.reason}")
 
     def _stopped(self) -> None:
         if self._still_since is None:
@@ -261,16 +260,18 @@ class ControlLoop:
             async with self.samples_lock:
                 # the histogram is computed off the loop; the library changes only on the loop
                 hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
-                d.state.library.add_histogram(hist)
-                self.sample_times.append(at)
+                filled = len(d.state.library) == d.state.library.capacity - 1
+                d.state.library.add_histogram(hist, at)
         except RoverError as error:
             d.log("rejected", request="road sample", reason=str(error))
             return
         except Exception as error:  # an OpenCV or numpy error: lose this sample, not the daemon
             d.log("road_sample_failed", level="error", error=f"{type(error).__name__}: {error}",
                   fix="the sample was not stored; press again, and report the error if it repeats")
-            d.state.notice = f"road sample failed: {type(error).__name__}"
+            d.state.tell(f"road sample failed: {type(error).__name__}")
             return
+        if filled and d.machine.mode is mode_events.Mode.TRAIN_VISION:  # "drive over the road" is done
+            d.state.tell(road_full_notice(d.state.library.capacity))
         self.colours.sampled(settings, d.machine.mode)
         d.log("road_sample", road=len(d.state.library))
         self.mark(LIBRARY_FILE)
@@ -307,7 +308,7 @@ class ControlLoop:
             return
         except Exception as error:  # an odd frame (an OpenCV error) must not end the daemon
             d.log("case_failed", level="error", reason=f"{type(error).__name__}: {error}")
-            d.state.notice = "a training case could not be stored; see the log"
+            d.state.tell("a training case could not be stored; see the log")
             return
         finally:
             self._storing -= 1
@@ -329,18 +330,19 @@ class ControlLoop:
                 outcome = self._carry_out(edit, now)
             except RoverError as error:
                 d.log("rejected", request=edit.request, reason=str(error))
-                d.state.notice = f"{edit.request}: {error}"
+                d.state.tell(f"{edit.request}: {error}")
                 return
         d.log("teaching_edit", request=edit.request, cases_removed=outcome.cases_removed,
               cases_flagged=outcome.cases_flagged, road_removed=outcome.road_removed,
+              cases_back=outcome.cases_back, road_back=outcome.road_back,
               F=d.state.cases.counts[0], L=d.state.cases.counts[1], R=d.state.cases.counts[2],
               road=len(d.state.library))
-        d.state.notice = outcome.text
+        d.state.tell(outcome.text)
         if outcome.cases_changed:
             self.mark(CASES_FILE)
-        if outcome.road_removed:
+        if outcome.road_changed:
             self.mark(LIBRARY_FILE)
-        if outcome.cases_changed or outcome.road_removed:
+        if outcome.cases_changed or outcome.road_changed:
             self.learning.supervisor.data_changed()
             cases = d.state.cases
             d.events.put_nowait(mode_events.CasesChanged(cases.counts, cases.ready))
@@ -348,14 +350,13 @@ class ControlLoop:
     def _carry_out(self, edit: mode_events.TeachingEdit, now: float) -> teaching_data.EditOutcome:
         s = self.daemon.state
         if edit.kind == "undo":
-            return teaching_data.undo_since(s.cases, s.library, self.sample_times, now - edit.seconds,
-                                            edit.seconds)
+            return teaching_data.undo_since(s.cases, s.library, now - edit.seconds, edit.seconds)
         if edit.kind in ("exclude", "include"):
             return teaching_data.exclude(s.cases, edit.serials, edit.kind == "exclude")
         if edit.kind == "clear_cases":
             return teaching_data.clear_cases(s.cases)
         if edit.kind == "clear_road":
-            return teaching_data.clear_road(s.library, self.sample_times)
+            return teaching_data.clear_road(s.library)
         return self._fresh_lineage()
 
     def _fresh_lineage(self) -> teaching_data.EditOutcome:
