@@ -133,10 +133,19 @@ def test_a_restored_controller_is_announced_as_restored(tmp_path: Path, browser:
         page = opened(browser, second)
         restored = f"restored the saved controller (lineage s1, generation {generation}, error "
         poll(page, lambda: restored in notice(page), "the restore's notice")
+        # every text the routine line shows from now on, in order (a loaded machine may show
+        # the next swap before a poll reads the first)
+        page.evaluate("""() => {
+            const line = document.getElementById("routine");
+            window.__routine = [];
+            new MutationObserver(() => window.__routine.push(line.innerText))
+                .observe(line, {childList: true, characterData: true, subtree: true});
+        }""")
         choose(page, "training")  # evolution scores the restored lineage on the cases now
-        poll(page, lambda: page.locator("#routine").inner_text() != "", "the first scoring", 60.0)
-        line = page.locator("#routine").inner_text()
-        assert line.startswith(f"the restored controller (generation {generation}), scored on"), line
-        assert "new controller" not in line + notice(page)
+        poll(page, lambda: any(page.evaluate("() => window.__routine")), "the first scoring", 60.0)
+        first_line = next(text for text in page.evaluate("() => window.__routine") if text)
+        restored_line = f"the restored controller (generation {generation}), scored on"
+        assert first_line.startswith(restored_line), first_line
+        assert "new controller" not in first_line + notice(page)
     finally:
         second.stop()
