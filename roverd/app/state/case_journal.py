@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -38,9 +38,9 @@ from roverd.app.state.case_records import (
     Case,
     Damage,
     Scan,
+    base_records,
     case_record,
     cases_of,
-    encode_base,
     library_cases,
     record,
     scan,
@@ -51,6 +51,7 @@ from roverd.app.state.state_files import (
     LEGACY_CASES_FILE,
     Appended,
     Rewritten,
+    Streamed,
 )
 from roverd.errors import StateError
 
@@ -66,9 +67,12 @@ JOURNAL_MIN_BYTES = 1_000_000
 the base is rewritten."""
 
 
-def base_token(compactions: int, blob: bytes, serials: list[int]) -> str:
-    """The name of one base: how many compactions made it, and a hash of its cases."""
-    digest = hashlib.blake2b(blob, digest_size=8)
+def base_token(compactions: int, cells: Iterable[bytes], serials: list[int]) -> str:
+    """The name of one base: how many compactions made it, and a hash of its cases (their
+    cells in order, hashed one by one: the same as hashing them joined, without the copy)."""
+    digest = hashlib.blake2b(digest_size=8)
+    for blob in cells:
+        digest.update(blob)
     digest.update(struct.pack(f"<{len(serials)}q", *serials))
     return f"{compactions}-{digest.hexdigest()}"
 
@@ -278,10 +282,12 @@ class CaseJournal:
         return compact
 
     def _compact(self, after: _Written, items: list[tuple[int, Case]], spec: HistogramSpec) -> Rewritten:
-        blob = b"".join(case[0] for _, case in items)
-        token = base_token(after.compactions, blob, [serial for serial, _ in items])
-        data = encode_base(items, spec.to_dict(), token, after.compactions, sorted(after.excluded))
+        token = base_token(after.compactions, (case[0] for _, case in items), [serial for serial, _ in items])
+        # made record by record as it is written: the library is not copied whole (27 MB more
+        # at the roverd profile's full store, three copies before)
+        size, records = base_records(items, spec.to_dict(), token, after.compactions, sorted(after.excluded))
         header = record({"format": JOURNAL_FORMAT, "version": JOURNAL_VERSION, "base": token})
-        after.base, after.base_bytes, after.journal_bytes = token, len(data), len(header)
+        after.base, after.base_bytes, after.journal_bytes = token, size, len(header)
         self.compactions_written += 1
-        return Rewritten(((CASES_FILE, data), (CASES_JOURNAL_FILE, header)), removed=(LEGACY_CASES_FILE,))
+        return Rewritten(((CASES_FILE, Streamed(records, size)), (CASES_JOURNAL_FILE, header)),
+                         removed=(LEGACY_CASES_FILE,))

@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -51,19 +51,35 @@ def library_cases(cases: TrainingCases) -> list[tuple[int, Case]]:
             in zip(cases.serials, cases.encoded(), cases.sources, cases.thumbnails, strict=True)]
 
 
+def _head_text(head: dict[str, Any]) -> bytes:
+    return json.dumps(head, separators=(",", ":")).encode("utf-8")
+
+
 def record(head: dict[str, Any], blobs: Sequence[bytes] = ()) -> bytes:
-    """One record: its framing, the JSON `head` and the `blobs` it describes."""
-    text = json.dumps(head, separators=(",", ":")).encode("utf-8")
-    payload = _LENGTH.pack(len(text)) + text + b"".join(blobs)
-    return _HEAD.pack(MAGIC, len(payload), zlib.crc32(payload)) + payload
+    """One record: its framing, the JSON `head` and the `blobs` it describes (the blobs are
+    copied once, into the record)."""
+    text = _head_text(head)
+    parts = [_LENGTH.pack(len(text)), text, *blobs]
+    crc = 0
+    for part in parts:
+        crc = zlib.crc32(part, crc)
+    return b"".join([_HEAD.pack(MAGIC, sum(len(part) for part in parts), crc), *parts])
+
+
+def record_size(head: dict[str, Any], blobs: Sequence[bytes] = ()) -> int:
+    """The length of `record(head, blobs)`, without making it."""
+    return _HEAD.size + _LENGTH.size + len(_head_text(head)) + sum(len(blob) for blob in blobs)
+
+
+def _case_head(serial: int, case: Case, extra: dict[str, Any]) -> dict[str, Any]:
+    cells, command, source, thumb = case
+    return {**extra, "add": [[int(serial), int(command), source, len(cells), len(thumb)]]}
 
 
 def case_record(serial: int, case: Case, **extra: Any) -> bytes:
     """The record of one case: `add` with its serial, command, source and sizes, then its
     packed cells and thumbnail (`extra`: more head fields, such as the journal's base)."""
-    cells, command, source, thumb = case
-    return record({**extra, "add": [[int(serial), int(command), source, len(cells), len(thumb)]]},
-                  (cells, thumb))
+    return record(_case_head(serial, case, extra), (case[0], case[3]))
 
 
 @dataclass(frozen=True)
@@ -212,15 +228,35 @@ def cases_of(head: dict[str, Any], blobs: memoryview, where: str) -> list[tuple[
     return cases
 
 
+def base_records(
+    cases: Sequence[tuple[int, Case]], spec: dict[str, Any], token: str, compactions: int,
+    excluded: Sequence[int],
+) -> tuple[int, Callable[[], Iterator[bytes]]]:
+    """cases.base, one record at a time: its length, and a call that makes its records in
+    order (the head, one record per case, oldest first, the head again), so a compaction
+    writes the base without holding a second copy of the library (`encode_base` joins them)."""
+    head = record({"format": BASE_FORMAT, "version": BASE_VERSION, "spec": spec, "count": len(cases),
+                   "journal_base": token, "compactions": compactions,
+                   "excluded": sorted(int(s) for s in excluded)})
+
+    def records() -> Iterator[bytes]:
+        yield head
+        for serial, case in cases:
+            yield case_record(serial, case)
+        yield head
+
+    size = 2 * len(head) + sum(record_size(_case_head(serial, case, {}), (case[0], case[3]))
+                               for serial, case in cases)
+    return size, records
+
+
 def encode_base(
     cases: Sequence[tuple[int, Case]], spec: dict[str, Any], token: str, compactions: int,
     excluded: Sequence[int],
 ) -> bytes:
-    """cases.base: the head, one record per case (oldest first), the head again."""
-    head = record({"format": BASE_FORMAT, "version": BASE_VERSION, "spec": spec, "count": len(cases),
-                   "journal_base": token, "compactions": compactions,
-                   "excluded": sorted(int(s) for s in excluded)})
-    return head + b"".join(case_record(serial, case) for serial, case in cases) + head
+    """cases.base as one bytes object: the head, one record per case (oldest first), the head
+    again."""
+    return b"".join(base_records(cases, spec, token, compactions, excluded)[1]())
 
 
 @dataclass

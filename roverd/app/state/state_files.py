@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -233,11 +233,26 @@ class Appended:
 
 
 @dataclass(frozen=True)
+class Streamed:
+    """A whole file's bytes made piece by piece as it is written (a compaction's cases.base), so
+    the file is never held in memory at once: `pieces` makes them, `size` is their length."""
+
+    pieces: Callable[[], Iterator[bytes]]
+    size: int
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self) -> Iterator[bytes]:
+        return self.pieces()
+
+
+@dataclass(frozen=True)
 class Rewritten:
     """Whole files to replace, one after the other (cases.base, then its fresh journal), and
     files these replace, removed once they are written (an older cases.npz)."""
 
-    files: tuple[tuple[str, bytes], ...]
+    files: tuple[tuple[str, bytes | Streamed], ...]
     removed: tuple[str, ...] = ()
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from roverd.app.state.state_files import LOCK_FILE
@@ -35,8 +35,11 @@ STATE_FILE_MODE = 0o600
 """The mode of every state file written (only the daemon's user reads them)."""
 
 
-def atomic_write(path: Path, data: bytes, before_rename: Callable[[Path], None] | None = None) -> None:
-    """Write `data` to `path` atomically (temp file, fsync, rename, fsync of the directory).
+def atomic_write(
+    path: Path, data: bytes | Iterable[bytes], before_rename: Callable[[Path], None] | None = None
+) -> None:
+    """Write `data` (bytes, or its pieces in order) to `path` atomically (temp file, fsync,
+    rename, fsync of the directory).
 
     A write that fails (a full disk, say) removes its temp file, so a partial file never
     holds the space that the next try, or the rest of the daemon, needs.
@@ -48,7 +51,8 @@ def atomic_write(path: Path, data: bytes, before_rename: Callable[[Path], None] 
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, STATE_FILE_MODE)
         with open(fd, "wb") as handle:
             os.fchmod(fd, STATE_FILE_MODE)  # a temp file left by a crash keeps its old mode
-            handle.write(data)
+            for piece in (data,) if isinstance(data, bytes) else data:
+                handle.write(piece)
             handle.flush()
             os.fsync(handle.fileno())
         if before_rename is not None:
