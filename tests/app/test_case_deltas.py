@@ -3,8 +3,12 @@ results as whole snapshots, and the whole snapshot again when the worker holds a
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import pickle
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,6 +20,8 @@ from roverd.app.learning.evolution_worker import (
     CaseSnapshot,
     ChunkJob,
     ChunkResult,
+    hold_part,
+    in_parts,
     run_chunk,
     snapshot_of,
 )
@@ -182,3 +188,92 @@ def test_a_worker_takes_no_values_from_another_story_with_the_same_serials(world
     assert after.best_fitness == alone.best_fitness
     assert after.state is not None and alone.state is not None
     np.testing.assert_array_equal(after.state.population, alone.state.population)
+
+
+def test_a_whole_snapshot_goes_in_parts_each_one_message_and_evolves_bit_identically(world: World) -> None:
+    """A snapshot of more than PART_BYTES of cells reaches a pool worker in parts, each one
+    pickled message of about that size (the pool's feeder thread keeps the last message it
+    pickled, the worker a message's pickle and what it unpickles): the same chunk as the
+    whole snapshot, bit for bit."""
+    cases, library, _ = world
+    supervisor = EvolutionSupervisor(
+        CONFIG, lambda version: snapshot_of(version, cases, library), lambda c, r: None,
+        log=EventLog(echo=False))
+    supervisor.begin()
+    job = supervisor.job(3)
+    assert isinstance(job.data, CaseSnapshot)
+    case = max(len(cells) for cells in cases.packed().cells)
+    part_bytes = 3 * case
+    parts, last = in_parts(job, {}, part_bytes)
+    assert len(parts) >= 3 and isinstance(parts[0], CaseSnapshot)
+    assert all(isinstance(part, CaseDelta) for part in parts[1:]) and isinstance(last.data, CaseDelta)
+    whole = len(pickle.dumps(job.data))
+    models = library.histograms.nbytes  # the first part carries the road models too
+    for message in [*parts, last.data]:
+        assert len(pickle.dumps(message)) < part_bytes + case + models + 2000 < whole / 2
+    assert in_parts(job, {}, 10 * whole) == ([], job)  # small enough: sent whole
+
+    evolution_worker._CACHE = evolution_worker._Cache()
+    assert all(hold_part(pickle.loads(pickle.dumps(part))) for part in parts)
+    parted = run_chunk(shipped(last)[0])
+    evolution_worker._CACHE = evolution_worker._Cache()
+    alone = run_chunk(shipped(job)[0])
+    assert parted.data_fingerprint == alone.data_fingerprint != ""
+    assert states([parted]) == states([alone])
+    # a worker that lost a part (another snapshot in between) asks for the whole one
+    evolution_worker._CACHE = evolution_worker._Cache()
+    assert all(hold_part(part) for part in parts[:-1])
+    assert run_chunk(last).needs_data
+
+
+class PickledPool(ProcessPoolExecutor):
+    """A process pool as its queue sees it, without the process: every call is pickled (its
+    size kept, by function) and run here."""
+
+    def __init__(self) -> None:
+        super().__init__(max_workers=1)
+        self.messages: list[tuple[str, int]] = []
+
+    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> Future[Any]:
+        data = pickle.dumps((fn, args, kwargs))
+        self.messages.append((fn.__name__, len(data)))
+        call, given, named = pickle.loads(data)
+        future: Future[Any] = Future()
+        future.set_result(call(*given, **named))
+        return future
+
+
+async def test_the_supervisor_sends_a_pool_worker_a_whole_snapshot_in_parts(
+    world: World, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cases, library, _ = world
+    case = max(len(cells) for cells in cases.packed().cells)
+    monkeypatch.setattr(evolution_worker, "PART_BYTES", 3 * case)
+    pools: list[PickledPool] = []
+
+    def pool() -> PickledPool:
+        pools.append(PickledPool())
+        return pools[-1]
+
+    evolution_worker._CACHE = evolution_worker._Cache()
+    supervisor = EvolutionSupervisor(
+        CONFIG, lambda version: snapshot_of(version, cases, library), lambda c, r: None,
+        log=EventLog(echo=False), executor_factory=pool)
+    task = asyncio.create_task(supervisor.run())
+    try:
+        supervisor.start()
+        for _ in range(500):
+            if supervisor.chunks >= 2:
+                break
+            await asyncio.sleep(0.01)
+        assert supervisor.chunks >= 2 and supervisor.snapshots_sent == 1
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    messages = pools[0].messages
+    names = [name for name, _ in messages]
+    first = names.index("run_chunk")
+    assert names[:first] == ["warm_up"] + ["hold_part"] * (first - 1) and first >= 4
+    whole = len(pickle.dumps(snapshot_of(0, cases, library)))
+    assert max(size for _, size in messages) < 3 * case + case + library.histograms.nbytes + 5000 < whole / 2

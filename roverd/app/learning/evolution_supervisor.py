@@ -37,6 +37,7 @@ from roverd.app.learning.evolution_worker import (
     cell_crcs,
     delta_of,
     run_chunk,
+    send_in_parts,
     snapshot_fingerprint,
     warm_up,
 )
@@ -389,6 +390,7 @@ class EvolutionSupervisor:
                     break
                 try:
                     executor = await self._ensure_executor()
+                    job = await send_in_parts(executor, job, self._crcs)
                     result = await loop.run_in_executor(executor, run_chunk, job)
                 except BrokenProcessPool:
                     self._executor = None

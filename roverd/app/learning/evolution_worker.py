@@ -11,18 +11,20 @@ packed cells, the rest named by their place in the snapshot it holds, about 40 k
 against the whole library's 5-7 MB. The delta names the fingerprint of the snapshot it
 extends and of the one it makes (`snapshot_fingerprint`: serials, labels, each case's CRC-32,
 the road models); a worker that holds another, or rebuilds another, answers `needs_data`
-and is sent the whole snapshot.
+and is sent the whole snapshot. A whole snapshot bigger than `PART_BYTES` of cells goes to a
+pool worker in parts (`in_parts`, `hold_part`), each one pickled message.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import threading
 import time
 import zlib
-from concurrent.futures import Executor, Future
-from dataclasses import dataclass
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -313,6 +315,69 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         seconds=time.perf_counter() - started,
         data_fingerprint=_CACHE.held.fingerprint if _CACHE.held is not None else "",
     )
+
+
+PART_BYTES = 4_000_000
+"""A whole snapshot goes to a pool worker in parts of about this many bytes of cells. Each
+part is one pickled message: the pool's queue feeder thread keeps the last message it
+pickled until it pickles the next (a whole 28 MB snapshot stayed in the daemon until the
+first chunk came back), and the worker holds a message's pickle and what it unpickles at
+once."""
+
+
+def _prefix(snapshot: CaseSnapshot, n: int) -> CaseSnapshot:
+    """The snapshot of the first `n` cases of `snapshot`."""
+    from roverd.core.cases import PackedCases
+
+    c = snapshot.cases
+    return replace(snapshot, cases=PackedCases(c.cells[:n], c.labels[:n], c.serials[:n], c.spec))
+
+
+def in_parts(
+    job: ChunkJob, crcs: dict[int, tuple[bytes, int]], part_bytes: int = PART_BYTES
+) -> tuple[list[CaseSnapshot | CaseDelta], ChunkJob]:
+    """A job that carries a whole snapshot of more than `part_bytes` of cells as the parts to
+    send before it (`hold_part`: a snapshot of its first cases, then deltas that each add
+    the next cases) and the job itself with the last delta, which makes the whole snapshot
+    again (its fingerprint is the whole one's); any other job as it is, with no parts.
+    `crcs`: the sender's cell CRCs by cells object (as `cell_crcs` keeps them; not changed)."""
+    snapshot = job.data
+    if not isinstance(snapshot, CaseSnapshot):
+        return [], job
+    cuts, size = [], 0
+    for i, cells in enumerate(snapshot.cases.cells[:-1]):
+        size += len(cells)
+        if size >= part_bytes:
+            cuts.append(i + 1)
+            size = 0
+    if not cuts:
+        return [], job
+    every = cell_crcs(snapshot.cases.cells, dict(crcs))
+    chain = [_prefix(snapshot, n) for n in cuts] + [snapshot]
+    prints = [snapshot_fingerprint(part, every[: len(part.cases)]) for part in chain]
+    parts: list[CaseSnapshot | CaseDelta] = [chain[0]]
+    parts += [delta_of(after, before, base, made)
+              for before, after, base, made in zip(chain, chain[1:], prints, prints[1:], strict=False)]
+    return parts[:-1], replace(job, data=parts[-1])
+
+
+def hold_part(data: CaseSnapshot | CaseDelta) -> bool:
+    """Worker entry point: keep one part of a snapshot sent in parts (`in_parts`); False when
+    a delta did not extend the snapshot held (the job after it then answers `needs_data`)."""
+    return _receive(data) is not None
+
+
+async def send_in_parts(executor: Executor, job: ChunkJob, crcs: dict[int, tuple[bytes, int]]) -> ChunkJob:
+    """Send a process pool's worker the parts of a job's whole snapshot (`in_parts`), one
+    message at a time; the job to run after them. Other executors (inline: nothing is
+    pickled) get the job as it is."""
+    if not isinstance(executor, ProcessPoolExecutor):
+        return job
+    parts, job = in_parts(job, crcs, PART_BYTES)
+    loop = asyncio.get_running_loop()
+    for part in parts:
+        await loop.run_in_executor(executor, hold_part, part)
+    return job
 
 
 def warm_up() -> int:
