@@ -38,8 +38,8 @@ FloatArray = npt.NDArray[np.float32]
 IntArray = npt.NDArray[np.int64]
 
 
-CaseSource = Literal["demonstration", "correction", "approval"]
-CASE_SOURCES: tuple[CaseSource, ...] = ("demonstration", "correction", "approval")
+CaseSource = Literal["demonstration", "correction", "approval", "asked"]
+CASE_SOURCES: tuple[CaseSource, ...] = ("demonstration", "correction", "approval", "asked")
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,8 +285,11 @@ class TrainingCases:
     @property
     def corrections(self) -> int:
         """Corrections evolution uses, all commands."""
-        return sum(1 for q in self._coached.values() for case in q
-                   if case.source == "correction" and not case.excluded)
+        return self.coached_of("correction")
+
+    def coached_of(self, source: CaseSource) -> int:
+        """Coached cases of `source` (`correction`, `approval`, `asked`) evolution uses."""
+        return sum(1 for q in self._coached.values() for case in q if case.source == source and not case.excluded)
 
     @property
     def ready(self) -> bool:

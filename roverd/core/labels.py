@@ -18,13 +18,19 @@ not choose when it happened:
   its `commit_at`) that a press came before, later than the lag, is dropped (`objected`); a
   decision that is no approval and no press relabelled is dropped (`unapproved`); an undo
   drops what waits (`undone`).
+- **A question** (the rover stands and asks, `ask`) waits, with no deadline, for its answer:
+  a press stores it as `asked` with the press's command (and the press's own first step is
+  then a `duplicate`); "go on" (`go_on`) stores it as an approval of the rover's command if
+  the person saw its frame, else drops it (`unseen`); a stop, a fault, a mode change or the
+  end of watching drops it (`interrupted`).
 With no lag (the thesis) every held step stores its case as it begins.
 
 Invariants (tests/core/test_labels.py tries them with hypothesis):
 1. Every step begun ends as exactly one of: stored with a label (one `RecordCase`, never two)
    or dropped and counted under one reason; until then it waits (`waiting`), never longer
-   than the lag, or for an approval its `commit_at`. (The control loop then stores each
-   `RecordCase` or refuses it and counts the refusal.) `begun == stored + dropped + waiting`.
+   than the lag, or for an approval its `commit_at`, or for a question its answer. (The
+   control loop then stores each `RecordCase` or refuses it and counts the refusal.)
+   `begun == stored + dropped + waiting`.
 2. A press's first step is stored with the press's command in the same call that began it
    (or dropped as `duplicate` when its press labelled a decision's frame).
 3. A case stored with another command than its step drove is a repeat or a decision
@@ -43,9 +49,9 @@ from roverd.core.commands import Command
 from roverd.core.mode_events import CaseKind, Effect, KeepFrame, RecordCase, Untaught, UntaughtReason
 from roverd.errors import InputError
 
-DropReason = Literal["repeat", "interrupted", "objected", "unapproved", "undone", "duplicate"]
+DropReason = Literal["repeat", "interrupted", "objected", "unapproved", "undone", "duplicate", "unseen"]
 DROP_REASONS: tuple[DropReason, ...] = ("repeat", "interrupted", "objected", "unapproved", "undone",
-                                        "duplicate")
+                                        "duplicate", "unseen")
 UNTAUGHT_REASONS: tuple[UntaughtReason, ...] = ("no step", "refused")
 
 
@@ -60,6 +66,7 @@ class _Waiting:
     rover: bool  # a decision of the rover's (else a hold's repeat)
     frame_seq: int | None = None  # a decision's frame
     frame_tag: int | None = None  # a frame kept for it (KeepFrame)
+    asked: bool = False  # a question: it waits for its answer, however long
 
     def case(self, command: Command, kind: CaseKind) -> RecordCase:
         return RecordCase(command, kind, self.frame_seq, self.frame_tag)
@@ -106,7 +113,7 @@ class Labeller:
 
     def next_deadline(self) -> float | None:
         """When `settle` next has something to do (None: nothing waits)."""
-        times = [self._due_at(w) for w in self._waiting]
+        times = [self._due_at(w) for w in self._waiting if not w.asked]
         return min(times) if times else None
 
     # ------------------------------------------------------------------ inputs
@@ -116,7 +123,7 @@ class Labeller:
         effects: list[Effect] = []
         kept = []
         for w in self._waiting:
-            if now < self._due_at(w):
+            if w.asked or now < self._due_at(w):
                 kept.append(w)
             elif w.commit_at is not None:
                 effects.append(self._store(w.case(w.command, w.kind)))
@@ -133,8 +140,8 @@ class Labeller:
         effects.extend(self._end_press())
         self._press = press = _Press(command, refused)
         for w in self._waiting:
-            if now < w.at + self.press_lag_s:  # (as settle() compares: one rounding for both)
-                effects.append(self._store(w.case(command, kind)))
+            if w.asked or now < w.at + self.press_lag_s:  # (as settle() compares: one rounding)
+                effects.append(self._store(w.case(command, "asked" if w.asked else kind)))
                 self.relabelled += w.command is not command
                 press.relabelled += 1
             else:
@@ -169,6 +176,25 @@ class Labeller:
         effects = self.settle(now)
         self.begun += 1
         self._waiting.append(_Waiting(now, commit_at, command, "approval", rover=True, frame_seq=frame_seq))
+        return effects
+
+    def ask(self, command: Command, now: float, frame_seq: int | None) -> list[Effect]:
+        """The rover stands and asks about its decision `command` on frame `frame_seq`."""
+        effects = self.settle(now)
+        self.begun += 1
+        self._waiting.append(_Waiting(now, None, command, "asked", rover=True, frame_seq=frame_seq,
+                                      asked=True))
+        return effects
+
+    def go_on(self, now: float, *, seen: bool) -> list[Effect]:
+        """"Go on": the question's decision is an approval if the person saw its frame."""
+        effects = self.settle(now)
+        for w in [w for w in self._waiting if w.asked]:
+            self._waiting.remove(w)
+            if seen:
+                effects.append(self._store(w.case(w.command, "approval")))
+            else:
+                self.dropped["unseen"] += 1
         return effects
 
     def release(self, now: float) -> list[Effect]:

@@ -97,6 +97,16 @@ class Decided:
 
     command: Command | None
     frame_seq: int | None = None
+    sure: bool = True  # False: unsure (roverd.core.confidence); with asking on, the rover asks
+
+
+@dataclass(frozen=True, slots=True)
+class GoOn:
+    """The person answered the rover's question with "go on" (drive your own command);
+    `frame` is the newest camera frame the page showed (-1: none), so an approval is
+    recorded only when the person saw the frame the question is about."""
+
+    frame: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,6 +200,7 @@ Event: TypeAlias = (
     | FaultCleared
     | SupervisionChanged
     | EditRequested
+    | GoOn
 )
 
 
@@ -226,7 +237,8 @@ class TakeRoadSample:
     """Add the bottom-centre patch of the newest frame to the road library."""
 
 
-CaseKind = Literal["demonstration", "correction", "approval"]
+CaseKind = Literal["demonstration", "correction", "approval", "asked"]
+"""`asked`: the person's press answered the rover's question, on the frame it asked about."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,6 +278,26 @@ class Intervened:
     """The operator overrode the controller in Autonomous with `command` (one press)."""
 
     command: Command
+
+
+@dataclass(frozen=True, slots=True)
+class Asked:
+    """The rover is unsure of `command` on frame `frame_seq`: it stands and asks for help."""
+
+    command: Command
+    frame_seq: int | None
+
+
+AnswerKind = Literal["press", "go on"]
+
+
+@dataclass(frozen=True, slots=True)
+class Answered:
+    """The person answered the question: with a press, or "go on" (`seen`: the page had shown
+    the frame asked about, so the rover's own command was stored as an approval)."""
+
+    how: AnswerKind
+    seen: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -327,6 +359,8 @@ Effect: TypeAlias = (
     | RecordCase
     | Untaught
     | Intervened
+    | Asked
+    | Answered
     | RequestDecision
     | StartEvolution
     | StopEvolution

@@ -1,47 +1,35 @@
 """The operating-mode state machine: events in, effects out; pure, time is a parameter.
 
-Modes: Idle (plain remote control), TrainVision (each drive step samples road), Training
-(each drive step records a training case; evolution runs once every command has enough
-cases), Autonomous (the controller picks each step) and a latched EStop that only an
-explicit reset clears.
+Modes: Idle (plain remote control), TrainVision (each step samples road), Training (each
+step records a case; evolution runs once every command has enough), Autonomous (the
+controller picks each step) and a latched EStop that only an explicit reset clears.
 
 Coaching (`coaching=True`, the roverd profile): in Autonomous a held command overrides the
-controller for the steps it is held and each such step is recorded as a correction; the
-mode stays Autonomous and evolution keeps running on the new cases. With an
-`approval_window_s`, a step the controller drives within that time after the operator's
-last correction is an approval: the operator is watching and let it stand. An approval is
-honest only once a person could have objected: it stays pending until the next decision
-plus `approval_margin_s` (a person's reaction time) and is recorded only if no press came
-in that time. Each is labelled on its decision's frame.
+controller for the steps it is held, each recorded as a correction; evolution keeps running.
+With an `approval_window_s`, a step the controller drives within that time after the last
+correction is an approval, pending until the next decision plus `approval_margin_s` (a
+person's reaction) and recorded only if no press came. Each is labelled on its decision's
+frame. Which command a step's case takes and when (the press lag, `press_lag_s`) is the
+`Labeller`'s (roverd.core.labels); the machine tells it each press, step, release and
+interruption. Without coaching (the thesis), a press in Autonomous takes over to Idle.
 
-Press lag (`press_lag_s`, Training and coaching): which command a step's case takes and
-when is the `Labeller`'s (roverd.core.labels): a press keeps its command; a hold's repeats
-and the rover's own steps wait the lag, a change of the command held relabels them and
-letting go drops the repeats. The machine tells it each press, step, release and
-interruption.
+Asking (`ask_for_help`, with coaching): a decision that is not sure (`Decided.sure`) is not
+driven; the rover stands and asks (`Asked`) until the person answers with a press (the
+question's frame is stored as `asked` with the press's command, and the press drives) or
+"go on" (`GoOn`: an approval of the rover's command if the page showed its frame, then the
+rover drives it). A stop, a fault, a mode change or the end of watching drops the question.
 
-Without coaching (the thesis), a press in Autonomous takes over to Idle.
+Supervised autonomy (`needs_watcher=True`, the daemon): Autonomous needs a person watching
+(SupervisionChanged). When none is left the rover stops and the mode goes to Idle saying
+why; it drives itself again only when asked again. No approval is recorded while unwatched.
 
-Supervised autonomy (`needs_watcher=True`, the daemon): Autonomous needs a person watching,
-as the remote policy reports it (SupervisionChanged: some paired client connected and
-answering). When none is left the rover stops and the mode goes to Idle saying why; it drives
-itself again only when a person asks for Autonomous again. No approval is recorded while
-nobody watches.
-
-Driving is step-wise as on the thesis robot: a step drives one command for `step_s`, then
-the motors stop; the next step starts `interval_s` after the previous one began. A held
-manual command repeats steps; in Autonomous the machine asks for a decision each interval.
-Steps are paced whatever the message rate: a command changed in the middle of a step takes
-effect at the next step, so at most one step (one road sample, one case) starts per
-interval. The one exception is coaching: a press during a step the controller decided takes
-that step over at once (the override), once.
-Teaching data (EditRequested: undo, exclude or include cases, clear cases or road, a fresh
-lineage) may change while a person drives by hand, in Idle, Train Vision and Training; in
-Autonomous and under a latched e-stop the request is refused with the reason. When an edit
-leaves some command below `min_per_command` (CasesChanged not ready), evolution stops until
-there are enough again.
-Safety wins every race: a fault (link, camera, watchdog) stops the motors and blocks
-driving until it clears; a release in a manual mode stops the motors; a stop latches.
+Driving is step-wise: a step drives one command for `step_s`, then the motors stop; the next
+starts `interval_s` after the previous one began, whatever the message rate (a held command
+repeats steps; in Autonomous the machine asks for a decision each interval). The one
+exception: in coaching a press during a decided step takes it over at once, once.
+Teaching data (EditRequested) may change only while a person drives by hand; elsewhere the
+request is refused with the reason. Safety wins every race: a fault stops the motors and
+blocks driving until it clears; a release in a manual mode stops the motors; a stop latches.
 
 The runtime feeds events with the current time to `handle`, calls `tick` at
 `next_deadline()`, and carries out the returned effects in order.
@@ -53,7 +41,9 @@ from roverd.core.commands import Command
 from roverd.core.labels import Labeller
 from roverd.core.mode_events import (
     STEP_END,
+    Answered,
     ApplyEdit,
+    Asked,
     CaseKind,
     CasesChanged,
     ControllerChanged,
@@ -67,6 +57,7 @@ from roverd.core.mode_events import (
     Event,
     FaultCleared,
     FaultRaised,
+    GoOn,
     Intervened,
     Mode,
     ModeCause,
@@ -103,6 +94,7 @@ class ModeMachine:
         needs_watcher: bool = False,
         approval_margin_s: float = 0.7,
         press_lag_s: float = 0.0,
+        ask_for_help: bool = False,
     ) -> None:
         for name, value in (("approval_window_s", approval_window_s),
                             ("approval_margin_s", approval_margin_s), ("press_lag_s", press_lag_s)):
@@ -110,11 +102,12 @@ class ModeMachine:
                 raise InputError(f"{name} {value}: must be >= 0")
         self.timing = timing
         self.coaching = coaching
-        self.approval_window_s = approval_window_s
-        self.approval_margin_s = approval_margin_s
-        self.press_lag_s = press_lag_s
+        self.approval_window_s, self.approval_margin_s = approval_window_s, approval_margin_s
+        self.press_lag_s, self.ask_for_help = press_lag_s, ask_for_help
         self.labels = Labeller(press_lag_s)  # which command each teaching step's case takes
         self.needs_watcher = needs_watcher
+        self.question: tuple[Command, int | None] | None = None  # (command, frame) asked about
+        self.questions = {"asked": 0, "press": 0, "go on": 0}  # asked, and answered how
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
         self.interventions = 0
         self.repeated_stops = 0  # STOPs that found the e-stop already latched
@@ -124,8 +117,7 @@ class ModeMachine:
         self.motion: Command | None = None
         self.faults: dict[str, str] = {}
         self.evolving = False
-        self.cases_ready = cases_ready
-        self.has_controller = has_controller
+        self.cases_ready, self.has_controller = cases_ready, has_controller
         self.awaiting_decision = False
         self._step_ends_at: float | None = None
         self._next_step_at: float | None = None
@@ -179,7 +171,9 @@ class ModeMachine:
         if isinstance(event, ModeRequested):
             return self._set_mode(event.mode, now, "operator")
         if isinstance(event, Decided):
-            return self._decided(event.command, now, event.frame_seq)
+            return self._decided(event.command, now, event.frame_seq, event.sure)
+        if isinstance(event, GoOn):
+            return self._go_on(event.frame, now)
         if isinstance(event, CasesChanged):
             self.cases_ready = event.ready
             if not event.ready and self.evolving:  # a person removed cases: wait for more
@@ -241,11 +235,11 @@ class ModeMachine:
             return False
         if self.mode.manual:
             return self.held is not None
-        return self.mode is Mode.AUTONOMOUS and not self.awaiting_decision
+        return self.mode is Mode.AUTONOMOUS and not self.awaiting_decision and self.question is None
 
     def _begin_step(
         self, command: Command, now: float, decided: bool = False, frame_seq: int | None = None,
-        at_press: bool = False,
+        at_press: bool = False, labelled: bool = True,
     ) -> list[Effect]:
         effects: list[Effect] = []
         if self.mode is Mode.TRAIN_VISION:
@@ -255,7 +249,7 @@ class ModeMachine:
         elif self._coached and not decided:
             self._last_correction_at = now
             effects.extend(self.labels.held_step(now, "correction", at_press=at_press))
-        elif self._coached:
+        elif self._coached and labelled:
             # An approval only once a person could have objected: the next decision plus a
             # reaction; unwatched, the decision still waits a press lag in case a press relabels it.
             commit_at = now + self.timing.interval_s + self.approval_margin_s if self._watching(now) else None
@@ -285,6 +279,10 @@ class ModeMachine:
         if self._coached:
             self.interventions += 1
             effects.append(Intervened(command))
+            if self.question is not None:  # the press answers the question (labels.press stored it)
+                self.question = None
+                self.questions["press"] += 1
+                effects.append(Answered("press"))
             self.awaiting_decision = False  # a decision still on its way is not driven
             self._last_correction_at = now
         override = self._coached and self.motion is not None and self._decided_step
@@ -388,6 +386,7 @@ class ModeMachine:
 
     def _halt(self, now: float) -> list[Effect]:
         self._last_correction_at = None
+        self.question = None
         effects = self.labels.interrupt(now, ends_press=True)
         self.held = None
         self.motion = None
@@ -396,7 +395,7 @@ class ModeMachine:
         self._next_step_at = None
         return effects
 
-    def _decided(self, command: Command | None, now: float, frame_seq: int | None = None) -> list[Effect]:
+    def _decided(self, command: Command | None, now: float, seq: int | None, sure: bool) -> list[Effect]:
         if self.mode is not Mode.AUTONOMOUS or not self.awaiting_decision:
             return []
         self.awaiting_decision = False
@@ -405,7 +404,23 @@ class ModeMachine:
         if command is None or (self.held is not None and self._coached):
             self._next_step_at = now + self.timing.interval_s
             return []
-        return self._begin_step(command, now, decided=True, frame_seq=frame_seq)
+        if self.ask_for_help and self._coached and not sure:  # stand still and ask
+            self.question = (command, seq)
+            self.questions["asked"] += 1
+            return [*self.labels.ask(command, now, seq), Asked(command, seq)]
+        return self._begin_step(command, now, decided=True, frame_seq=seq)
+
+    def _go_on(self, frame: int, now: float) -> list[Effect]:
+        """"Go on": drive the command asked about (an approval if the page showed its frame)."""
+        if self.question is None or self.mode is not Mode.AUTONOMOUS:
+            return [Rejected("go on", "the rover is not asking")]
+        command, frame_seq = self.question
+        self.question = None
+        self.questions["go on"] += 1
+        seen = frame_seq is not None and frame >= frame_seq
+        effects = [*self.labels.go_on(now, seen=seen), Answered("go on", seen)]
+        drives = not self.faults and self.held is None
+        return effects + (self._begin_step(command, now, decided=True, labelled=False) if drives else [])
 
     def _maybe_start_evolution(self) -> list[Effect]:
         learning = self.mode is Mode.TRAINING or self._coached
@@ -419,6 +434,7 @@ class ModeMachine:
         self.faults[kind] = detail
         kept = self.labels.interrupt(now, ends_press=False)
         self.motion = None
+        self.question = None
         self.awaiting_decision = False
         self._step_ends_at = None
         return ([StopMotors(f"fault {kind}: {detail}")] if new else []) + kept

@@ -26,7 +26,7 @@ Server -> client:
     {"v": 1, "type": "error", "field": "command", "message": str}
     {"v": 1, "type": "pong", "id": 7}
     {"v": 1, "type": "cases", "version": int, "after": int, "cases": [{"serial": int, "command": "F",
-     "source": "demonstration" | "correction" | "approval", "excluded": bool, "thumb": base64 JPEG}]}
+     "source": "demonstration" | "correction" | "approval" | "asked", "excluded": bool, "thumb": base64 JPEG}]}
 
 Everything here is pure and `parse_client_message` never raises. The policy (who drives, rate
 limits, the dead-man rule) is roverd.core.remote_session, one for every remote; the adapters
@@ -278,7 +278,7 @@ class CaseEntry(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     serial: int = Field(ge=1)
     command: Literal["F", "L", "R"]
-    source: Literal["demonstration", "correction", "approval"]
+    source: Literal["demonstration", "correction", "approval", "asked"]
     excluded: bool
     thumb: str = ""
 

@@ -1,0 +1,126 @@
+"""The rover asks for help: an unsure decision in coached Autonomous stands the rover still and
+asks; a press answers it with an `asked` case, "go on" with an approval where the page saw the
+frame; a stop, a fault, a mode change or the end of watching drops the question."""
+
+from __future__ import annotations
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from roverd.core import mode_events as ev
+from roverd.core.commands import COMMANDS, Command
+from roverd.core.mode_events import Mode
+from roverd.core.modes import ModeMachine
+
+F, L, R = Command.FORWARD, Command.LEFT, Command.RIGHT
+TIMING = ev.DriveTiming(step_s=0.3, interval_s=0.5, turn_step_s=0.15)
+
+
+def asking(ask: bool = True, lag: float = 0.6, watcher: bool = False) -> ModeMachine:
+    m = ModeMachine(TIMING, has_controller=True, cases_ready=True, coaching=True, approval_window_s=5.0,
+                    press_lag_s=lag, ask_for_help=ask, needs_watcher=watcher)
+    if watcher:
+        m.handle(ev.SupervisionChanged(True, "page"), 0.0)
+    assert ev.RequestDecision() in m.handle(ev.ModeRequested(Mode.AUTONOMOUS), 0.0)
+    return m
+
+
+def test_an_unsure_decision_is_not_driven_and_the_rover_asks() -> None:
+    m = asking()
+    effects = m.handle(ev.Decided(L, 7, sure=False), 0.05)
+    assert effects == [ev.Asked(L, 7)]
+    assert m.question == (L, 7) and m.questions["asked"] == 1
+    assert m.next_deadline() is None  # nothing drives, nothing is asked for, while it waits
+    assert m.tick(30.0) == []
+    assert m.labels.waiting == 1
+
+
+def test_a_sure_decision_and_asking_off_drive_as_before() -> None:
+    assert asking().handle(ev.Decided(L, 7, sure=True), 0.05) == [ev.Drive(L)]
+    assert asking(ask=False).handle(ev.Decided(L, 7, sure=False), 0.05) == [ev.Drive(L)]
+
+
+def test_a_press_answers_with_an_asked_case_on_the_frame_asked_about() -> None:
+    m = asking()
+    m.handle(ev.Decided(L, 7, sure=False), 0.05)
+    effects = m.handle(ev.DriveHeld(R), 4.0)  # long after the lag: a question has no deadline
+    assert ev.RecordCase(R, "asked", 7) in effects
+    assert ev.Answered("press") in effects and ev.Drive(R) in effects
+    assert sum(isinstance(e, ev.RecordCase) for e in effects) == 1  # no second case of the scene
+    assert m.question is None and m.questions["press"] == 1
+    assert m.labels.dropped["duplicate"] == 1
+
+
+def test_go_on_drives_the_rovers_command_and_approves_it_only_when_seen() -> None:
+    m = asking()
+    m.handle(ev.Decided(L, 7, sure=False), 0.05)
+    effects = m.handle(ev.GoOn(9), 2.0)
+    assert effects == [ev.RecordCase(L, "approval", 7), ev.Answered("go on", True), ev.Drive(L)]
+    assert m.questions["go on"] == 1
+    m.tick(2.15)
+    assert ev.RequestDecision() in m.tick(2.5)
+    assert m.labels.waiting == 0  # the step driven after "go on" waits for no second approval
+    m.handle(ev.Decided(F, 10, sure=False), 2.55)
+    unseen = m.handle(ev.GoOn(9), 3.0)  # the page showed an older frame than the one asked about
+    assert unseen == [ev.Answered("go on", False), ev.Drive(F)]
+    assert m.labels.dropped["unseen"] == 1
+    assert m.handle(ev.GoOn(12), 3.1) == [ev.Rejected("go on", "the rover is not asking")]
+
+
+def test_nobody_watching_a_stop_or_a_fault_drops_the_question() -> None:
+    m = asking(watcher=True)
+    m.handle(ev.Decided(L, 7, sure=False), 0.05)
+    m.handle(ev.SupervisionChanged(False, "web-1 left"), 1.0)
+    assert m.mode is Mode.IDLE and m.question is None and m.labels.dropped["interrupted"] == 1
+    m = asking()
+    m.handle(ev.Decided(L, 7, sure=False), 0.05)
+    m.handle(ev.FaultRaised("camera", "stale"), 1.0)
+    assert m.question is None
+    assert ev.RequestDecision() in m.handle(ev.FaultCleared("camera"), 1.5)  # it decides afresh
+    m.handle(ev.Decided(L, 8, sure=False), 1.55)
+    m.handle(ev.StopPressed("web-1"), 2.0)
+    assert m.question is None and m.labels.waiting == 0
+
+
+Step = tuple[str, Command, float]
+steps = st.lists(st.tuples(st.sampled_from(["unsure", "sure", "press", "go_on", "fault", "idle"]),
+                           st.sampled_from(COMMANDS), st.floats(0.0, 1.5)), min_size=1, max_size=20)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(steps, st.sampled_from([0.0, 0.6]))
+def test_every_question_ends_stored_or_dropped_and_counted(script: list[Step], lag: float) -> None:
+    """Invariant 1 of roverd.core.labels with questions: begun == stored + dropped + waiting,
+    and a question's case is on its own frame, `asked` by a press or an approval by "go on"."""
+    m = asking(lag=lag)
+    t, seq = 0.0, 0
+    effects: list[ev.Effect] = []
+    asked: dict[int, Command] = {}
+    for what, command, wait in script:
+        t += wait
+        effects += m.tick(t)
+        if what in ("unsure", "sure") and m.awaiting_decision:
+            seq += 1
+            out = m.handle(ev.Decided(command, seq, sure=what == "sure"), t)
+            if ev.Asked(command, seq) in out:
+                asked[seq] = command
+            effects += out
+        elif what == "press":
+            effects += m.handle(ev.DriveHeld(command), t) + m.handle(ev.Released("up"), t + 0.05)
+        elif what == "go_on":
+            effects += m.handle(ev.GoOn(seq), t)
+        elif what == "fault":
+            effects += m.handle(ev.FaultRaised("camera", "stale"), t) + m.handle(ev.FaultCleared("camera"), t)
+        elif what == "idle":
+            effects += m.handle(ev.ModeRequested(Mode.IDLE), t)
+            effects += m.handle(ev.ModeRequested(Mode.AUTONOMOUS), t)
+        labels = m.labels
+        assert labels.begun == labels.stored + labels.dropped_total + labels.waiting
+        assert (m.question is None) == (not any(w.asked for w in labels._waiting))
+    for case in (e for e in effects if isinstance(e, ev.RecordCase)):
+        if case.kind == "asked":
+            assert case.frame_seq in asked
+        elif case.kind == "approval" and case.frame_seq in asked:
+            assert case.command is asked[case.frame_seq]  # "go on": the rover's own command
+    assert m.questions["asked"] == len(asked)
+    assert m.questions["press"] + m.questions["go on"] <= m.questions["asked"]
