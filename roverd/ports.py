@@ -398,8 +398,9 @@ class RemoteChannel(Protocol):
         """Send this status to every client soon; never blocks."""
         ...
 
-    def publish_frame(self, jpeg: bytes) -> None:
-        """Offer the newest JPEG to every client; a client still busy with the last one skips it."""
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
+        """Offer the newest JPEG (of camera frame `camera`, -1: unknown) to every client; a
+        client still busy with the last one skips it."""
         ...
 
 

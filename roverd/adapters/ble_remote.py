@@ -240,7 +240,7 @@ class BleRemote:
     def publish_status(self, status: dict[str, object]) -> None:
         """A button box has no screen: nothing to send."""
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         """A button box has no screen: frames are not sent over BLE."""
 
     async def run(self, hub: RemoteHub) -> None:

@@ -135,6 +135,7 @@ class _Client:
     cases: str | None = None  # the newest case list asked for (up to ~0.5 MB: one at a time)
     frame: bytes | None = None
     frame_seq: int = 0
+    frame_camera: int = -1  # the camera frame the JPEG shows
     notices: list[str] = field(default_factory=list)
     frame_in_flight: bool = False
     frames_sent: int = 0
@@ -231,7 +232,7 @@ class WebRemote:
             client.status = self._status
             client.wake.set()
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         """Offer a JPEG to every client; one still sending the last frame skips this one."""
         now = self._clock.now()
         if (
@@ -246,6 +247,7 @@ class WebRemote:
                 client.frames_dropped += 1
             client.frame = jpeg
             client.frame_seq = self._frame_seq
+            client.frame_camera = camera
             client.wake.set()
 
     # ------------------------------------------------------------------ HTTP
@@ -419,7 +421,8 @@ class WebRemote:
                 if client.frame is not None:
                     jpeg, client.frame = client.frame, None
                     client.frame_in_flight = True
-                    await ws.send(encode(FrameNotice(seq=client.frame_seq, size=len(jpeg))))
+                    await ws.send(encode(FrameNotice(seq=client.frame_seq, size=len(jpeg),
+                                                  camera=client.frame_camera)))
                     await ws.send(jpeg)
                     client.frame_in_flight = False
                     client.frames_sent += 1

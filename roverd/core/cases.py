@@ -289,7 +289,8 @@ class TrainingCases:
 
     def coached_of(self, source: CaseSource) -> int:
         """Coached cases of `source` (`correction`, `approval`, `asked`) evolution uses."""
-        return sum(1 for q in self._coached.values() for case in q if case.source == source and not case.excluded)
+        return sum(1 for q in self._coached.values() for case in q
+                   if case.source == source and not case.excluded)
 
     @property
     def ready(self) -> bool:

@@ -18,6 +18,7 @@ and a decision is then sure by it (`Confidence.sure`): asking needs evidence of 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
@@ -26,13 +27,14 @@ import numpy.typing as npt
 
 from roverd.core.controller import Controller
 from roverd.core.net import forward, n_weights
-from roverd.core.regions import RegionLayout
-from roverd.core.vision import ImageArray, RoadLibrary
+from roverd.core.regions import RegionLayout, clip_boxes
+from roverd.core.vision import ImageArray, RoadLibrary, check_frame
 from roverd.errors import InputError
 
 Signal: TypeAlias = Literal["margin", "agreement", "novelty", "combined"]
 SIGNALS: tuple[Signal, ...] = ("margin", "agreement", "novelty", "combined")
 FloatArray = npt.NDArray[np.float64]
+SMALL = 10  # rows of one matrix product (box_values)
 
 
 def output_margin(outputs: npt.ArrayLike) -> float:
@@ -79,11 +81,49 @@ class Voters:
     def __len__(self) -> int:
         return int(self.weights.shape[0])
 
-    def votes(self, library: RoadLibrary, frame_bgr: ImageArray) -> npt.NDArray[np.int64]:
-        """Each net's command (0 forward, 1 left, 2 right) on one frame."""
-        values = library.region_probabilities(frame_bgr, self.unique_boxes).astype(np.float64)
+    def votes(
+        self, library: RoadLibrary, frame_bgr: ImageArray,
+        known: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+        models: npt.NDArray[np.float32] | None = None,
+    ) -> npt.NDArray[np.int64]:
+        """Each net's command (0 forward, 1 left, 2 right) on one frame; `known`: boxes whose
+        values are had already (the controller's, and its region values), not computed again;
+        `models`: `library.models()`, when the caller keeps them."""
+        values = np.full(len(self.unique_boxes), np.nan)
+        if known is not None:
+            boxes, had = np.asarray(known[0]), np.asarray(known[1], dtype=np.float64)
+            same = (self.unique_boxes[:, None, :] == boxes[None, :, :]).all(axis=2)  # (u, known)
+            found = same.any(axis=1)
+            values[found] = had[same.argmax(axis=1)[found]]
+        todo = np.flatnonzero(np.isnan(values))
+        if todo.size:
+            values[todo] = box_values(library, frame_bgr, self.unique_boxes[todo], models)
         inputs = values[self.index][:, None, :]  # (k, 1, n)
         return np.asarray(np.argmax(forward(self.weights, inputs)[:, 0], axis=1), dtype=np.int64)
+
+
+def box_values(library: RoadLibrary, frame_bgr: ImageArray, boxes: npt.ArrayLike,
+               models: npt.NDArray[np.float32] | None = None) -> FloatArray:
+    """`RoadLibrary.region_probabilities` of many boxes, the frame converted once (not per box);
+    `models`: `library.models()`, when the caller keeps them."""
+    import cv2
+
+    spec = library.spec
+    frame = check_frame(frame_bgr)
+    clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
+    converted = spec.convert(frame)
+    counts = np.empty((len(clipped), spec.total_bins), dtype=np.float32)
+    areas = np.empty(len(clipped), dtype=np.float32)
+    for i, (x0, y0, x1, y1) in enumerate(clipped):
+        hist = cv2.calcHist([converted[y0:y1, x0:x1]], list(spec.channels), None, list(spec.bins),
+                            spec.flat_ranges)
+        counts[i] = hist.ravel()
+        areas[i] = (x1 - x0) * (y1 - y0)
+    by_bin = (library.models() if models is None else models).T
+    # a product of at most SMALL rows at a time, as one decision's: a larger one is handed to a
+    # threaded BLAS, whose threads wait for busy cores (measured: 20-100x slower under load)
+    scores = np.concatenate([counts[i:i + SMALL] @ by_bin for i in range(0, len(counts), SMALL)])
+    return np.asarray((scores / areas[:, None]).max(axis=1), dtype=np.float64)
 
 
 def vote_share(votes: npt.ArrayLike, chosen: int) -> float:
@@ -205,16 +245,26 @@ class Judge:
     voters: Voters | None = None
     familiar: Familiar | None = None
 
+    @functools.cached_property
+    def _models(self) -> npt.NDArray[np.float32]:
+        """The controller's road models (its library never changes: a controller owns a copy)."""
+        return self.controller.library.models()
+
     def assess(self, frame_bgr: ImageArray) -> Assessment:
         """The controller's outputs on one frame (exactly `Controller.outputs`), its region
         values, the voters' commands and the frame's familiarity."""
         c = self.controller
-        values = c.region_values(frame_bgr)
-        outputs = np.asarray(forward(c.weights[None, :], values.astype(np.float64)[None, None, :])[0, 0],
-                             dtype=np.float64)
+        if getattr(c.outputs, "__func__", None) is Controller.outputs:  # the net on the values, once
+            values = c.region_values(frame_bgr)
+            outputs = np.asarray(forward(c.weights[None, :], values.astype(np.float64)[None, None, :])[0, 0],
+                                 dtype=np.float64)
+        else:  # a controller of its own kind (the simulator's rule-driven rover)
+            outputs = np.asarray(c.outputs(frame_bgr), dtype=np.float64)
+            wanted = self.voters is not None or self.familiar is not None
+            values = c.region_values(frame_bgr) if wanted else np.zeros(0, dtype=np.float32)
         votes = None
         if self.voters is not None and self.voters.layout == c.layout:
-            votes = self.voters.votes(c.library, frame_bgr)
+            votes = self.voters.votes(c.library, frame_bgr, known=(c.boxes, values), models=self._models)
         familiarity = None
         if self.familiar is not None and self.familiar.matches(c):
             familiarity = self.familiar.familiarity(values)

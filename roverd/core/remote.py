@@ -16,17 +16,21 @@ Client -> server (text frames, JSON, every message carries `"v": 1` and a `"type
     {"v": 1, "type": "clear", "what": "cases" | "road"}     delete every case, or the road library
     {"v": 1, "type": "fresh_lineage"}                       evolution starts over (lineage set aside)
     {"v": 1, "type": "cases", "after": 0}                   the stored cases; thumbnails above `after`
+    {"v": 1, "type": "go_on", "frame": 412}                 answer the rover's question: drive on
+                                                            (frame: the newest camera frame shown)
 
 Server -> client:
 
     {"v": 1, "type": "status", "status": {..., "seq": int}, "role": "driver" | "watcher",
      "has_driver": bool, "clients": int}                   seq: what a ping's `seen` acknowledges
-    {"v": 1, "type": "frame", "seq": int, "size": int}      followed by one binary frame (the JPEG)
+    {"v": 1, "type": "frame", "seq": int, "size": int, "camera": int}  then one binary frame (the
+                                                            JPEG); camera: its camera frame (-1: unknown)
     {"v": 1, "type": "role", "role": "driver" | "watcher", "reason": str}
     {"v": 1, "type": "error", "field": "command", "message": str}
     {"v": 1, "type": "pong", "id": 7}
     {"v": 1, "type": "cases", "version": int, "after": int, "cases": [{"serial": int, "command": "F",
-     "source": "demonstration" | "correction" | "approval" | "asked", "excluded": bool, "thumb": base64 JPEG}]}
+     "source": "demonstration" | "correction" | "approval" | "asked", "excluded": bool,
+     "thumb": base64 JPEG}]}
 
 Everything here is pure and `parse_client_message` never raises. The policy (who drives, rate
 limits, the dead-man rule) is roverd.core.remote_session, one for every remote; the adapters
@@ -192,6 +196,14 @@ class CasesRequest(_Message):
     after: int = Field(0, ge=0, le=2**53)
 
 
+class GoOnMessage(_Message):
+    """The rover asked for help and the person lets its own command stand (the driver's);
+    `frame`: the newest camera frame the page showed (-1: none yet)."""
+
+    type: Literal["go_on"] = "go_on"
+    frame: int = Field(-1, ge=-1, le=2**53)
+
+
 ClientMessage: TypeAlias = Annotated[
     DriveMessage
     | ReleaseMessage
@@ -206,13 +218,14 @@ ClientMessage: TypeAlias = Annotated[
     | ExcludeMessage
     | ClearMessage
     | FreshLineageMessage
-    | CasesRequest,
+    | CasesRequest
+    | GoOnMessage,
     Field(discriminator="type"),
 ]
 
 CLIENT_TYPES: tuple[str, ...] = (
     "drive", "release", "stop", "reset", "mode", "claim", "ping", "pair", "unpair",
-    "undo", "exclude", "clear", "fresh_lineage", "cases",
+    "undo", "exclude", "clear", "fresh_lineage", "cases", "go_on",
 )
 
 EditMessage: TypeAlias = UndoMessage | ExcludeMessage | ClearMessage | FreshLineageMessage
@@ -246,6 +259,7 @@ class FrameNotice(_Message):
     type: Literal["frame"] = "frame"
     seq: int = Field(ge=0)
     size: int = Field(ge=0)
+    camera: int = Field(-1, ge=-1)  # the camera frame it shows (the page's "go on" names it)
 
 
 class RoleMessage(_Message):
@@ -378,5 +392,13 @@ class ListCases:
     after: int
 
 
-RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode | Supervision | EditData
+@dataclass(frozen=True, slots=True)
+class GoOn:
+    """The driver `client` answered the rover's question with "go on", having shown `frame`."""
+
+    frame: int
+    client: str
+
+
+RemoteEvent: TypeAlias = Drive | Release | Stop | Reset | SetMode | Supervision | EditData | GoOn
 """What the remote policy (roverd.core.remote_session) puts on the runtime's queue."""

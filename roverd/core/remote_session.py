@@ -57,6 +57,8 @@ from roverd.core.remote import (
     EditData,
     EditMessage,
     ErrorReply,
+    GoOn,
+    GoOnMessage,
     ListCases,
     ModeMessage,
     PairBox,
@@ -426,7 +428,8 @@ class RemoteSession:
 
     def _driver_message(
         self, client: str,
-        message: DriveMessage | ReleaseMessage | ResetMessage | ModeMessage | EditMessage, now: float,
+        message: DriveMessage | ReleaseMessage | ResetMessage | ModeMessage | GoOnMessage | EditMessage,
+        now: float,
     ) -> list[RemoteEvent]:
         if isinstance(message, DriveMessage):
             return self._arbiter.drive(client, message.drive_command, now)
@@ -436,4 +439,6 @@ class RemoteSession:
             return [Reset(client)]
         if isinstance(message, ModeMessage):
             return [SetMode(message.mode, client)]
+        if isinstance(message, GoOnMessage):
+            return [GoOn(message.frame, client)]
         return [EditData(teaching_edit(message), client)]

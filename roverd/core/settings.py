@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from roverd.core.commands import Command
+from roverd.core.confidence import Signal
 from roverd.core.vision import HistogramSpec
 
 if TYPE_CHECKING:
@@ -165,6 +166,12 @@ class LearningConfig(Section):
     reversal_forward: bool = True
     # At most one forced forward step in this many decisions (1: no bound); docs/experiment.md.
     reversal_forward_every: int = Field(4, ge=1, le=1000)
+    # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
+    # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
+    ask_for_help: bool = True
+    ask_signal: Signal = "combined"
+    ask_threshold: float = Field(0.5, ge=0.0, le=1.0)
+    ask_voters: int = Field(5, ge=1, le=100)  # the lineage's best few who vote (agreement)
 
     def decider(self, controller: Controller) -> Decider:
         """The controller's decision rule under these settings."""
@@ -213,7 +220,7 @@ def mode_machine(drive: DriveConfig, learning: LearningConfig, *, needs_watcher:
     return ModeMachine(
         drive.timing(), coaching=learning.coaching, approval_window_s=learning.approval_window_s,
         needs_watcher=needs_watcher, approval_margin_s=learning.approval_margin_s,
-        press_lag_s=learning.press_lag_s,
+        press_lag_s=learning.press_lag_s, ask_for_help=learning.ask_for_help and learning.coaching,
     )
 
 

@@ -26,6 +26,8 @@ What it does with them (docs/simulator.md, "The operator as a person"):
   no longer agrees with its press. On a test lap it only watches (pings) and puts the rover
   back where the protocol says (`roverd.sim.course.drive_lap`).
 - When the rover leaves the felt it lets go, picks it up and puts it back on the centreline.
+- Coaching a rover that asks for help, it looks when asked and otherwise now and then, and
+  answers the questions (`roverd.sim.watching`, which also counts its looking time).
 
 What it meant against what was stored is `roverd.sim.label_audit`'s; its looks and presses
 against the noise-free rule (each press needed, noise or agreeing) are `roverd.sim.noise`'s.
@@ -40,7 +42,7 @@ import asyncio
 import itertools
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,10 +54,12 @@ from roverd.sim.course import Course, Direction, LapResult, drive_lap
 from roverd.sim.devices import SimBody, SimCamera
 from roverd.sim.hands import HandParams, Hands
 from roverd.sim.label_audit import LabelAudit
-from roverd.sim.noise import NoiseTally
 from roverd.sim.settings import SimConfig
 from roverd.sim.teacher import END_MARGIN_M, Teacher, start_of
 from roverd.sim.track import Pose, Track, wrap_angle
+from roverd.sim.watching import CoachedPass as CoachedPass
+from roverd.sim.watching import Demonstration as Demonstration
+from roverd.sim.watching import asking, coach_when_asked
 
 STANDING_POLL_S = 0.02  # how often a step-by-step person checks that the rover stands
 CLIENT = "person"
@@ -80,10 +84,11 @@ class PersonParams:
     placement_noise_m: float = 0.02
     placement_noise_deg: float = 4.0
     step_by_step: bool = False  # demonstrating, it taps one step at a time, the rover standing
+    watch_every_s: float = 0.0  # coaching a rover that asks: it glances this often (roverd.sim.watching)
 
     def __post_init__(self) -> None:
         for name in ("reaction_s", "lookaway_per_min", "lookaway_s", "placement_noise_m",
-                     "placement_noise_deg"):
+                     "placement_noise_deg", "watch_every_s"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise InputError(f"person {name} {value}: must be a finite number >= 0")
@@ -94,7 +99,8 @@ class PersonParams:
     def from_config(cls, config: SimConfig, look_s: float = 0.5) -> PersonParams:
         return cls(config.person_reaction_s, config.person_lookaway_per_min,
                    config.person_lookaway_s, look_s, config.placement_noise_m,
-                   config.placement_noise_deg, config.person_pace == "step_by_step")
+                   config.placement_noise_deg, config.person_pace == "step_by_step",
+                   config.person_watch_every_s)
 
 
 def reaction_time(rng: np.random.Generator, mean_s: float) -> float:
@@ -130,40 +136,6 @@ class Attention:
         self._start = after + float(self.rng.exponential(1.0 / self.rate))
         self._end = self._start + float(self.rng.exponential(self.mean_s))
         self.lookaways += 1
-
-
-@dataclass
-class Demonstration:
-    """What the person did demonstrating (Train Vision and Training)."""
-
-    steps: int = 0  # drive steps the rover made while the person held a button
-    presses: int = 0  # buttons pressed (a held button counts once, a tap once)
-    taps: int = 0  # of those, taps
-    placements: int = 0
-
-
-@dataclass
-class CoachedPass:
-    """One coaching pass: the person followed the rover driving itself and pressed."""
-
-    direction: int
-    steps: int = 0  # steps the rover made (its own and the person's)
-    presses: int = 0
-    taps: int = 0  # of the presses, taps
-    placements: int = 0
-    finished: bool = False
-    # the looks and the presses against the noise-free rule (`roverd.sim.noise`)
-    rule: NoiseTally = field(default_factory=NoiseTally)
-
-    @property
-    def looks(self) -> int:
-        """Judgements the person made."""
-        return self.rule.looks
-
-    @property
-    def looks_off_rule(self) -> int:
-        """Judgements (looks, not presses) that differed from the noise-free rule."""
-        return self.rule.differed
 
 
 class Person:
@@ -228,7 +200,7 @@ class Person:
     def publish_status(self, status: dict[str, object]) -> None:
         self.status = status
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         """The person watches the rover, not the video."""
 
     def send(self, message: ClientMessage) -> None:
@@ -389,8 +361,12 @@ class Person:
 
     async def coach_pass(self, track: Track, direction: int, max_steps: int) -> CoachedPass:
         """Follow the rover driving itself over one pass of `track` and press where the
-        judgement differs from what it does (module docstring)."""
+        judgement differs from what it does (module docstring); a rover that asks for help is
+        coached as `roverd.sim.watching` says (the person looks when asked)."""
+        if asking(self):
+            return await coach_when_asked(self, track, direction, max_steps)
         teacher = self.teacher
+        started = self.now()
         self.release()
         self._put_on_centreline(track, start_of(track), direction)
         self.audit.teaching = (track, direction)
@@ -423,6 +399,7 @@ class Person:
                     await self._press(wanted, error, record)
         self.release()
         record.steps = self.steps - first
+        record.look_s = record.seconds = self.now() - started  # it watched the whole pass
         self.audit.teaching = None
         return record
 

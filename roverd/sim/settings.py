@@ -72,6 +72,9 @@ class SimConfig(Section):
     # as the rover moves) or "step_by_step" (the thesis's rover moved one step a command:
     # it waits for the rover to stand, looks, and taps one step, forward included)
     person_pace: Literal["taps_and_holds", "step_by_step"] = "taps_and_holds"
+    # with [learning] ask_for_help, the coaching person looks when asked and otherwise once in
+    # this many seconds (a glance: one judgement); 0: it watches every step as without asking
+    person_watch_every_s: float = Field(5.0, ge=0.0, le=3600.0)
     # evolution's modeled compute on the rover (docs/simulator.md): a cost model by layout,
     # population and cases, from `cost_model` (a file `roverd bench` wrote; empty: the shipped
     # Raspberry Pi 4 figures), or, when this is above 0, a constant rate instead

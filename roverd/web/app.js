@@ -203,6 +203,9 @@
     return true;
   }
 
+  // ask.js: the rover's questions ("Not sure here: show me", "Go on") and the sure mark
+  const ask = window.RoverAsk ? window.RoverAsk(send) : null;
+
   function onMessage(data) {
     if (typeof data !== "string") {
       if (io.expectFrame) {
@@ -247,6 +250,7 @@
         break;
       case "frame":
         io.expectFrame = true;
+        if (ask) ask.frame(msg.camera);  // the camera frame the JPEG shows
         break;
       case "pong": {
         const answer = link.pong(msg.id, performance.now());
@@ -292,6 +296,7 @@
     createImageBitmap(blob).then((bmp) => {
       if (io.bitmap && io.bitmap.close) io.bitmap.close();
       io.bitmap = bmp;
+      if (ask) ask.shown();
       draw();
     }).catch(() => {});
   }
@@ -591,6 +596,7 @@
       el.outs.forEach((meter, i) => { meter.value = num(outs[i], 0); });
     }
     renderCoaching(status.coaching || {}, auto);
+    if (ask) ask.render(status, state.role === "driver");  // the question and the sure mark
   }
 
   // Presses that stored no case: shown, with the latest reason, until the person taps the note.

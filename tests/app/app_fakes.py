@@ -55,6 +55,8 @@ def small_config(**sections: dict[str, object]) -> RoverConfig:
             "seed": 3,
         },
         "remote": {"frame_rate": 5.0},
+        # the rover asks for help only where a test says so (tests/app/test_asking_daemon.py)
+        "learning": {"ask_for_help": False},
     }
     for name, values in sections.items():
         data.setdefault(name, {}).update(values)
@@ -199,7 +201,7 @@ class FakeRemote:
     def publish_status(self, status: dict[str, object]) -> None:
         self.statuses.append(status)
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         assert jpeg[:2] == b"\xff\xd8"
         self.frames += 1
 

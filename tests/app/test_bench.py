@@ -68,3 +68,14 @@ def test_bench_case_saves_counts_the_journal_against_the_whole_rewrite_in_one_ru
     assert result["whole_rewrite_mb_per_hour"] > 20 * result["journal_every_save_delay_mb_per_hour"]
     assert result["journal_mb_per_hour"] < result["journal_every_save_delay_mb_per_hour"]
     assert len(printable(result)) == 2
+
+
+def test_bench_decide_times_the_confidence_beside_the_outputs(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--only", "decide", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)["decide"]
+    for name in ("fixed10", "static32"):
+        row = result[name]
+        assert row["outputs_ms"] > 0 and row["margin_novelty_ms"] > 0 and row["all_signals_ms"] > 0
+        assert 1 <= row["distinct_voter_boxes"] <= result["voters"] * (32 if name == "static32" else 10)
+    assert main(["bench", "--only", "decide"]) == 0
+    assert "distinct boxes" in capsys.readouterr().out

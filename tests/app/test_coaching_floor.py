@@ -24,6 +24,9 @@ from roverd.sim.rover import RoverParams
 from roverd.sim.teacher import Teacher
 from roverd.sim.track import Pose, builtin_track
 
+# the person who watches every step (the rover does not ask for help): the floor these pin
+WATCHING: dict[str, dict[str, object]] = {"learning": {"ask_for_help": False}}
+
 
 def base_controller() -> Controller:
     library = RoadLibrary()
@@ -44,7 +47,8 @@ def test_a_person_without_noise_presses_a_rover_driving_the_rule_only_for_its_la
     no noise press and no needed one. It is still pressed now and then, where the person
     looks after a step began and before the next decision (the rule there differs from the
     right step it saw begin): those presses agree with the rule, and so did the step."""
-    quiet = parse_config({"sim": {"teacher_noise_deg": 0.0, "teacher_wrong_rate": 0.0}}, profile="roverd")
+    quiet = parse_config({"sim": {"teacher_noise_deg": 0.0, "teacher_wrong_rate": 0.0}, **WATCHING},
+                         profile="roverd")
     (coached,) = floor_passes(quiet, tmp_path)
     assert coached.finished and coached.steps > 50 and coached.placements == 0
     assert coached.rule.differed == 0 and coached.rule.noise == 0
@@ -56,7 +60,7 @@ def test_the_floor_of_the_person_is_its_own_noise(tmp_path: Path) -> None:
     """The default person, same seed, same passes: it presses the rule-driving rover, mostly
     off the rule (noise) or for its lag (agreeing); needed only where its own off-rule press
     drove the rover off the rule first; repeatable."""
-    config = parse_config({}, profile="roverd")
+    config = parse_config(WATCHING, profile="roverd")
     first = floor_passes(config, tmp_path / "a", laps=2)
     again = floor_passes(config, tmp_path / "b", laps=2)
     assert [p.presses for p in first] == [p.presses for p in again]

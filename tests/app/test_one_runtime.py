@@ -103,7 +103,7 @@ class Phone:
     def publish_status(self, status: dict[str, object]) -> None:
         """The phone shows it; nothing to check."""
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         """No video was asked for."""
 
 

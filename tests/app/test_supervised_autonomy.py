@@ -76,7 +76,7 @@ class HubRemote:
     def publish_status(self, status: dict[str, object]) -> None:
         pass
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         pass
 
     def connect(self, client: str) -> None:

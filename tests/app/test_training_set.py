@@ -11,7 +11,7 @@ import pytest
 
 from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
-from roverd.app.lab.training_set import TrainingSetSpec, run_training_set
+from roverd.app.lab.training_set import TrainingSetResult, TrainingSetSpec, run_training_set
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
 LOOP = {
@@ -144,7 +144,9 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     """Coaching passes follow the first controller: presses and steps are counted, coached
     cases reach evolution (which runs on through the passes, as in the daemon), and the test
     laps stay unaided."""
-    config = parse_config({"learning": {"coaching_laps": 2}, "evolution": {"population": 20},
+    # (the person watches every step: the rover does not ask; test_a_rover_that_asks... below)
+    config = parse_config({"learning": {"coaching_laps": 2, "ask_for_help": False},
+                           "evolution": {"population": 20},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
     result = run_training_set(spec, config)
@@ -188,7 +190,7 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     that a press keeps its command: measured 12 of 12 corners, 64 of the demonstration presses
     taps (with the hands alone, before that rule and schedule, 11 of 12). The full sets,
     `roverd sim` seeds 1-3, are in docs/simulator.md."""
-    config = parse_config({"learning": {"coaching_laps": 1},
+    config = parse_config({"learning": {"coaching_laps": 1, "ask_for_help": False},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed10", generations=300, seed=1, track=str(loop_file))
     result = run_training_set(spec, config)
@@ -196,6 +198,40 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     assert result.case_counts == (25, 25, 25) and len(result.interventions) == 1
     assert result.hands == "touch" and result.demonstration_taps == 64
     assert result.corners_passed == 12, [lap.failed for lap in result.laps]
+
+
+def test_a_rover_that_asks_is_coached_by_a_person_who_looks_when_asked(loop_file: Path) -> None:
+    """The same reduced coaching with `[learning] ask_for_help` on and against it off: the rover
+    asks, every question is answered (a press stores an `asked` case on the frame asked
+    about, "go on" an approval), the needed ones are counted, and the person, who glances
+    only every `[sim] person_watch_every_s` and when asked, looks at the rover for part of each
+    pass, where the one who watches every step looks all of it. (Whether the asking person
+    looks for less time in all depends on how often the rover asks and how long it then
+    stands: docs/experiment.md, "Asking for help".)"""
+    def coached(ask: bool) -> TrainingSetResult:
+        config = parse_config({"learning": {"coaching_laps": 2, "ask_for_help": ask,
+                                            "ask_signal": "margin", "ask_threshold": 0.3},
+                               "evolution": {"population": 20},
+                               "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
+        spec = TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
+        return run_training_set(spec, config, floor=False)
+
+    asked, watched = coached(True), coached(False)
+    questions = asked.help_requests
+    assert questions["asked"] > 0 and questions["answered"] == questions["asked"]
+    assert 0 <= questions["needed"] <= questions["asked"] and questions["go_on"] <= questions["answered"]
+    assert watched.help_requests == {"asked": 0, "answered": 0, "go_on": 0, "needed": 0}
+    pressed = questions["answered"] - questions["go_on"]
+    stored = asked.label_agreement.get("asked", (0, 0))[1]
+    assert 0 < stored <= pressed if pressed else stored == 0  # a press answer stores an asked case
+    summary = asked.to_dict()
+    assert summary["help_requests"] == questions
+    assert [p["asked"] for p in summary["coaching_passes"]] == list(asked.questions_asked)
+    assert summary["person_look_s"] == pytest.approx(sum(asked.coaching_look_s), abs=0.01)
+    passes = zip(asked.coaching_look_s, asked.coaching_s, strict=True)
+    assert all(0 < look < length for look, length in passes)
+    assert watched.coaching_look_s == watched.coaching_s and all(s > 0 for s in watched.coaching_s)
+    assert asked.corners_total == watched.corners_total  # the test laps are driven (unaided)
 
 
 def test_a_step_by_step_person_taps_every_step_and_labels_the_scene_it_judged(loop_file: Path) -> None:

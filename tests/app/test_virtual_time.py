@@ -122,7 +122,7 @@ class ScriptedPhone:
         self.statuses += 1
         self.status = status
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         raise AssertionError("no video was asked for")
 
 

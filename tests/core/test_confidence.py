@@ -11,6 +11,7 @@ from roverd.core.confidence import (
     Judge,
     Voters,
     best_genomes,
+    box_values,
     output_margin,
     vote_share,
 )
@@ -119,3 +120,32 @@ def test_judge_gives_the_controllers_own_outputs_and_all_signals() -> None:
     assert new.confidence(0).margin < sure.confidence(1).margin
     other = Controller(LAYOUT, np.array([3, 3]), _weights(1), _library(), 0.25)
     assert Judge(other, None, judge.familiar).assess(_frame(1.0)).familiarity is None  # other regions
+
+
+def test_box_values_are_algorithm_1s_and_known_boxes_are_not_computed_again() -> None:
+    rng = np.random.default_rng(3)
+    frame = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    frame[100:300, 200:400] = ROAD
+    library = _library()
+    layout = RegionLayout.parse("fixed10")
+    boxes = layout.boxes(layout.random_coords(rng, 1)[0])
+    assert np.allclose(box_values(library, frame, boxes), library.region_probabilities(frame, boxes),
+                       rtol=0, atol=1e-6)
+    w = n_weights(1)
+    genomes = np.zeros((1, w + 2))
+    genomes[0, :w] = _weights(1)
+    voters = Voters.of(LAYOUT, genomes)
+    road = _frame(1.0)
+    assert voters.votes(library, road).tolist() == [1]  # road in its box: left
+    known = (np.array([[0, 0, 120, 80]]), np.array([0.0]))  # told the box holds no road
+    assert voters.votes(library, road, known=known).tolist() == [2]  # so it is not computed again
+
+
+def test_a_controller_of_its_own_kind_decides_by_its_own_outputs() -> None:
+    class Fixed(Controller):
+        def outputs(self, frame_bgr: np.ndarray) -> np.ndarray:
+            return np.array([0.0, 0.0, 1.0])
+
+    fixed = Fixed(LAYOUT, np.array([0, 0]), _weights(1), _library(), 0.25)
+    a = Judge(fixed).assess(_frame(1.0))
+    assert a.outputs.tolist() == [0.0, 0.0, 1.0] and a.confidence(2).margin == 1.0

@@ -363,7 +363,8 @@ def test_stop_is_always_on_screen(daemon: Daemon, browser: Any, width: int, heig
 
 
 COACHED_MINUTES = 12  # the scripted rover's coaching session before the page connects
-COUNTS_RE = re.compile(r"Presses (\d+) · cases kept (\d+) \(corrections (\d+), approvals (\d+)\)")
+# (the cases from the rover's questions, `asked`, are counted apart after the approvals)
+COUNTS_RE = re.compile(r"Presses (\d+) · cases kept (\d+) \(corrections (\d+), approvals (\d+), asked \d+\)")
 INKED_JS = """(id) => {
   const c = document.getElementById(id);
   const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;

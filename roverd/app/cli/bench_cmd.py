@@ -14,6 +14,7 @@ import cv2
 
 from roverd.bench.coaching_hour import bench_memory_coaching_hour
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
+from roverd.bench.decide import bench_decide, print_decide
 from roverd.bench.driving_writes import bench_driving_writes
 from roverd.bench.evolution import bench_cost_model, bench_history, bench_loop_lag
 from roverd.bench.loop_lag_sim import bench_loop_lag_sim
@@ -30,6 +31,7 @@ def sections() -> list[Section]:
     """Every benchmark section, in print order."""
     return [
         ("vision", bench_vision),
+        ("decide", bench_decide),
         ("generation", bench_generation),
         ("learning", bench_learning),
         ("render", bench_render),
@@ -234,6 +236,7 @@ PRINTERS: dict[str, Callable[[dict[str, Any]], None]] = {
     "generation": _print_generation,
     "learning": _print_learning,
     "cost_model": _print_cost_model,
+    "decide": print_decide,
 }
 
 

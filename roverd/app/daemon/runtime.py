@@ -131,6 +131,7 @@ class Runtime:
         if restored.history is not None:
             self.state.history = restored.history
         self.supervisor.restore(restored.lineage, restored.lineage_number)
+        self.learning.refresh_voters()  # a restored lineage votes at once
         self.machine.cases_ready = self.state.cases.ready
         self.machine.has_controller = self.state.controller is not None
         self.control.colours.restored()

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from roverd.app.state.paired_boxes import PairedBoxes
     from roverd.core.cases import TrainingCases
     from roverd.core.commands import Command
+    from roverd.core.confidence import Confidence, Familiar, Voters
     from roverd.core.controller import Controller, Decider
     from roverd.core.vision import RoadLibrary
     from roverd.ports import Camera, CameraSettings, Clock, FrameArray, MotorLink, RemoteChannel
@@ -64,6 +65,11 @@ class DaemonState:
     # what the restore at start could not read back (training cases lost, and why), shown
     # on every page until the daemon restarts; "" when nothing was lost
     restore_warning: str = ""
+    # how sure decisions are judged (roverd.core.confidence): the lineage's best few, who vote,
+    # the cases' region values under the controller's regions, and the newest decision's
+    voters: Voters | None = None
+    familiar: Familiar | None = None
+    confidence: Confidence | None = None
 
 
 def translate(item: QueueItem) -> mode_events.Event | Beat:
@@ -82,6 +88,8 @@ def translate(item: QueueItem) -> mode_events.Event | Beat:
         return mode_events.SupervisionChanged(item.watched, item.reason)
     if isinstance(item, remote_events.EditData):
         return mode_events.EditRequested(item.edit)
+    if isinstance(item, remote_events.GoOn):
+        return mode_events.GoOn(item.frame)
     return item
 
 

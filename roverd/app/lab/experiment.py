@@ -138,6 +138,8 @@ class SetResult:
     label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
     demonstration_presses: int = 0
     cases_refused: int = 0  # recorded cases the control loop refused (two on their way already)
+    coaching_look_s: tuple[float, ...] = ()  # the person's looking time per coaching pass
+    help_requests: dict[str, int] = field(default_factory=dict)  # the rover's questions
 
     @property
     def success(self) -> float:
@@ -168,7 +170,7 @@ _FROM_SESSION = (
     "profile", "presses", "teaching_minutes", "interventions", "learning_seconds",
     "label_agreement", "demonstration_presses", "cases_refused", "coaching_needed", "coaching_noise",
     "coaching_agreeing", "coaching_floor", "floor_needed", "floor_noise", "floor_agreeing",
-    "coaching_placements", "needed_at", "looks_off_rule",
+    "coaching_placements", "needed_at", "looks_off_rule", "coaching_look_s", "help_requests",
 )
 
 PASS_FIGURES = ("interventions", "coaching_needed", "coaching_noise", "coaching_agreeing", "coaching_floor",
@@ -247,6 +249,11 @@ class ConfigurationResult:
             "middle_third_mean": sum(s.middle_third for s in self.sets) / len(self.sets),
             "best_fitness_mean": sum(s.best_fitness for s in self.sets) / len(self.sets),
             "coaching_passes": self.coaching_passes(),
+            # the person's effort a set: coaching presses plus put-backs, seconds spent looking
+            "coaching_effort": sum(sum(s.interventions) + sum(s.coaching_placements) for s in self.sets) / n,
+            "person_look_s": sum(sum(s.coaching_look_s) for s in self.sets) / n,
+            "help_requests": {k: sum(s.help_requests.get(k, 0) for s in self.sets)
+                              for k in ("asked", "answered", "go_on", "needed")},
             "thesis_table": c.table,
             "thesis_success": c.thesis_success,
             "thesis_best_set": c.thesis_best_set,

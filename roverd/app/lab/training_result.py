@@ -84,6 +84,14 @@ class TrainingSetResult:
     demonstration_taps: int = 0  # of the demonstration presses, taps
     coaching_taps: tuple[int, ...] = ()  # of the presses per coaching pass, taps
     coaching_placements: tuple[int, ...] = ()  # put-backs per coaching pass
+    coaching_look_s: tuple[float, ...] = ()  # seconds the person looked at the rover, per pass
+    coaching_s: tuple[float, ...] = ()  # how long each coaching pass took (simulated seconds)
+    # the rover's questions while coached (roverd.sim.watching), per pass: asked, answered,
+    # answered "go on", and needed (the rover's command differed from the noise-free rule)
+    questions_asked: tuple[int, ...] = ()
+    questions_answered: tuple[int, ...] = ()
+    questions_go_on: tuple[int, ...] = ()
+    questions_needed: tuple[int, ...] = ()
     reaction_s: float = 0.0  # the person's mean reaction time setting
     mean_reaction_s: float = 0.0  # the reaction times drawn, on average
     lookaways: int = 0  # times the person looked away
@@ -108,6 +116,13 @@ class TrainingSetResult:
         return (self.teacher_steps + self.coaching_steps) * self.decision_interval_s / 60.0
 
     @property
+    def help_requests(self) -> dict[str, int]:
+        """The rover's questions over the coaching passes: asked, answered (of which "go on"),
+        and needed (its command differed from the noise-free rule where it asked)."""
+        return {"asked": sum(self.questions_asked), "answered": sum(self.questions_answered),
+                "go_on": sum(self.questions_go_on), "needed": sum(self.questions_needed)}
+
+    @property
     def success(self) -> float:
         """Share of corners passed, 0..1."""
         return self.corners_passed / self.corners_total if self.corners_total else 0.0
@@ -128,6 +143,9 @@ class TrainingSetResult:
             "floor_noise": at(self.floor_noise, i),
             "floor_agreeing": at(self.floor_agreeing, i),
             "putbacks": at(self.coaching_placements, i),
+            "asked": at(self.questions_asked, i),
+            "look_s": round(self.coaching_look_s[i], 2) if i < len(self.coaching_look_s) else None,
+            "seconds": round(self.coaching_s[i], 2) if i < len(self.coaching_s) else None,
             "floor_putbacks": at(self.floor_placements, i),
             "looks": at(self.coaching_looks, i),
             "looks_off_rule": at(self.looks_off_rule, i),
@@ -159,6 +177,8 @@ class TrainingSetResult:
             "coaching_steps": self.coaching_steps,
             "interventions": list(self.interventions),
             "coaching_passes": self.coaching_passes(),
+            "help_requests": self.help_requests,
+            "person_look_s": round(sum(self.coaching_look_s), 2),
             "looks_off_rule": list(self.looks_off_rule),
             "floor_seconds": round(self.floor_seconds, 3),
             "corrections_kept": self.corrections_kept,

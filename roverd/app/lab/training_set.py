@@ -311,6 +311,7 @@ class _Story:
         # from here on, evolution stops), carries it to the test room and starts it again.
         # In a coached Autonomous evolution resumes on the same cases for one more budget.
         await switch(person, runtime, "idle")
+        runtime.machine.ask_for_help = False  # the test judges the controller alone: nobody answers
         test_track = load_track(spec.track)
         course = Course(test_track)
         camera.show(Renderer(world_for(test_track, sim), sim))
@@ -367,6 +368,12 @@ class _Story:
             demonstration_taps=demo.taps,
             coaching_taps=tuple(p.taps for p in passes),
             coaching_placements=tuple(p.placements for p in passes),
+            coaching_look_s=tuple(p.look_s for p in passes),
+            coaching_s=tuple(p.seconds for p in passes),
+            questions_asked=tuple(p.asked for p in passes),
+            questions_answered=tuple(p.answered for p in passes),
+            questions_go_on=tuple(p.go_on for p in passes),
+            questions_needed=tuple(p.asked_needed for p in passes),
             reaction_s=person.params.reaction_s,
             mean_reaction_s=float(np.mean(person.reactions)) if person.reactions else 0.0,
             lookaways=person.attention.lookaways,

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
     from roverd.core.cases import CaseValues, PackedCases, TrainingCases, ValuesCache
+    from roverd.core.confidence import Familiar
     from roverd.core.controller import Controller
     from roverd.core.evolve import EvolutionState, GAParams
     from roverd.core.regions import RegionLayout
@@ -208,6 +209,10 @@ class ChunkResult:
     controller: Controller | None = None
     seconds: float = 0.0
     data_fingerprint: str = ""  # of the snapshot the worker now holds (a job's data, or before)
+    # with a controller: the region values (C, n) of the cases (mirrors too) under its regions
+    # and their spread, what the daemon judges a frame's novelty against (it never builds a
+    # case table itself; the spread is computed here, off the daemon's loop)
+    familiar: Familiar | None = None
 
     @property
     def generation(self) -> int:
@@ -302,9 +307,13 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
             evolution.set_table(prepared.values)
     evolution.run(job.generations)
     _, best = evolution.best
-    controller = None
+    controller, familiar = None, None
     if best < job.reference_fitness:
+        from roverd.core.confidence import Familiar
+
         controller = evolution.controller(prepared.library, job.provenance)
+        inputs = prepared.values.values.inputs(controller.coords[None].astype(np.float64))[0]
+        familiar = Familiar.of(controller.coords, inputs)
     return ChunkResult(
         lineage=job.lineage,
         state=evolution.state,
@@ -312,6 +321,7 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         controller=controller,
         seconds=time.perf_counter() - started,
         data_fingerprint=_CACHE.held.fingerprint if _CACHE.held is not None else "",
+        familiar=familiar,
     )
 
 

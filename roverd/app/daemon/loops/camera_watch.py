@@ -66,7 +66,7 @@ class CameraWatch:
             return
         jpeg = await asyncio.to_thread(encode, frame.image, d.config.remote.jpeg_quality)
         for remote in d.devices.remotes:
-            remote.publish_frame(jpeg)
+            remote.publish_frame(jpeg, frame.seq)
 
     def fresh_frame(self, what: str) -> Frame | None:
         """The newest frame if the camera is fresh; else None, and the operator is told."""

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.app.daemon.colour_lock import ColourLock
+from roverd.app.daemon.loops.asking import Asking
 from roverd.app.daemon.loops.camera_watch import CameraWatch
 from roverd.app.daemon.loops.learning import Learning
 from roverd.app.daemon.loops.motors import Motors
@@ -60,6 +61,7 @@ class ControlLoop:
         # when each of the road library's newest samples was taken (this run's), for an undo
         self.sample_times: deque[float] = deque(maxlen=daemon.state.library.capacity)
         self.presses = PressTally()  # the coaching figures the page shows (presses, not cases)
+        self.asking = Asking(daemon)  # how sure each decision is, and the question waiting
         self._last_decided_seq = -1
         # the frames of the newest decisions, by sequence number: an approval (recorded a
         # reaction time later) or a correction of a decision stores the frame decided on
@@ -157,6 +159,7 @@ class ControlLoop:
                     # would follow the stop).
                     self._storing += 1
                     self._stored_frames.append(frame.seq)
+                    self.asking.case_stored(effect.frame_seq, effect.kind)
                     d.spawn("record", self._store_case(frame, effect.command, effect.kind, d.clock.now()))
             elif isinstance(effect, mode_events.Untaught):
                 self.untaught_text = untaught_notice(effect)
@@ -165,6 +168,8 @@ class ControlLoop:
             elif isinstance(effect, mode_events.Intervened):
                 self.presses.press(d.clock.now())
                 d.log("intervention", command=effect.command.letter, total=d.machine.interventions)
+            elif isinstance(effect, mode_events.Asked | mode_events.Answered):
+                self.asking.effect(effect)
             elif isinstance(effect, mode_events.RequestDecision):
                 d.spawn("decision", self._decide(self._interruptions))
             elif isinstance(effect, mode_events.StartEvolution):
@@ -381,16 +386,18 @@ class ControlLoop:
         d = self.daemon
         command: Command | None = None
         seq: int | None = None
+        sure = True
         try:
             async with asyncio.timeout(d.config.camera.stale_after_s):
                 frame = await self._frame_after_step()
             controller = d.state.controller
             if controller is not None:
-                # Algorithm 1 and the net cost ~1 ms here, several on a Pi: off the loop.
-                outputs = await asyncio.to_thread(controller.outputs, frame.image)
+                # Algorithm 1, the net and the confidence cost ~1 ms here, several on a Pi: off the loop.
+                assessment = await asyncio.to_thread(self.asking.judge(controller).assess, frame.image)
                 if interruptions == self._interruptions:
-                    command = self._choose(controller, outputs, frame)
+                    command = self._choose(controller, assessment.outputs, frame)
                     seq = frame.seq
+                    sure = self.asking.decided(assessment, int(command), seq)
                 else:  # the machine no longer waits for it: the fresh decider must not see it
                     d.log("decision_skipped", reason="a mode change, fault or stop came while deciding")
         except (TimeoutError, RoverError) as error:
@@ -398,7 +405,7 @@ class ControlLoop:
         except Exception as error:  # an odd frame must not end the daemon: no decision, no drive
             d.log("decision_failed", level="error", reason=f"{type(error).__name__}: {error}")
             command = None
-        d.events.put_nowait(mode_events.Decided(command, seq))
+        d.events.put_nowait(mode_events.Decided(command, seq, sure))
 
     def _choose(self, controller: Controller, outputs: npt.NDArray[np.float64], frame: Frame) -> Command:
         d = self.daemon

@@ -12,7 +12,9 @@ from roverd.app.learning.evolution_worker import CaseSnapshot, ChunkResult, snap
 from roverd.app.state.lineage import LineageSpec
 from roverd.app.state.persistence import CONTROLLER_FILE, HISTORY_FILE, LINEAGE_FILE
 from roverd.core import mode_events
+from roverd.core.confidence import Voters, best_genomes
 from roverd.core.controller import Controller
+from roverd.core.regions import RegionLayout
 
 
 class Learning:
@@ -52,6 +54,7 @@ class Learning:
         d = self.daemon
         previous = d.state.controller
         d.state.controller = controller
+        d.state.familiar = result.familiar  # the cases' values under its regions (the worker's)
         d.events.put_nowait(mode_events.ControllerChanged(True))
         d.state.history.swap(result.generation, result.best_fitness, time.time())
         d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
@@ -69,3 +72,14 @@ class Learning:
             self.mark(HISTORY_FILE)
         if lineage is not None:  # a fresh one too: its number must outlive a restart
             self.mark(LINEAGE_FILE)
+        self.refresh_voters()
+
+    def refresh_voters(self) -> None:
+        """The lineage's best few nets, who vote on each decision (`[learning] ask_voters`)."""
+        lineage = self.supervisor.lineage
+        state = lineage.state if lineage is not None else None
+        if state is None or not state.evaluated:
+            self.daemon.state.voters = None
+            return
+        genomes = best_genomes(state.population, state.fitness, self.daemon.config.learning.ask_voters)
+        self.daemon.state.voters = Voters.of(RegionLayout.parse(state.layout), genomes)

@@ -74,7 +74,8 @@ class StatusLoop:
                 "interventions": m.interventions,
                 "kept": sum(coached),
                 "corrections": s.cases.corrections,
-                "approvals": sum(coached) - s.cases.corrections,
+                "approvals": s.cases.coached_of("approval"),
+                "asked": s.cases.coached_of("asked"),  # cases from the rover's questions
                 "coached": {"F": coached[0], "L": coached[1], "R": coached[2]},
                 **self.control.presses.status(d.clock.now()),
             },
@@ -82,6 +83,7 @@ class StatusLoop:
             "evolution": {**supervisor.progress.as_status(), "error": supervisor.last_error},
             "decision": s.decision.letter if s.decision is not None else None,
             "decision_wait_ms": self.control.decision_wait_ms,
+            **self.control.asking.status(),  # confidence, question, questions
             "outputs": list(s.outputs),
             "link": {"connected": health.connected, "detail": health.detail},
             "camera": {"fps": round(float(camera.fps), 1), "stale": self.camera.stale,
