@@ -42,10 +42,15 @@ def _panel(points: list[tuple[str, int, float, float]], title: str, unit: str) -
     cv2.line(img, at(0, 97.0), at(x_max, 97.0), (0, 0, 200), 1)  # the target
     cv2.putText(img, title, (PAD, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
     cv2.putText(img, unit, (W // 2 - 60, H - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
-    for label, colour, x, y in points:
-        cv2.circle(img, at(x, y), 5, COLOURS[colour % len(COLOURS)], -1)
-        cv2.putText(img, label, (at(x, y)[0] + 7, at(x, y)[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
-                    COLOURS[colour % len(COLOURS)], 1)
+    for i, (label, colour, x, y) in enumerate(points):
+        tone = COLOURS[colour % len(COLOURS)]
+        cv2.circle(img, at(x, y), 5, tone, -1)
+        # marks lie close together: a number beside each (alternately above and below), named
+        # in the legend
+        cv2.putText(img, str(i + 1), (at(x, y)[0] + 4, at(x, y)[1] + (-8 if i % 2 else 18)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, tone, 1)
+        cv2.putText(img, f"{i + 1} {label}", (PAD + 10, H - PAD - 12 - 16 * (len(points) - 1 - i)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.42, tone, 1)
     return img
 
 
@@ -61,8 +66,9 @@ def main(argv: list[str]) -> int:
         for row in json.loads(Path(path).read_text(encoding="utf-8")):
             colour = configs.setdefault(row["config"], len(configs))
             success = 100.0 * row["success"]
-            effort.append((f"{label} {row['config']}", colour, float(row["coaching_effort"]), success))
-            looking.append((f"{label} {row['config']}", colour, float(row["person_look_s"]), success))
+            name = label if len(configs) == 1 else f"{label} {row['config']}"
+            effort.append((name, colour, float(row["coaching_effort"]), success))
+            looking.append((name, colour, float(row["person_look_s"]), success))
     picture = np.hstack([_panel(effort, "success against presses + put-backs a set", "presses + put-backs"),
                          _panel(looking, "success against looking time a set", "seconds looking")])
     cv2.imwrite(str(out), picture)

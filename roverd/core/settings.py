@@ -169,7 +169,7 @@ class LearningConfig(Section):
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
     ask_for_help: bool = True
-    ask_signal: Signal = "combined"
+    ask_signal: Signal = "novelty"
     ask_threshold: float = Field(0.5, ge=0.0, le=1.0)
     ask_voters: int = Field(5, ge=1, le=100)  # the lineage's best few who vote (agreement)
 

@@ -78,9 +78,7 @@ class Asking:
         d = self.daemon
         learning = d.config.learning
         c = d.state.confidence
-        question = d.machine.question
-        if question is None:
-            self.asked_at = None if d.machine.mode is not mode_events.Mode.AUTONOMOUS else self.asked_at
+        question = d.machine.question  # (a question dropped unanswered: the next Asked restarts the time)
         return {
             "confidence": c.as_status(learning.ask_signal, learning.ask_threshold) if c is not None else None,
             "question": None if question is None else {
