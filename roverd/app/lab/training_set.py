@@ -300,7 +300,8 @@ class _Story:
             coached = await person.coach_pass(track, 1 if number % 2 == 0 else -1, pass_cap)
             passes.append(coached)
             say(f"coaching pass {number + 1} of {laps}: {coached.presses} presses ({coached.taps} taps; "
-                f"{coached.rule.needed} needed, {coached.rule.noise} noise) in {coached.steps} steps "
+                f"{coached.rule.needed} needed, {coached.rule.noise} noise, "
+                f"{coached.rule.agreeing} agreeing) in {coached.steps} steps "
                 f"({coached.looks_off_rule} of {coached.looks} looks differed from the noise-free "
                 f"rule), {coached.placements} put back; corrections kept {cases.corrections}")
         if state.controller is None:
