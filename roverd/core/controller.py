@@ -1,13 +1,18 @@
 """The evolved controller: regions + net weights + road library, deciding a command per frame.
 
 Serialised as JSON (schema-validated on the way back in), with the histograms stored as
-base64 float32 so a saved controller decides exactly like the one that was evolved.
+zlib-compressed float32 in base64 (version 2; version 1, uncompressed, is still read) so a
+saved controller decides exactly like the one that was evolved. The road models are nearly
+all zeros: compressed they take about 3 kB instead of 154 kB, and coaching saves the
+controller up to twice a minute.
 """
 
 from __future__ import annotations
 
 import base64
 import json
+import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -23,7 +28,7 @@ from roverd.core.vision import HistogramSpec, ImageArray, RoadLibrary
 from roverd.errors import InputError, RoverError, StateError, first_problem
 
 FORMAT = "roverd-controller"
-VERSION = 1
+VERSION = 2
 
 
 class _SpecModel(BaseModel):
@@ -37,7 +42,7 @@ class _SpecModel(BaseModel):
 class _ControllerModel(BaseModel):
     model_config = ConfigDict(extra="forbid")
     format: Literal["roverd-controller"]
-    version: Literal[1]
+    version: Literal[1, 2]
     layout: str
     coords: list[int]
     weights: list[FiniteFloat]  # a NaN weight makes every output NaN: argmax says forward
@@ -45,7 +50,8 @@ class _ControllerModel(BaseModel):
     spec: _SpecModel
     capacity: int = Field(ge=1)
     histograms_shape: list[int]
-    histograms_b64: str
+    histograms_b64: str | None = None  # version 1: the float32 bytes
+    histograms_zlib_b64: str | None = None  # version 2: the float32 bytes, zlib-compressed
     provenance: dict[str, Any] = {}
 
 
@@ -104,7 +110,7 @@ class Controller:
                 "spec": self.library.spec.to_dict(),
                 "capacity": self.library.capacity,
                 "histograms_shape": list(hists.shape),
-                "histograms_b64": base64.b64encode(hists.tobytes()).decode("ascii"),
+                "histograms_zlib_b64": base64.b64encode(zlib.compress(hists.tobytes(), 6)).decode("ascii"),
                 "provenance": self.provenance,
             }
         )
@@ -136,7 +142,7 @@ class Controller:
         try:
             spec = HistogramSpec.from_dict(model.spec.model_dump())
             shape = tuple(model.histograms_shape)
-            raw = base64.b64decode(model.histograms_b64, validate=True)
+            raw = _histogram_bytes(model, 4 * math.prod(shape))
             hists = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
             library = RoadLibrary.from_histograms(spec, hists, model.capacity)
             return cls(
@@ -149,6 +155,26 @@ class Controller:
             )
         except (RoverError, ValueError) as error:
             raise StateError(f"{source}: {error}") from None
+
+
+def _histogram_bytes(model: _ControllerModel, size: int) -> bytes:
+    """The road models' float32 bytes as the file's version holds them (ValueError when they
+    are missing, not base64, or not zlib data of `size` bytes)."""
+    field = "histograms_b64" if model.version == 1 else "histograms_zlib_b64"
+    text = getattr(model, field)
+    if text is None:
+        raise ValueError(f"{field}: missing (version {model.version})")
+    data = base64.b64decode(text, validate=True)
+    if model.version == 1:
+        return data
+    inflate = zlib.decompressobj()
+    try:
+        raw = inflate.decompress(data, size + 1)  # never more than the shape holds
+    except zlib.error as error:
+        raise ValueError(f"{field}: not zlib data ({error})") from None
+    if len(raw) != size or not inflate.eof:
+        raise ValueError(f"{field}: not the {size} bytes histograms_shape says")
+    return raw
 
 
 _OPPOSITE = {Command.LEFT: Command.RIGHT, Command.RIGHT: Command.LEFT}

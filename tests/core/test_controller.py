@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import json
+import zlib
 
 import numpy as np
 import pytest
@@ -48,13 +50,37 @@ def test_json_round_trip_is_exact() -> None:
     np.testing.assert_array_equal(again.outputs(frame), controller.outputs(frame))
 
 
+def test_the_road_models_are_saved_compressed_and_a_version_1_file_still_reads() -> None:
+    controller = make_controller()
+    text = controller.to_json()
+    hists = np.ascontiguousarray(controller.library.histograms, dtype="<f4")
+    assert len(text) < len(base64.b64encode(hists.tobytes())) / 4  # mostly zeros
+    data = json.loads(text)
+    data.pop("histograms_zlib_b64")
+    data.update(version=1, histograms_b64=base64.b64encode(hists.tobytes()).decode("ascii"))
+    older = Controller.from_json(json.dumps(data))  # as roverd wrote it before
+    np.testing.assert_array_equal(older.library.histograms, controller.library.histograms)
+    np.testing.assert_array_equal(older.weights, controller.weights)
+
+
+def test_a_version_1_file_needs_its_uncompressed_field() -> None:
+    data = json.loads(make_controller().to_json())
+    data.update(version=1)
+    with pytest.raises(StateError, match="histograms_b64: missing"):
+        Controller.from_json(json.dumps(data), source="controller.json")
+
+
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda d: d.update(version=2), "version"),
+        (lambda d: d.update(version=3), "version"),
         (lambda d: d.update(weights=[0.0]), "weights"),
         (lambda d: d.update(layout="blob3"), "blob3"),
-        (lambda d: d.update(histograms_b64="***"), "controller.json"),
+        (lambda d: d.update(histograms_zlib_b64="***"), "controller.json"),
+        (lambda d: d.update(histograms_zlib_b64=base64.b64encode(b"not zlib").decode()), "not zlib data"),
+        (lambda d: d.update(histograms_zlib_b64=base64.b64encode(zlib.compress(bytes(10**6))).decode()),
+         "not the .* bytes histograms_shape says"),
+        (lambda d: d.pop("histograms_zlib_b64"), "histograms_zlib_b64: missing"),
         (lambda d: d.update(surprise=1), "surprise"),
         (lambda d: d.pop("coords"), "coords"),
     ],
