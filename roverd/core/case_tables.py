@@ -1,7 +1,7 @@
 """Case tables: what evolution computes from the stored cases, and the packed form it is sent.
 
 `pack_cells`/`unpack_cells` are a case's stored form (its 20 px cells' colour histograms,
-zlib-compressed). A `CaseTable` holds per case the cell integral image of every road
+sparse and zlib-compressed). A `CaseTable` holds per case the cell integral image of every road
 model's summed probability, from which the value of any grid box is four lookups;
 `RegionValues` holds every box value a layout can place; `PackedCases` is what an
 evolution worker is sent, and `CaseValues` what it keeps (box values only).
@@ -10,6 +10,7 @@ evolution worker is sent, and `CaseValues` what it keeps (box values only).
 from __future__ import annotations
 
 import functools
+import struct
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -199,27 +200,83 @@ class RegionValues:
 CellArray = npt.NDArray[np.uint16]
 
 
+SPARSE_CELLS = b"\x01"
+"""The first byte of packed cells in the sparse form (`pack_cells`). The dense form that
+roverd wrote before, the whole array zlib-compressed, starts with zlib's own 0x78."""
+MAX_BINS_RATIO = 64  # dense cells of a spec with up to this many times the bins are named as such
+_SPARSE_HEAD = struct.Struct("<III")  # values in the array, nonzero ones, gaps of 255 and more
+
+
 def pack_cells(cells: CellArray) -> bytes:
-    """Compressed bytes of a case's cell histograms (fast zlib; mostly zeros)."""
-    return zlib.compress(np.ascontiguousarray(cells, dtype="<u2").tobytes(), 1)
+    """Compressed bytes of a case's cell histograms: `SPARSE_CELLS`, then fast zlib of the
+    array's size, its nonzero count and long-gap count, the gap before each nonzero value (one
+    byte; 255 says the gap is the next of the long gaps, four bytes each, that follow) and
+    the nonzero values (two bytes each). A road frame's cells are 97 % zeros: 25 kB a case
+    instead of 43 kB as the dense array (the form before, still read), packed as fast."""
+    flat = np.ascontiguousarray(cells, dtype="<u2").ravel()
+    at = np.flatnonzero(flat)
+    gaps = np.diff(at, prepend=-1)
+    long_gaps = gaps[gaps >= 255].astype("<u4")
+    head = _SPARSE_HEAD.pack(flat.size, at.size, long_gaps.size)
+    body = np.minimum(gaps, 255).astype(np.uint8).tobytes() + long_gaps.tobytes() + flat[at].tobytes()
+    return SPARSE_CELLS + zlib.compress(head + body, 1)
+
+
+def _inflate(data: bytes, limit: int) -> bytes:
+    """zlib data inflated to at most `limit` bytes (StateError when not zlib, or longer)."""
+    inflate = zlib.decompressobj()
+    try:
+        raw = inflate.decompress(data, limit + 1)
+    except zlib.error as error:
+        raise StateError(f"stored cell histograms are not zlib data ({error})") from None
+    if len(raw) > limit or not inflate.eof:
+        raise StateError("stored cell histograms inflate past the size of their cells")
+    return raw
+
+
+def _sparse_values(data: bytes, size: int, hint: str) -> npt.NDArray[np.uint16]:
+    """The flat cell array of sparse packed cells (`pack_cells`) of `size` values (`hint`:
+    what that size is, for the error)."""
+    raw = _inflate(data, _SPARSE_HEAD.size + 7 * size)
+    if len(raw) < _SPARSE_HEAD.size:
+        raise StateError("stored cell histograms are cut short")
+    stored, n, n_long = _SPARSE_HEAD.unpack_from(raw)
+    if stored != size:
+        raise StateError(f"stored cell histograms hold {stored} values, not the {size} of {hint}")
+    if n > size or n_long > n or len(raw) != _SPARSE_HEAD.size + 3 * n + 4 * n_long:
+        raise StateError("stored cell histograms: their counts do not fit their bytes")
+    at = _SPARSE_HEAD.size
+    gaps = np.frombuffer(raw, np.uint8, n, at).astype(np.int64)
+    long_gaps = np.frombuffer(raw, "<u4", n_long, at + n).astype(np.int64)
+    values = np.frombuffer(raw, "<u2", n, at + n + 4 * n_long)
+    escaped = gaps == 255
+    if int(escaped.sum()) != n_long or (n_long and int(long_gaps.min()) < 255) or (n and int(gaps.min()) < 1):
+        raise StateError("stored cell histograms: their gaps do not read")
+    gaps[escaped] = long_gaps
+    places = np.cumsum(gaps) - 1
+    if n and int(places[-1]) >= size:
+        raise StateError("stored cell histograms: a value lies past the end of the cells")
+    flat = np.zeros(size, np.uint16)
+    flat[places] = values
+    return flat
 
 
 def unpack_cells(data: bytes, spec: HistogramSpec) -> CellArray:
-    """The (24, 32, bins) cell histograms of `pack_cells` bytes; StateError when they do not fit."""
-    try:
-        raw = zlib.decompress(data)
-    except zlib.error as error:
-        raise StateError(f"stored cell histograms are not zlib data ({error})") from None
+    """The (24, 32, bins) cell histograms of `pack_cells` bytes, sparse or dense (as roverd
+    wrote them before); StateError when they do not fit."""
     shape = (GRID_H, GRID_W, spec.total_bins)
-    if len(raw) != 2 * GRID_H * GRID_W * spec.total_bins:
-        raise StateError(
-            f"stored cell histograms hold {len(raw)} bytes, not the {2 * np.prod(shape)} of "
-            f"{shape[0]} x {shape[1]} cells x {shape[2]} bins ({spec}); was [vision] changed?"
-        )
-    cells = np.frombuffer(raw, dtype="<u2").reshape(shape)
+    size = GRID_H * GRID_W * spec.total_bins
+    hint = f"{shape[0]} x {shape[1]} cells x {shape[2]} bins ({spec}); was [vision] changed?"
+    if data[:1] == SPARSE_CELLS:
+        cells = _sparse_values(data[1:], size, hint).reshape(shape)
+    else:
+        raw = _inflate(data, 2 * size * MAX_BINS_RATIO)  # another spec's, named below
+        if len(raw) != 2 * size:
+            raise StateError(f"stored cell histograms hold {len(raw)} bytes, not the {2 * size} of {hint}")
+        cells = np.frombuffer(raw, dtype="<u2").reshape(shape).astype(np.uint16)
     if int(cells.sum(dtype=np.int64)) > FRAME_W * FRAME_H:
         raise StateError("stored cell histograms count more pixels than a frame has")
-    return cells.astype(np.uint16)
+    return cells
 
 
 IntegralCache = dict[tuple[int, str], FloatArray]
