@@ -108,7 +108,8 @@ async def test_coaching_appends_each_approval_and_restores_exactly(
     case = len(cells[0])
     # A whole rewrite per approval would be `approvals * full`; each append carries one case.
     assert counted.appended < approvals * (case + 200)
-    # The journal may grow to twice the base's size (at least JOURNAL_MIN_BYTES) before a compaction.
+    # The journal may grow to JOURNAL_RATIO times the base's size (at least JOURNAL_MIN_BYTES)
+    # before a compaction.
     assert counted.rewritten <= (approvals * case // full + 1) * (full + 100)
     assert counted.appended + counted.rewritten < approvals * full / 4
     same(runtime(tmp_path).state.cases, rt.state.cases)

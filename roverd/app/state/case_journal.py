@@ -2,12 +2,13 @@
 
 A save appends records to `cases.journal` naming the cases dropped since the last save and
 carrying the cases added, about 25 kB an approval, instead of rewriting the whole 5-7.5 MB
-`cases.base`. The base is rewritten (compacted) only when the journal has grown to twice
-the base's size (`JOURNAL_RATIO`, at least `JOURNAL_MIN_BYTES`), or when an append cannot
+`cases.base`. The base is rewritten (compacted) only when the journal has grown to three
+times the base's size (`JOURNAL_RATIO`, at least `JOURNAL_MIN_BYTES`), or when an append cannot
 say what changed (the first save of a process that restored no journal, a save that
 failed, a journal whose tail was cut short or that had a damaged record, a base read from
-an older `cases.npz`). So the bytes written stay within about 1.5 times the bytes of the new
-cases saved, and a restore replays at most about twice the base.
+an older `cases.npz`). So the bytes written stay within about 1.33 times the bytes of the
+new cases saved (1.5 at twice the base: a third of an hour of coaching's writes went to
+rewriting the base), and a restore replays at most about three times the base.
 
 Both files are framed records (roverd.app.state.case_records): each record has its own length
 and CRC-32, so a damaged byte costs the record it falls in. A save writes one record for
@@ -61,7 +62,7 @@ if TYPE_CHECKING:
 
 JOURNAL_FORMAT = "roverd.cases_journal"
 JOURNAL_VERSION = 1
-JOURNAL_RATIO = 2.0
+JOURNAL_RATIO = 3.0
 JOURNAL_MIN_BYTES = 1_000_000
 """The journal may grow to JOURNAL_RATIO times the base's size, and at least to this, before
 the base is rewritten."""
