@@ -66,8 +66,18 @@ def rss_mb(pid: int) -> float:
     return 0.0
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as handle:
+            return handle.read()
+    except OSError:
+        return b""
+
+
 def children(pid: int) -> list[int]:
-    """Child processes of every thread of `pid` (a pool spawned from a thread is its child)."""
+    """Child processes of every thread of `pid` (a pool spawned from a thread is its child),
+    but a child forked and not yet exec'd: it has its parent's command line and shares all of
+    its parent's pages, so its RSS, counted too, would double the parent's for an instant."""
     found: list[int] = []
     try:
         threads = os.listdir(f"/proc/{pid}/task")
@@ -79,7 +89,8 @@ def children(pid: int) -> list[int]:
                 found.extend(int(p) for p in handle.read().split())
         except OSError:
             continue
-    return found
+    own = _cmdline(pid)
+    return [child for child in found if _cmdline(child) != own]
 
 
 def stopped_lines(process: subprocess.Popen[str]) -> list[str]:

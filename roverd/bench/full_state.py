@@ -51,10 +51,11 @@ def write_full_state(state: Path) -> TrainingCases:
     return cases
 
 
-def write_hour_state(state: Path) -> TrainingCases:
+def write_hour_state(state: Path, journal_fill: float = 1.0) -> TrainingCases:
     """The state an hour of coaching leaves (each file at its bound): `write_full_state`'s
-    full libraries, the case base with its journal grown to just under its compaction bound, and
-    a history of HISTORY_LIMIT points with its swaps."""
+    full libraries, the case base with its journal grown to just under `journal_fill` of its
+    compaction bound (1: the largest journal a restore replays), and a history of
+    HISTORY_LIMIT points with its swaps."""
     import numpy as np
 
     from roverd.app.state.case_journal import JOURNAL_RATIO, CaseJournal
@@ -76,7 +77,7 @@ def write_hour_state(state: Path) -> TrainingCases:
         if base == 0:
             base = (state / CASES_FILE).stat().st_size
         journal_bytes = (state / "cases.journal").stat().st_size
-        if journal_bytes + 2 * len(pool[0]) > JOURNAL_RATIO * base:
+        if journal_bytes + 2 * len(pool[0]) > journal_fill * JOURNAL_RATIO * base:
             break
         cases.add_packed(bytes(bytearray(pool[k % len(pool)])), COMMANDS[k % 3], source="approval")
         k += 1

@@ -7,6 +7,7 @@ import json
 import signal
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from roverd.app.logs import parse_line
 from roverd.bench.daemon_process import (
@@ -16,9 +17,10 @@ from roverd.bench.daemon_process import (
     start_daemon,
 )
 from roverd.bench.full_state import write_full_state
+from roverd.bench.sim_world import less_the_world
 
 
-def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
+def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, Any]:
     """Resident memory of `roverd run` with full libraries while evolution runs (MB).
 
     The state directory holds 30 road samples, the roverd profile's full case library (45
@@ -27,7 +29,7 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
     the worker's RSS are sampled. With `sim` the daemon runs `--sim` (the simulated world is
     in memory too); without, it reads a video file through the OpenCV camera adapter and
     drives a serial link that is absent (it keeps reconnecting): the memory of the product
-    on the rover.
+    on the rover. With `sim` the simulated world's share is stated apart (`less_the_world`).
     """
 
     with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
@@ -64,7 +66,7 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
             if process.poll() is None:
                 process.kill()
                 process.wait()
-    return {
+    result = {
         "rss_idle_mb": idle,
         "rss_peak_mb": peak_main,
         "worker_rss_peak_mb": peak_worker,
@@ -74,6 +76,7 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, float]:
         "exit_code": float(process.returncode),
         "evolution_generations": float(generations),
     }
+    return less_the_world(result) if sim else result
 
 
 def _bench_device_config(directory: Path) -> Path:

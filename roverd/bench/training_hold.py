@@ -6,6 +6,7 @@ import asyncio
 import json
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from roverd.bench.daemon_process import (
     Sampler,
@@ -15,13 +16,15 @@ from roverd.bench.daemon_process import (
     start_daemon,
 )
 from roverd.bench.full_state import write_full_state
+from roverd.bench.sim_world import less_the_world
 
 
-def bench_memory_training_hold(seconds: float = 30.0, after_s: float = 10.0) -> dict[str, float]:
+def bench_memory_training_hold(seconds: float = 30.0, after_s: float = 10.0) -> dict[str, Any]:
     """RSS of `roverd run --sim` (daemon and worker together, MB) through a `seconds` hold
     in Training at the remote's rate limit: a driver holding the drive button and changing
     command with every message, 40 messages a second, evolving on full libraries; then
-    `after_s` after the release, while what was taken is stored."""
+    `after_s` after the release, while what was taken is stored. The simulated world's share
+    is stated apart (`less_the_world`)."""
     from roverd.adapters.settings import RemoteConfig
 
     rate = RemoteConfig().max_messages_per_s
@@ -57,7 +60,7 @@ def bench_memory_training_hold(seconds: float = 30.0, after_s: float = 10.0) -> 
             end = sampler.last_total
         finally:
             code = sampler.stop()
-    return {
+    return less_the_world({
         "seconds": seconds,
         "messages_per_s": rate,
         "cases_at_start": float(len(cases)),
@@ -68,4 +71,4 @@ def bench_memory_training_hold(seconds: float = 30.0, after_s: float = 10.0) -> 
         "rss_total_after_mb": end,
         "cases_stored": float(len(sampler.events("case"))),
         "exit_code": float(code),
-    }
+    })

@@ -12,6 +12,7 @@ from typing import Any
 
 import cv2
 
+from roverd.bench.budgets import mark
 from roverd.bench.coaching_hour import bench_memory_coaching_hour
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
 from roverd.bench.driving_writes import bench_driving_writes
@@ -94,11 +95,21 @@ def _print_generation(r: dict[str, Any]) -> None:
     )
 
 
+def _world(r: dict[str, Any], build: bool = False) -> str:
+    """What a `--sim` figure says of the simulated world's share (nothing for the others)."""
+    if "sim_world_mb" not in r:
+        return ""
+    built = (f" (building it took {r['sim_world_build_peak_mb']:.0f} MB more for a moment at the "
+             "start)") if build else ""
+    return (f", of which the simulated world {r['sim_world_mb']:.0f} MB: "
+            f"{r['rss_total_less_world_mb']:.0f} MB without it{built}")
+
+
 def _print_memory(r: dict[str, Any], title: str) -> None:
     print(f"{title} (30 road samples, {r['cases']:.0f} cases, controller history, evolving):")
     print(
         f"  daemon idle {r['rss_idle_mb']:.0f} MB, peak {r['rss_peak_mb']:.0f} MB; evolution worker "
-        f"{r['worker_rss_peak_mb']:.0f} MB; together {r['rss_total_peak_mb']:.0f} MB "
+        f"{r['worker_rss_peak_mb']:.0f} MB; together {r['rss_total_peak_mb']:.0f} MB{_world(r, True)} "
         f"(the cases take {r['case_store_mb']:.1f} MB as packed cell histograms)"
     )
 
@@ -162,27 +173,30 @@ def _print_training_hold(r: dict[str, Any]) -> None:
     print(f"roverd run --sim, a {r['seconds']:.0f} s hold in Training at {r['messages_per_s']:.0f} "
           "messages/s (the command changing with each), full libraries, evolving:")
     print(f"  daemon and worker together: idle {r['rss_idle_total_mb']:.0f} MB, "
-          f"peak {r['rss_total_peak_mb']:.0f} MB "
-          f"(daemon {r['rss_peak_mb']:.0f}, worker {r['worker_rss_peak_mb']:.0f}), after the release "
-          f"{r['rss_total_after_mb']:.0f} MB; {r['cases_stored']:.0f} cases stored; budget 250 MB")
+          f"peak {r['rss_total_peak_mb']:.0f} MB (daemon {r['rss_peak_mb']:.0f}, worker "
+          f"{r['worker_rss_peak_mb']:.0f}){_world(r)}; after the release {r['rss_total_after_mb']:.0f} MB; "
+          f"{r['cases_stored']:.0f} cases stored")
 
 
 def _print_coaching_hour(r: dict[str, Any]) -> None:
     print(f"roverd run --sim, coaching in Autonomous from the state an hour leaves (every file at its "
-          f"bound, a {r['journal_at_start_mb']:.1f} MB case journal replayed), {r['seconds']:.0f} s:")
+          f"bound, the case journal half way to its compaction, {r['journal_at_start_mb']:.1f} MB "
+          f"replayed), {r['seconds']:.0f} s:")
     print(f"  daemon and worker together: idle {r['rss_idle_total_mb']:.0f} MB, "
-          f"peak {r['rss_total_peak_mb']:.0f} MB "
-          f"(daemon {r['rss_peak_mb']:.0f}, worker {r['worker_rss_peak_mb']:.0f}); "
-          f"{r['corrections_stored']:.0f} corrections and {r['approvals_stored']:.0f} approvals stored; "
-          "budget 250 MB")
-    if "state_bytes_per_hour" in r:
-        prefix = "state_bytes_per_hour_"
-        names = [key[len(prefix):] for key in r if key.startswith(prefix)]
-        files = ", ".join(f"{name} {r[prefix + name] / 1e6:,.1f} MB ({r['state_saves_per_hour_' + name]:.0f})"
-                          for name in names)
-        print(f"  writes an hour at this rate: log {r['log_bytes_per_hour'] / 1e6:.1f} MB, state files "
-              f"{r['state_bytes_per_hour'] / 1e6:,.1f} MB ({r['state_saves_per_hour']:.0f} saves"
-              f"{': ' + files if files else ''}); {r['swaps_per_hour']:.0f} hot swaps; goal under 100 MB")
+          f"peak {r['rss_total_peak_mb']:.0f} MB (daemon {r['rss_peak_mb']:.0f}, worker "
+          f"{r['worker_rss_peak_mb']:.0f}){_world(r)}; {r['corrections_stored']:.0f} corrections and "
+          f"{r['approvals_stored']:.0f} approvals stored")
+    if r.get("autonomous_left"):
+        print(f"  AUTONOMOUS ENDED EARLY ({r['autonomous_left']}): the rest of the run was not coaching")
+    if not r.get("hot_swaps"):
+        print("  NO HOT SWAPS in this run: its writes say nothing of what swapped-in controllers write")
+    per = "state_bytes_per_hour_"
+    names = [key.removeprefix(per) for key in r if key.startswith(per)]
+    files = ", ".join(f"{name} {r['state_bytes_per_hour_' + name] / 1e6:,.1f} MB "
+                      f"({r['state_saves_per_hour_' + name]:.0f})" for name in names)
+    print(f"  writes an hour: {r['writes_mb_per_hour']:.1f} MB: log {r['log_bytes_per_hour'] / 1e6:.1f} MB, "
+          f"state files {r['state_bytes_per_hour'] / 1e6:,.1f} MB (saves: {files}); "
+          f"{r['hot_swaps']:.0f} hot swaps in the run, {r['swaps_per_hour']:,.0f} an hour")
 
 
 def _print_snapshot_deltas(r: dict[str, Any]) -> None:
@@ -266,8 +280,11 @@ def run(args: argparse.Namespace) -> int:
         results[name] = measure()
         if name == "cost_model":
             results[name]["written"] = str(save_cost_model(results[name], args))
+        marks = mark(name, results[name])  # `<figure>_budget` fields, and their lines
         if not args.json:
             PRINTERS.get(name, lambda r, n=name: _print_generic(n, r))(results[name])
+            for line in marks:
+                print(line)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
