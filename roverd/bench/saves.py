@@ -140,7 +140,9 @@ def bench_snapshot_deltas(new_cases: int = 10, seed: int = 0) -> dict[str, float
     library = RoadLibrary()
     for _ in range(30):
         library.add_sample(felt_track_frame(rng))
-    config = RoverConfig().evolution.model_copy(update={"population": 12})
+    # every job on the newest cases (the per-case schedule sends them only when it grants the
+    # generations they are owed, which the supervisor's task does, not `job`)
+    config = RoverConfig().evolution.model_copy(update={"population": 12, "generations_per_case": 0})
     supervisor = EvolutionSupervisor(config, lambda version: snapshot_of(version, cases, library, True),
                                      lambda c, r: None, log=EventLog(echo=False))
     supervisor.begin()
@@ -153,7 +155,8 @@ def bench_snapshot_deltas(new_cases: int = 10, seed: int = 0) -> dict[str, float
             supervisor.data_changed()
         job = supervisor.job(0)
         data = pickle.dumps(job.data)
-        (deltas if isinstance(job.data, CaseDelta) else whole).append(len(data))
+        if job.data is not None:
+            (deltas if isinstance(job.data, CaseDelta) else whole).append(len(data))
         supervisor.adopt(pickle.loads(pickle.dumps(run_chunk(pickle.loads(pickle.dumps(job))))))
     full = len(pickle.dumps(snapshot_of(0, cases, library, True)))
     per_case = float(np.mean(deltas)) if deltas else float(full)

@@ -68,3 +68,12 @@ def test_bench_case_saves_counts_the_journal_against_the_whole_rewrite_in_one_ru
     assert result["whole_rewrite_mb_per_hour"] > 20 * result["journal_every_save_delay_mb_per_hour"]
     assert result["journal_mb_per_hour"] < result["journal_every_save_delay_mb_per_hour"]
     assert len(printable(result)) == 2
+
+
+def test_bench_snapshot_deltas_sends_each_new_case_as_a_delta() -> None:
+    from roverd.bench.saves import bench_snapshot_deltas
+
+    result = bench_snapshot_deltas(new_cases=3)
+    # the first job carries the whole snapshot, each new case's job a delta of about one case
+    assert result["whole_snapshots_sent"] == 1 and result["deltas_sent"] == 3
+    assert result["delta_kb_per_new_case"] < result["whole_snapshot_kb"] / 50
