@@ -23,13 +23,15 @@ from roverd.bench.sim_world import less_the_world
 def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, Any]:
     """Resident memory of `roverd run` with full libraries while evolution runs (MB).
 
-    The state directory holds 30 road samples, the roverd profile's full case library (45
-    demonstrations and 120 coached cases), a controller and its history; a websocket client
-    switches to Training so that evolution runs in its worker process while the daemon's and
-    the worker's RSS are sampled. With `sim` the daemon runs `--sim` (the simulated world is
-    in memory too); without, it reads a video file through the OpenCV camera adapter and
-    drives a serial link that is absent (it keeps reconnecting): the memory of the product
-    on the rover. With `sim` the simulated world's share is stated apart (`less_the_world`).
+    The state directory holds 30 road samples, the roverd profile's full case library (its
+    demonstrations and coached cases), a controller and its history; a websocket client
+    switches to Training so that evolution runs in its worker process while the daemon's
+    RSS and its children's are sampled (the worker with every other process the daemon
+    started: the spawn pool's resource tracker, 13 MB; each peak on its own, summed). With
+    `sim` the daemon runs `--sim` (the simulated world is in memory too, its share stated
+    apart: `less_the_world`); without, it reads a video file through the OpenCV camera
+    adapter and drives a serial link that is absent (it keeps reconnecting): the memory of
+    the product on the rover.
     """
 
     with tempfile.TemporaryDirectory(prefix="roverd-bench-") as tmp:
@@ -53,7 +55,8 @@ def bench_memory(seconds: float = 6.0, sim: bool = True) -> dict[str, Any]:
                     while asyncio.get_running_loop().time() < end:
                         peak_main = max(peak_main, rss_mb(process.pid))
                         workers = children(process.pid)
-                        peak_worker = max([peak_worker] + [rss_mb(p) for p in workers])
+                        # every process the daemon started: the worker and the pool's resource tracker
+                        peak_worker = max(peak_worker, sum(rss_mb(p) for p in workers))
                         await asyncio.sleep(0.1)
                 return peak_main, peak_worker
 
