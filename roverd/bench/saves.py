@@ -19,7 +19,7 @@ from roverd.core.commands import COMMANDS, Command
 
 
 def realistic_cells(n: int = 24, seed: int = 0) -> list[tuple[bytes, Command]]:
-    """Packed cells of `n` felt-track views (about 25 kB a case, as the rover's frames give)."""
+    """Packed cells of `n` felt-track views (about 21 kB a case, as the rover's frames give)."""
     from roverd.bench.core import felt_track_frame
 
     rng = np.random.default_rng(seed)

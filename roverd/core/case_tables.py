@@ -204,55 +204,75 @@ SPARSE_CELLS = b"\x01"
 """The first byte of packed cells in the sparse form (`pack_cells`). The dense form that
 roverd wrote before, the whole array zlib-compressed, starts with zlib's own 0x78."""
 MAX_BINS_RATIO = 64  # dense cells of a spec with up to this many times the bins are named as such
-_SPARSE_HEAD = struct.Struct("<III")  # values in the array, nonzero ones, gaps of 255 and more
+# values in the array, nonzero ones, gaps of 255 and more, values of 255 and more; the size of
+# the gaps' zlib stream
+_SPARSE_HEAD = struct.Struct("<IIIII")
+_ESCAPE = 255  # a gap or value this large or larger: the byte says so, the next long one is it
+
+
+def _escaped(numbers: npt.NDArray[np.int64], long: str) -> tuple[bytes, bytes]:
+    """`numbers` as one byte each, `_ESCAPE` for the long ones, which follow as `long`."""
+    return (np.minimum(numbers, _ESCAPE).astype(np.uint8).tobytes(),
+            numbers[numbers >= _ESCAPE].astype(long).tobytes())
 
 
 def pack_cells(cells: CellArray) -> bytes:
-    """Compressed bytes of a case's cell histograms: `SPARSE_CELLS`, then fast zlib of the
-    array's size, its nonzero count and long-gap count, the gap before each nonzero value (one
-    byte; 255 says the gap is the next of the long gaps, four bytes each, that follow) and
-    the nonzero values (two bytes each). A road frame's cells are 97 % zeros: 25 kB a case
-    instead of 43 kB as the dense array (the form before, still read), packed as fast."""
+    """Compressed bytes of a case's cell histograms, sparse: `SPARSE_CELLS`, a head (the
+    array's size, its nonzero count, the counts of long gaps and large values, the gap
+    stream's length), then two fast zlib streams, the gap before each nonzero value and the
+    values, each a byte (`_ESCAPE`: the next of the long gaps, four bytes each, or of the
+    large values, two bytes each, that follow). A road frame's cells are 97 % zeros and the
+    counts small: 21 kB a case instead of 43 kB as the dense array (the form before, still
+    read), packed as fast."""
     flat = np.ascontiguousarray(cells, dtype="<u2").ravel()
     at = np.flatnonzero(flat)
-    gaps = np.diff(at, prepend=-1)
-    long_gaps = gaps[gaps >= 255].astype("<u4")
-    head = _SPARSE_HEAD.pack(flat.size, at.size, long_gaps.size)
-    body = np.minimum(gaps, 255).astype(np.uint8).tobytes() + long_gaps.tobytes() + flat[at].tobytes()
-    return SPARSE_CELLS + zlib.compress(head + body, 1)
+    gaps, long_gaps = _escaped(np.diff(at, prepend=-1), "<u4")
+    values, large = _escaped(flat[at].astype(np.int64), "<u2")
+    places = zlib.compress(gaps + long_gaps, 1)
+    head = _SPARSE_HEAD.pack(flat.size, at.size, len(long_gaps) // 4, len(large) // 2, len(places))
+    return SPARSE_CELLS + head + places + zlib.compress(values + large, 1)
 
 
 def _inflate(data: bytes, limit: int) -> bytes:
-    """zlib data inflated to at most `limit` bytes (StateError when not zlib, or longer)."""
+    """zlib data inflated to at most `limit` bytes (StateError when not zlib, longer, or with
+    bytes after its end)."""
     inflate = zlib.decompressobj()
     try:
         raw = inflate.decompress(data, limit + 1)
     except zlib.error as error:
         raise StateError(f"stored cell histograms are not zlib data ({error})") from None
-    if len(raw) > limit or not inflate.eof:
+    if len(raw) > limit or not inflate.eof or inflate.unused_data:
         raise StateError("stored cell histograms inflate past the size of their cells")
     return raw
 
 
+def _unescaped(raw: bytes, n: int, n_long: int, long: str, smallest: int) -> npt.NDArray[np.int64]:
+    """The `n` numbers of `_escaped` bytes (`raw`: the bytes, then the `n_long` long ones)."""
+    if len(raw) != n + n_long * np.dtype(long).itemsize:
+        raise StateError("stored cell histograms: their counts do not fit their bytes")
+    numbers = np.frombuffer(raw, np.uint8, n).astype(np.int64)
+    escaped = numbers == _ESCAPE
+    long_ones = np.frombuffer(raw, long, n_long, n).astype(np.int64)
+    if int(escaped.sum()) != n_long or (n_long and int(long_ones.min()) < _ESCAPE) or (
+            n and int(numbers.min()) < smallest):
+        raise StateError("stored cell histograms: their gaps or values do not read")
+    numbers[escaped] = long_ones
+    return numbers
+
+
 def _sparse_values(data: bytes, size: int, hint: str) -> npt.NDArray[np.uint16]:
-    """The flat cell array of sparse packed cells (`pack_cells`) of `size` values (`hint`:
-    what that size is, for the error)."""
-    raw = _inflate(data, _SPARSE_HEAD.size + 7 * size)
-    if len(raw) < _SPARSE_HEAD.size:
+    """The flat cell array of sparse packed cells (`pack_cells`, after its first byte) of
+    `size` values (`hint`: what that size is, for the error)."""
+    if len(data) < _SPARSE_HEAD.size:
         raise StateError("stored cell histograms are cut short")
-    stored, n, n_long = _SPARSE_HEAD.unpack_from(raw)
+    stored, n, n_long, n_large, gap_bytes = _SPARSE_HEAD.unpack_from(data)
     if stored != size:
         raise StateError(f"stored cell histograms hold {stored} values, not the {size} of {hint}")
-    if n > size or n_long > n or len(raw) != _SPARSE_HEAD.size + 3 * n + 4 * n_long:
+    if n > size or n_long > n or n_large > n or _SPARSE_HEAD.size + gap_bytes > len(data):
         raise StateError("stored cell histograms: their counts do not fit their bytes")
     at = _SPARSE_HEAD.size
-    gaps = np.frombuffer(raw, np.uint8, n, at).astype(np.int64)
-    long_gaps = np.frombuffer(raw, "<u4", n_long, at + n).astype(np.int64)
-    values = np.frombuffer(raw, "<u2", n, at + n + 4 * n_long)
-    escaped = gaps == 255
-    if int(escaped.sum()) != n_long or (n_long and int(long_gaps.min()) < 255) or (n and int(gaps.min()) < 1):
-        raise StateError("stored cell histograms: their gaps do not read")
-    gaps[escaped] = long_gaps
+    gaps = _unescaped(_inflate(data[at : at + gap_bytes], n + 4 * n_long), n, n_long, "<u4", 1)
+    values = _unescaped(_inflate(data[at + gap_bytes :], n + 2 * n_large), n, n_large, "<u2", 1)
     places = np.cumsum(gaps) - 1
     if n and int(places[-1]) >= size:
         raise StateError("stored cell histograms: a value lies past the end of the cells")

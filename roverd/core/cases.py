@@ -2,7 +2,7 @@
 
 A case keeps what evolution needs of its frame and nothing more: the colour histogram of
 each 20 px cell of the grid (`HistogramSpec.cell_histograms`), sparse and zlib-compressed,
-about 25 kB (43 kB as the dense array roverd stored before) against 530-710 kB for the frame
+about 21 kB (43 kB as the dense array roverd stored before) against 530-710 kB for the frame
 as PNG. It is exact: the value of any grid box under any
 road library is computed from it as from the frame, and a mirrored frame is the same cells
 in reversed column order. The tables evolution computes from the cases are in

@@ -4,6 +4,7 @@ bytes are a StateError, never another exception."""
 
 from __future__ import annotations
 
+import struct
 import zlib
 
 import numpy as np
@@ -58,7 +59,7 @@ def test_a_road_frame_packs_to_far_fewer_bytes_than_the_dense_form() -> None:
     for frame in frames:
         cells = spec.cell_histograms(frame)
         packed = pack_cells(cells)
-        assert len(packed) < 0.7 * len(dense(cells))  # 25 kB against 43 kB
+        assert len(packed) < 0.6 * len(dense(cells))  # 21 kB against 43 kB
         np.testing.assert_array_equal(unpack_cells(packed, spec), cells)
 
 
@@ -71,10 +72,36 @@ def test_empty_cells_pack_and_a_foreign_spec_is_named() -> None:
         unpack_cells(dense(zeros), HistogramSpec())
 
 
+def streams(packed: bytes) -> tuple[tuple[int, ...], bytes, bytes]:
+    """The head, the gaps' inflated stream and the values' of sparse packed cells."""
+    head = struct.unpack_from("<IIIII", packed, 1)
+    at = 1 + struct.calcsize("<IIIII")
+    return head, zlib.decompress(packed[at : at + head[4]]), zlib.decompress(packed[at + head[4] :])
+
+
+def packed_of(head: tuple[int, ...], gaps: bytes, values: bytes) -> bytes:
+    """Sparse packed cells of a head (its stream length set anew) and inflated streams."""
+    places = zlib.compress(gaps, 1)
+    return SPARSE_CELLS + struct.pack("<IIIII", *head[:4], len(places)) + places + zlib.compress(values, 1)
+
+
+def test_the_streams_are_what_the_head_says() -> None:
+    cells = np.zeros(SHAPE, np.uint16)
+    flat = cells.reshape(-1)
+    flat[[3, 3 + 300, 3 + 301]] = [5, 400, 255]  # a long gap, then a large value and one of 255
+    head, gaps, values = streams(pack_cells(cells))
+    assert head[:4] == (flat.size, 3, 1, 2)
+    assert gaps == bytes([4, 255, 1]) + struct.pack("<I", 300)
+    assert values == bytes([5, 255, 255]) + struct.pack("<HH", 400, 255)
+    assert packed_of(head, gaps, values) == pack_cells(cells)
+
+
 def test_a_zlib_bomb_is_refused_without_inflating_it() -> None:
     size = int(np.prod(SHAPE))
+    bomb = zlib.compress(bytes(100 * size))
+    head = struct.pack("<IIIII", size, 100, 0, 0, len(bomb))
     with pytest.raises(StateError, match="inflate past"):
-        unpack_cells(SPARSE_CELLS + zlib.compress(bytes(100 * size)), SMALL)
+        unpack_cells(SPARSE_CELLS + head + bomb + zlib.compress(bytes(100)), SMALL)
     with pytest.raises(StateError, match="inflate past"):
         unpack_cells(zlib.compress(bytes(200 * size)), SMALL)
 
@@ -84,20 +111,27 @@ def test_a_zlib_bomb_is_refused_without_inflating_it() -> None:
 def test_damaged_packed_cells_are_a_state_error_or_read_to_the_right_shape(
     cells: np.ndarray, data: st.DataObject
 ) -> None:
-    packed = bytearray(pack_cells(cells))
-    raw = bytearray(zlib.decompress(bytes(packed[1:])))
-    # damage the inflated form (what a checksum-passing but wrong record would hold), or the bytes
-    if data.draw(st.booleans()):
-        at = data.draw(st.integers(0, len(raw) - 1))
-        raw[at] ^= data.draw(st.integers(1, 255))
-        cut = data.draw(st.integers(0, len(raw)))
-        damaged = SPARSE_CELLS + zlib.compress(bytes(raw[:cut] if data.draw(st.booleans()) else raw))
-    else:
-        at = data.draw(st.integers(0, len(packed) - 1))
-        packed[at] ^= data.draw(st.integers(1, 255))
-        damaged = bytes(packed)
+    packed = pack_cells(cells)
+    head, gaps, values = streams(packed)
+    kind = data.draw(st.sampled_from(["bytes", "head", "gaps", "values"]))
+    if kind == "bytes":
+        damaged = bytearray(packed)
+        damaged[data.draw(st.integers(0, len(packed) - 1))] ^= data.draw(st.integers(1, 255))
+        damaged = damaged[: data.draw(st.integers(0, len(damaged)))] if data.draw(st.booleans()) else damaged
+    elif kind == "head":
+        edited = list(head)
+        edited[data.draw(st.integers(0, 3))] = data.draw(st.integers(0, 2**32 - 1))
+        damaged = bytearray(packed_of(tuple(edited), gaps, values))
+    else:  # a stream that inflates but does not say what the head says
+        stream = bytearray(gaps if kind == "gaps" else values)
+        if stream and data.draw(st.booleans()):
+            stream[data.draw(st.integers(0, len(stream) - 1))] ^= data.draw(st.integers(1, 255))
+        else:
+            stream = stream[: data.draw(st.integers(0, len(stream)))] + bytes(data.draw(st.integers(0, 3)))
+        damaged = bytearray(packed_of(head, bytes(stream), values) if kind == "gaps"
+                            else packed_of(head, gaps, bytes(stream)))
     try:
-        back = unpack_cells(damaged, SMALL)
+        back = unpack_cells(bytes(damaged), SMALL)
     except StateError:
         return
     assert back.shape == SHAPE and back.dtype == np.uint16

@@ -7,7 +7,7 @@ the box values of the newest case snapshot, so a chunk without new cases costs n
 fresh worker answers `needs_data` and is sent the snapshot again.
 
 New cases reach a worker that holds the previous snapshot as a `CaseDelta`: the new cases'
-packed cells, the rest named by their place in the snapshot it holds, about 25 kB a case
+packed cells, the rest named by their place in the snapshot it holds, about 21 kB a case
 against the whole library's 5-7 MB. The delta names the fingerprint of the snapshot it
 extends and of the one it makes (`snapshot_fingerprint`: serials, labels, each case's CRC-32,
 the road models); a worker that holds another, or rebuilds another, answers `needs_data`

@@ -1,7 +1,7 @@
 """The case store's saves: cases.base as a base file, and an append-only journal beside it.
 
 A save appends records to `cases.journal` naming the cases dropped since the last save and
-carrying the cases added, about 25 kB an approval, instead of rewriting the whole 5-7.5 MB
+carrying the cases added, about 21 kB an approval, instead of rewriting the whole 5-7.5 MB
 `cases.base`. The base is rewritten (compacted) only when the journal has grown to three
 times the base's size (`JOURNAL_RATIO`, at least `JOURNAL_MIN_BYTES`), or when an append cannot
 say what changed (the first save of a process that restored no journal, a save that
