@@ -10,13 +10,12 @@ from typing import Any
 
 import numpy as np
 
+from roverd.bench.budgets import DECIDE_MS as DECIDE_BUDGET_MS
 from roverd.bench.core import _world
 from roverd.core.cases import CaseTable, RegionValues
 from roverd.core.confidence import Familiar, Judge, Voters, best_genomes
 from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout
-
-DECIDE_BUDGET_MS = 1.0  # a decision's budget for 10 regions (docs/core.md)
 
 
 def _ms(fn: Callable[[], object], calls: int = 300) -> tuple[float, float]:

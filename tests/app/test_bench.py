@@ -85,3 +85,12 @@ def test_bench_decide_times_the_confidence_beside_the_outputs(capsys: pytest.Cap
         assert 1 <= row["distinct_voter_boxes"] <= result["voters"] * (32 if name == "static32" else 10)
     assert main(["bench", "--only", "decide"]) == 0
     assert "distinct boxes" in capsys.readouterr().out
+
+
+def test_bench_snapshot_deltas_sends_each_new_case_as_a_delta() -> None:
+    from roverd.bench.saves import bench_snapshot_deltas
+
+    result = bench_snapshot_deltas(new_cases=3)
+    # the first job carries the whole snapshot, each new case's job a delta of about one case
+    assert result["whole_snapshots_sent"] == 1 and result["deltas_sent"] == 3
+    assert result["delta_kb_per_new_case"] < result["whole_snapshot_kb"] / 50
