@@ -117,7 +117,8 @@ def test_the_coaching_hour_says_loudly_when_it_made_no_hot_swaps_or_left_autonom
 
 
 def test_deciding_with_its_confidence_is_judged_by_the_decision_budget() -> None:
-    result: dict[str, Any] = {"fixed10": {"outputs_ms": 0.7, "margin_novelty_ms": 0.75, "all_signals_ms": 6.2}}
+    row = {"outputs_ms": 0.7, "margin_novelty_ms": 0.75, "all_signals_ms": 6.2}
+    result: dict[str, Any] = {"fixed10": row}
     lines = mark("decide", result)
     verdicts = [result["fixed10"][f"{key}_budget"]["verdict"]
                 for key in ("outputs_ms", "margin_novelty_ms", "all_signals_ms")]
