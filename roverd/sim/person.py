@@ -26,6 +26,8 @@ What it does with them (docs/simulator.md, "The operator as a person"):
   no longer agrees with its press. On a test lap it only watches (pings) and puts the rover
   back where the protocol says (`roverd.sim.course.drive_lap`).
 - When the rover leaves the felt it lets go, picks it up and puts it back on the centreline.
+- Coaching a rover that asks for help, it looks when asked and otherwise now and then, and
+  answers the questions (`roverd.sim.watching`, which also counts its looking time).
 
 What it meant against what was stored is `roverd.sim.label_audit`'s; its looks and presses
 against the noise-free rule (each press needed, noise or agreeing) are `roverd.sim.noise`'s.
@@ -40,7 +42,7 @@ import asyncio
 import itertools
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,11 +54,14 @@ from roverd.sim.course import Course, Direction, LapResult, drive_lap
 from roverd.sim.devices import SimBody, SimCamera
 from roverd.sim.hands import HandParams, Hands
 from roverd.sim.label_audit import LabelAudit
-from roverd.sim.noise import NoiseTally
 from roverd.sim.settings import SimConfig
 from roverd.sim.teacher import END_MARGIN_M, Teacher, start_of
 from roverd.sim.track import Pose, Track, wrap_angle
+from roverd.sim.watching import CoachedPass as CoachedPass
+from roverd.sim.watching import Demonstration as Demonstration
+from roverd.sim.watching import asking, coach_when_asked
 
+STANDING_POLL_S = 0.02  # how often a step-by-step person checks that the rover stands
 CLIENT = "person"
 PING_S = 0.25  # the page pings this often while it is shown (roverd/web/app.js)
 # The shape of a choice reaction time: ex-Gaussian (a Gaussian plus an exponential tail),
@@ -78,10 +83,12 @@ class PersonParams:
     look_s: float = 0.5  # with nothing happening, it looks again this long after its last look
     placement_noise_m: float = 0.02
     placement_noise_deg: float = 4.0
+    step_by_step: bool = False  # demonstrating, it taps one step at a time, the rover standing
+    watch_every_s: float = 0.0  # coaching a rover that asks: it glances this often (roverd.sim.watching)
 
     def __post_init__(self) -> None:
         for name in ("reaction_s", "lookaway_per_min", "lookaway_s", "placement_noise_m",
-                     "placement_noise_deg"):
+                     "placement_noise_deg", "watch_every_s"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise InputError(f"person {name} {value}: must be a finite number >= 0")
@@ -92,7 +99,8 @@ class PersonParams:
     def from_config(cls, config: SimConfig, look_s: float = 0.5) -> PersonParams:
         return cls(config.person_reaction_s, config.person_lookaway_per_min,
                    config.person_lookaway_s, look_s, config.placement_noise_m,
-                   config.placement_noise_deg)
+                   config.placement_noise_deg, config.person_pace == "step_by_step",
+                   config.person_watch_every_s)
 
 
 def reaction_time(rng: np.random.Generator, mean_s: float) -> float:
@@ -128,40 +136,6 @@ class Attention:
         self._start = after + float(self.rng.exponential(1.0 / self.rate))
         self._end = self._start + float(self.rng.exponential(self.mean_s))
         self.lookaways += 1
-
-
-@dataclass
-class Demonstration:
-    """What the person did demonstrating (Train Vision and Training)."""
-
-    steps: int = 0  # drive steps the rover made while the person held a button
-    presses: int = 0  # buttons pressed (a held button counts once, a tap once)
-    taps: int = 0  # of those, taps
-    placements: int = 0
-
-
-@dataclass
-class CoachedPass:
-    """One coaching pass: the person followed the rover driving itself and pressed."""
-
-    direction: int
-    steps: int = 0  # steps the rover made (its own and the person's)
-    presses: int = 0
-    taps: int = 0  # of the presses, taps
-    placements: int = 0
-    finished: bool = False
-    # the looks and the presses against the noise-free rule (`roverd.sim.noise`)
-    rule: NoiseTally = field(default_factory=NoiseTally)
-
-    @property
-    def looks(self) -> int:
-        """Judgements the person made."""
-        return self.rule.looks
-
-    @property
-    def looks_off_rule(self) -> int:
-        """Judgements (looks, not presses) that differed from the noise-free rule."""
-        return self.rule.differed
 
 
 class Person:
@@ -226,7 +200,7 @@ class Person:
     def publish_status(self, status: dict[str, object]) -> None:
         self.status = status
 
-    def publish_frame(self, jpeg: bytes) -> None:
+    def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         """The person watches the rover, not the video."""
 
     def send(self, message: ClientMessage) -> None:
@@ -249,11 +223,14 @@ class Person:
         """Let go of every button."""
         self.hands.let_go()
 
-    async def _press(self, command: Command, error: float, record: Demonstration | CoachedPass) -> None:
-        """Press `command`, judged with the road `error` radians off: a short turn is tapped."""
+    async def _press(
+        self, command: Command, error: float, record: Demonstration | CoachedPass, *, tap: bool = False
+    ) -> None:
+        """Press `command`, judged with the road `error` radians off: a short turn is tapped
+        (and every press with `tap`)."""
         tolerance = self.teacher.params.tolerance
-        tap = command is not Command.FORWARD and (
-            abs(error) - tolerance <= math.radians(self.hands.params.tap_margin_deg))
+        tap = tap or (command is not Command.FORWARD and (
+            abs(error) - tolerance <= math.radians(self.hands.params.tap_margin_deg)))
         taps = self.hands.taps
         await self.hands.press(command, tap=tap)
         record.presses += 1
@@ -283,6 +260,12 @@ class Person:
             except TimeoutError:
                 return self.steps != seen
         return True
+
+    async def _until_standing(self) -> None:
+        """Wait until the rover's tracks stand still (the step begun last is over)."""
+        while self.body.wheels != (0.0, 0.0):
+            await asyncio.sleep(STANDING_POLL_S)
+            self.body.advance()  # the firmware's watchdog stops the wheels in advance()
 
     async def react(self) -> None:
         """The time between seeing and pressing."""
@@ -318,6 +301,8 @@ class Person:
         None when the person looked away, or found the rover off the felt and put it back on
         the centreline (counted in `record`); else its pose and whether the pass is done."""
         await self._next_look(self.params.look_s)
+        if self.params.step_by_step and isinstance(record, Demonstration):
+            await self._until_standing()
         if self.attention.away(self.now()):
             return None
         pose = self.body.advance()
@@ -363,11 +348,11 @@ class Person:
                 self.audit.teaching = (track, direction)
                 continue
             judged, error = teacher.judge(track, pose, direction, self.judge_rng)
-            if judged != self.held:
+            if judged != self.held or self.params.step_by_step:
                 await self.react()
                 if until():
                     break
-                await self._press(judged, error, record)
+                await self._press(judged, error, record, tap=self.params.step_by_step)
         self.release()
         record.steps += self.steps - first
         self.audit.teaching = None
@@ -376,8 +361,12 @@ class Person:
 
     async def coach_pass(self, track: Track, direction: int, max_steps: int) -> CoachedPass:
         """Follow the rover driving itself over one pass of `track` and press where the
-        judgement differs from what it does (module docstring)."""
+        judgement differs from what it does (module docstring); a rover that asks for help is
+        coached as `roverd.sim.watching` says (the person looks when asked)."""
+        if asking(self):
+            return await coach_when_asked(self, track, direction, max_steps)
         teacher = self.teacher
+        started = self.now()
         self.release()
         self._put_on_centreline(track, start_of(track), direction)
         self.audit.teaching = (track, direction)
@@ -393,7 +382,7 @@ class Person:
             judged, error = teacher.judge(track, pose, direction, self.judge_rng)
             intended = teacher.intended(track, pose, direction)
             record.rule.judged(judged, intended)
-            held, doing = self.held, self.doing
+            held, doing, began = self.held, self.doing, self.step_pose
             if held is None:
                 wanted = None if judged == doing or doing is None else judged
             else:
@@ -403,11 +392,14 @@ class Person:
                 if wanted is None:
                     self.release()
                 else:
-                    # sorted by the moment it reacts to: the step then begun, the rule there
-                    record.rule.pressed(wanted, doing, intended, track.progress(pose.x, pose.y, 1))
+                    # sorted by the moment it reacts to (the rule there) and the step then
+                    # begun (the rule where it began)
+                    step_rule = None if began is None else teacher.intended(track, began, direction)
+                    record.rule.pressed(wanted, doing, step_rule, intended, track.progress(pose.x, pose.y, 1))
                     await self._press(wanted, error, record)
         self.release()
         record.steps = self.steps - first
+        record.look_s = record.seconds = self.now() - started  # it watched the whole pass
         self.audit.teaching = None
         return record
 

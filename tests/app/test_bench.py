@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -12,7 +13,12 @@ from roverd.app.cli.command import main
 
 def test_bench_vision_reports_every_layout_as_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--only", "vision", "--json"]) == 0
-    result = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)  # stdout is the JSON alone; the progress is on stderr
+    started, ended = captured.err.splitlines()
+    assert started == "bench: vision (1 of 1) ..."
+    done = re.fullmatch(r"bench: vision done in (\d+\.\d) s", ended)
+    assert done is not None and float(done.group(1)) >= 0
     assert set(result["vision"]) == {"static32", "fixed10", "variable10"}
     for row in result["vision"].values():
         assert row["as_written_ms"] > 0 and row["roverd_ms"] > 0
@@ -68,3 +74,23 @@ def test_bench_case_saves_counts_the_journal_against_the_whole_rewrite_in_one_ru
     assert result["whole_rewrite_mb_per_hour"] > 20 * result["journal_every_save_delay_mb_per_hour"]
     assert result["journal_mb_per_hour"] < result["journal_every_save_delay_mb_per_hour"]
     assert len(printable(result)) == 2
+
+
+def test_bench_decide_times_the_confidence_beside_the_outputs(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--only", "decide", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)["decide"]
+    for name in ("fixed10", "static32"):
+        row = result[name]
+        assert row["outputs_ms"] > 0 and row["margin_novelty_ms"] > 0 and row["all_signals_ms"] > 0
+        assert 1 <= row["distinct_voter_boxes"] <= result["voters"] * (32 if name == "static32" else 10)
+    assert main(["bench", "--only", "decide"]) == 0
+    assert "distinct boxes" in capsys.readouterr().out
+
+
+def test_bench_snapshot_deltas_sends_each_new_case_as_a_delta() -> None:
+    from roverd.bench.saves import bench_snapshot_deltas
+
+    result = bench_snapshot_deltas(new_cases=3)
+    # the first job carries the whole snapshot, each new case's job a delta of about one case
+    assert result["whole_snapshots_sent"] == 1 and result["deltas_sent"] == 3
+    assert result["delta_kb_per_new_case"] < result["whole_snapshot_kb"] / 50

@@ -12,7 +12,10 @@ import pytest
 from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
 from roverd.app.lab.agreement import demonstration
-from roverd.app.lab.training_set import TrainingSetSpec, run_training_set
+from roverd.app.lab.charts import FitnessChart
+from roverd.app.lab.pictures import RegionPicture
+from roverd.app.lab.story_console import SWAP_SUMMARY_S
+from roverd.app.lab.training_set import TrainingSetResult, TrainingSetSpec, run_training_set
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
 LOOP = {
@@ -56,6 +59,14 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
     assert "evolution starts" in captured.err and "test cw" in captured.err
+    # the console keeps the order of events: evolution starts before its first hot swap
+    lines = captured.err.splitlines()
+    starts = next(i for i, line in enumerate(lines) if "evolution starts" in line)
+    swaps = [i for i, line in enumerate(lines) if "hot swap" in line]
+    assert swaps and starts < swaps[0], lines
+    assert captured.err.count("lower is better") == 1
+    # hot swaps summed up: a line a simulated minute at most, and one before each other line
+    assert len(swaps) <= summary["virtual_seconds"] / SWAP_SUMMARY_S + len(lines) - len(swaps)
     assert summary["corners_total"] == 12  # six corners, both ways
     # pinned (virtual time makes the story reproducible): 4 generations barely evolve a
     # controller, so 3 of 12 corners; the count is the laps' own corners, the share of 12
@@ -80,9 +91,13 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
         assert image is not None and image.size > 0, name
         assert f"({name})" in report
     drawn = cv2.imread(str(out / "frame_regions.png"))
-    assert drawn is not None and drawn.shape == (480, 640, 3)
+    # the frame on top, the legend of its three regions below
+    assert drawn is not None and drawn.shape == (*RegionPicture(tuple(summary["boxes"])).size[::-1], 3)
+    assert drawn.shape[0] > 480 and drawn.shape[1] == 640
     full = json.loads((out / "result.json").read_text(encoding="utf-8"))
+    # the whole run's curve: every generation (no thinning in a short run)
     assert len(full["fitness_curve"]) == summary["generations"]
+    assert full["fitness_generations"] == list(range(1, summary["generations"] + 1))
     assert set(full["paths"]) == {"cw", "ccw"}
     assert json.loads((out / "controller.json").read_text(encoding="utf-8"))["layout"] == "fixed3"
 
@@ -145,7 +160,9 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     """Coaching passes follow the first controller: presses and steps are counted, coached
     cases reach evolution (which runs on through the passes, as in the daemon), and the test
     laps stay unaided."""
-    config = parse_config({"learning": {"coaching_laps": 2}, "evolution": {"population": 20},
+    # (the person watches every step: the rover does not ask; test_a_rover_that_asks... below)
+    config = parse_config({"learning": {"coaching_laps": 2, "ask_for_help": False},
+                           "evolution": {"population": 20},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
     result = run_training_set(spec, config)
@@ -158,8 +175,8 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     assert [n + o + a for n, o, a in zip(result.coaching_needed, result.coaching_noise,
                                          result.coaching_agreeing, strict=True)] == list(result.interventions)
     assert len(result.coaching_floor) == 2 and all(f > 0 for f in result.coaching_floor)
-    floors = zip(result.floor_needed, result.floor_noise, strict=True)
-    assert [n + o for n, o in floors] == list(result.coaching_floor)
+    floors = zip(result.floor_needed, result.floor_noise, result.floor_agreeing, strict=True)
+    assert [n + o + a for n, o, a in floors] == list(result.coaching_floor)
     passes = result.to_dict()["coaching_passes"]
     assert [p["presses"] for p in passes] == list(result.interventions)
     assert [p["floor"] for p in passes] == list(result.coaching_floor)
@@ -216,7 +233,7 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
       x86-64: 15, 0.396 and 3.43; on aarch64 inside all three (scripts/arm64-run); with a
       floor raster made the same on both CPUs (tried, not kept) the two gave 16 and 16,
       0.381 and 0.417, 3.47 and 3.52: the spread the tolerances allow for."""
-    config = parse_config({"learning": {"coaching_laps": 1},
+    config = parse_config({"learning": {"coaching_laps": 1, "ask_for_help": False},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed10", generations=300, seed=1, track=str(loop_file))
     result = run_training_set(spec, config)
@@ -231,3 +248,63 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     assert abs(learned["interventions"][0] - 15) <= 3, learned
     assert learned["best_fitness"] == pytest.approx(0.40, abs=0.05), learned
     assert learned["teaching_minutes"] == pytest.approx(3.5, abs=0.1), learned
+    # the report's curve is the whole run (the daemon's history, thinned), where the
+    # evolution state keeps only its last 1,000 generations
+    chart = FitnessChart.of(result)
+    assert result.generations > 1000 and chart.whole and chart.x_range[0] == 1
+    assert len(result.fitness_curve) == len(result.fitness_generations) >= 1000
+    assert result.case_changes and all(1 < g <= result.generations for g in result.case_changes)
+
+
+def test_a_rover_that_asks_is_coached_by_a_person_who_looks_when_asked(loop_file: Path) -> None:
+    """The same reduced coaching with `[learning] ask_for_help` on and against it off: the rover
+    asks, every question is answered (a press stores an `asked` case on the frame asked
+    about, "go on" an approval), the needed ones are counted, and the person, who glances
+    only every `[sim] person_watch_every_s` and when asked, looks at the rover for part of each
+    pass, where the one who watches every step looks all of it. (Whether the asking person
+    looks for less time in all depends on how often the rover asks and how long it then
+    stands: docs/experiment.md, "Asking for help".)"""
+    def coached(ask: bool) -> TrainingSetResult:
+        config = parse_config({"learning": {"coaching_laps": 2, "ask_for_help": ask,
+                                            "ask_signal": "margin", "ask_threshold": 0.3},
+                               "evolution": {"population": 20},
+                               "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
+        spec = TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
+        return run_training_set(spec, config, floor=False)
+
+    asked, watched = coached(True), coached(False)
+    questions = asked.help_requests
+    assert questions["asked"] > 0 and questions["answered"] == questions["asked"]
+    assert 0 <= questions["needed"] <= questions["asked"] and questions["go_on"] <= questions["answered"]
+    assert watched.help_requests == {"asked": 0, "answered": 0, "go_on": 0, "needed": 0}
+    pressed = questions["answered"] - questions["go_on"]
+    stored = asked.label_agreement.get("asked", (0, 0))[1]
+    assert 0 < stored <= pressed if pressed else stored == 0  # a press answer stores an asked case
+    summary = asked.to_dict()
+    assert summary["help_requests"] == questions
+    assert [p["asked"] for p in summary["coaching_passes"]] == list(asked.questions_asked)
+    assert summary["person_look_s"] == pytest.approx(sum(asked.coaching_look_s), abs=0.01)
+    passes = zip(asked.coaching_look_s, asked.coaching_s, strict=True)
+    assert all(0 < look < length for look, length in passes)
+    assert watched.coaching_look_s == watched.coaching_s and all(s > 0 for s in watched.coaching_s)
+    assert asked.corners_total == watched.corners_total  # the test laps are driven (unaided)
+
+
+def test_a_step_by_step_person_taps_every_step_and_labels_the_scene_it_judged(loop_file: Path) -> None:
+    """The thesis profile taught by a person who waits for the rover to stand, looks and taps
+    one step (`[sim] person_pace = "step_by_step"`), against the default person, same seed:
+    every demonstration press is a tap, and the labels agree with the noise-free rule at
+    their frame more often (the frame stored is the standing scene the person judged, not
+    one its reaction time has moved past)."""
+    def demonstrated(pace: str) -> tuple[int, int, float]:
+        config = parse_config({"sim": {"person_pace": pace, "evolution_generations_per_s": 10.0},
+                               "cases": {"per_command": 6, "min_per_command": 6}}, profile="thesis")
+        spec = TrainingSetSpec(regions="fixed3", generations=4, seed=3, track=str(loop_file))
+        result = run_training_set(spec, config)
+        agreeing, labels = result.label_agreement["demonstration"]
+        return result.demonstration_presses, result.demonstration_taps, agreeing / labels
+
+    presses, taps, agreement = demonstrated("step_by_step")
+    _, default_taps, default_agreement = demonstrated("taps_and_holds")
+    assert presses == taps > default_taps
+    assert agreement > default_agreement + 0.05, (agreement, default_agreement)

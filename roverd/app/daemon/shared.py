@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from roverd.app.state.paired_boxes import PairedBoxes
     from roverd.core.cases import TrainingCases
     from roverd.core.commands import Command
+    from roverd.core.confidence import Confidence, Familiar, Voters
     from roverd.core.controller import Controller, Decider
     from roverd.core.vision import RoadLibrary
     from roverd.ports import Camera, CameraSettings, Clock, FrameArray, MotorLink, RemoteChannel
@@ -57,13 +58,28 @@ class DaemonState:
     history: FitnessHistory = field(default_factory=FitnessHistory)
     decision: Command | None = None
     outputs: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # the newest notice for a person (`tell`), and how many were told: one told twice is news twice
     notice: str = ""
+    notice_seq: int = 0
+    # the newest routine line (a controller swapped in): shown apart, never in a notice's place
+    routine: str = ""
     decider: Decider | None = None
     # the camera settings the newest road sample was taken under (kept with the library)
     road_camera: CameraSettings | None = None
     # what the restore at start could not read back (training cases lost, and why), shown
     # on every page until the daemon restarts; "" when nothing was lost
     restore_warning: str = ""
+    # how sure decisions are judged (roverd.core.confidence): the lineage's best few, who vote,
+    # the cases' region values under the controller's regions, and the newest decision's
+    voters: Voters | None = None
+    familiar: Familiar | None = None
+    confidence: Confidence | None = None
+
+    def tell(self, text: str) -> None:
+        """A notice for the person (what they did, and what became of it; a refusal, a
+        failure): every page shows it at least 5 s, whatever comes after it."""
+        self.notice = text
+        self.notice_seq += 1
 
 
 def translate(item: QueueItem) -> mode_events.Event | Beat:
@@ -82,6 +98,8 @@ def translate(item: QueueItem) -> mode_events.Event | Beat:
         return mode_events.SupervisionChanged(item.watched, item.reason)
     if isinstance(item, remote_events.EditData):
         return mode_events.EditRequested(item.edit)
+    if isinstance(item, remote_events.GoOn):
+        return mode_events.GoOn(item.frame)
     return item
 
 

@@ -125,9 +125,11 @@ class SetResult:
     # (roverd.app.lab.training_result.TrainingSetResult has the definitions)
     coaching_needed: tuple[int, ...] = ()
     coaching_noise: tuple[int, ...] = ()
+    coaching_agreeing: tuple[int, ...] = ()
     coaching_floor: tuple[int, ...] = ()
     floor_needed: tuple[int, ...] = ()
     floor_noise: tuple[int, ...] = ()
+    floor_agreeing: tuple[int, ...] = ()
     coaching_placements: tuple[int, ...] = ()
     needed_at: tuple[tuple[float, ...], ...] = ()
     looks_off_rule: tuple[int, ...] = ()
@@ -136,6 +138,8 @@ class SetResult:
     label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
     demonstration_presses: int = 0
     cases_refused: int = 0  # recorded cases the control loop refused (two on their way already)
+    coaching_look_s: tuple[float, ...] = ()  # the person's looking time per coaching pass
+    help_requests: dict[str, int] = field(default_factory=dict)  # the rover's questions
 
     @property
     def success(self) -> float:
@@ -165,12 +169,14 @@ _FROM_SESSION = (
     "corners_passed", "corners_total", "coverage", "middle_third", "best_fitness", "seconds",
     "profile", "presses", "teaching_minutes", "interventions", "learning_seconds",
     "label_agreement", "demonstration_presses", "cases_refused", "coaching_needed", "coaching_noise",
-    "coaching_floor", "floor_needed", "floor_noise", "coaching_placements", "needed_at", "looks_off_rule",
+    "coaching_agreeing", "coaching_floor", "floor_needed", "floor_noise", "floor_agreeing",
+    "coaching_placements", "needed_at", "looks_off_rule", "coaching_look_s", "help_requests",
 )
 
-PASS_FIGURES = ("interventions", "coaching_needed", "coaching_noise", "coaching_floor", "floor_needed",
-                "floor_noise", "coaching_placements")
-PASS_NAMES = ("presses", "needed", "noise", "floor", "floor_needed", "floor_noise", "putbacks")
+PASS_FIGURES = ("interventions", "coaching_needed", "coaching_noise", "coaching_agreeing", "coaching_floor",
+                "floor_needed", "floor_noise", "floor_agreeing", "coaching_placements")
+PASS_NAMES = ("presses", "needed", "noise", "agreeing", "floor", "floor_needed", "floor_noise",
+              "floor_agreeing", "putbacks")
 
 
 @dataclass(frozen=True)
@@ -243,6 +249,11 @@ class ConfigurationResult:
             "middle_third_mean": sum(s.middle_third for s in self.sets) / len(self.sets),
             "best_fitness_mean": sum(s.best_fitness for s in self.sets) / len(self.sets),
             "coaching_passes": self.coaching_passes(),
+            # the person's effort a set: coaching presses plus put-backs, seconds spent looking
+            "coaching_effort": sum(sum(s.interventions) + sum(s.coaching_placements) for s in self.sets) / n,
+            "person_look_s": sum(sum(s.coaching_look_s) for s in self.sets) / n,
+            "help_requests": {k: sum(s.help_requests.get(k, 0) for s in self.sets)
+                              for k in ("asked", "answered", "go_on", "needed")},
             "thesis_table": c.table,
             "thesis_success": c.thesis_success,
             "thesis_best_set": c.thesis_best_set,
@@ -370,8 +381,9 @@ def format_table(rows: Sequence[ConfigurationResult]) -> str:
         )
     coached = [row for row in rows if row.coaching_passes()]
     if coached:
-        lines += ["", "| configuration | sets | pass | presses | needed | noise | floor | floor: needed | "
-                  "floor: noise | put back |", "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += ["", "| configuration | sets | pass | presses | needed | noise | agreeing | floor | "
+                  "floor: needed | floor: noise | floor: agreeing | put back |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for row in coached:
             for number, sums in enumerate(row.coaching_passes(), start=1):
                 cells = " | ".join(str(sums.get(name, "—")) for name in PASS_NAMES)

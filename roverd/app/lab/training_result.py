@@ -46,7 +46,7 @@ class TrainingSetResult:
     middle_third: float
     best_fitness: float
     boxes: tuple[tuple[int, int, int, int], ...]
-    fitness_curve: tuple[float, ...]
+    fitness_curve: tuple[float, ...]  # the best fitness of the drawn generations (the daemon's history)
     evolution_started_at: int
     generations_while_training: int
     road_samples: int
@@ -71,6 +71,7 @@ class TrainingSetResult:
     coaching_floor: tuple[int, ...] = ()
     floor_needed: tuple[int, ...] = ()
     floor_noise: tuple[int, ...] = ()
+    floor_agreeing: tuple[int, ...] = ()
     floor_placements: tuple[int, ...] = ()
     floor_seconds: float = 0.0  # wall time of the floor's passes
     corrections_kept: int = 0
@@ -83,6 +84,14 @@ class TrainingSetResult:
     demonstration_taps: int = 0  # of the demonstration presses, taps
     coaching_taps: tuple[int, ...] = ()  # of the presses per coaching pass, taps
     coaching_placements: tuple[int, ...] = ()  # put-backs per coaching pass
+    coaching_look_s: tuple[float, ...] = ()  # seconds the person looked at the rover, per pass
+    coaching_s: tuple[float, ...] = ()  # how long each coaching pass took (simulated seconds)
+    # the rover's questions while coached (roverd.sim.watching), per pass: asked, answered,
+    # answered "go on", and needed (the rover's command differed from the noise-free rule)
+    questions_asked: tuple[int, ...] = ()
+    questions_answered: tuple[int, ...] = ()
+    questions_go_on: tuple[int, ...] = ()
+    questions_needed: tuple[int, ...] = ()
     reaction_s: float = 0.0  # the person's mean reaction time setting
     mean_reaction_s: float = 0.0  # the reaction times drawn, on average
     lookaways: int = 0  # times the person looked away
@@ -95,6 +104,8 @@ class TrainingSetResult:
     # frame, labels given); every case the daemon recorded, kept or not.
     label_agreement: dict[str, tuple[int, int]] = field(default_factory=dict)
     cases_refused: int = 0  # recorded cases the control loop refused (2 on their way already)
+    fitness_generations: tuple[int, ...] = ()  # each fitness_curve point's generation (empty: 1, 2, ...)
+    case_changes: tuple[int, ...] = ()  # the first generations evolved on changed cases
 
     @property
     def presses(self) -> int:
@@ -105,6 +116,13 @@ class TrainingSetResult:
     def teaching_minutes(self) -> float:
         """The operator's time in simulated minutes: demonstration plus coaching, step by step."""
         return (self.teacher_steps + self.coaching_steps) * self.decision_interval_s / 60.0
+
+    @property
+    def help_requests(self) -> dict[str, int]:
+        """The rover's questions over the coaching passes: asked, answered (of which "go on"),
+        and needed (its command differed from the noise-free rule where it asked)."""
+        return {"asked": sum(self.questions_asked), "answered": sum(self.questions_answered),
+                "go_on": sum(self.questions_go_on), "needed": sum(self.questions_needed)}
 
     @property
     def success(self) -> float:
@@ -125,7 +143,11 @@ class TrainingSetResult:
             "floor": at(self.coaching_floor, i),
             "floor_needed": at(self.floor_needed, i),
             "floor_noise": at(self.floor_noise, i),
+            "floor_agreeing": at(self.floor_agreeing, i),
             "putbacks": at(self.coaching_placements, i),
+            "asked": at(self.questions_asked, i),
+            "look_s": round(self.coaching_look_s[i], 2) if i < len(self.coaching_look_s) else None,
+            "seconds": round(self.coaching_s[i], 2) if i < len(self.coaching_s) else None,
             "floor_putbacks": at(self.floor_placements, i),
             "looks": at(self.coaching_looks, i),
             "looks_off_rule": at(self.looks_off_rule, i),
@@ -157,6 +179,8 @@ class TrainingSetResult:
             "coaching_steps": self.coaching_steps,
             "interventions": list(self.interventions),
             "coaching_passes": self.coaching_passes(),
+            "help_requests": self.help_requests,
+            "person_look_s": round(sum(self.coaching_look_s), 2),
             "looks_off_rule": list(self.looks_off_rule),
             "floor_seconds": round(self.floor_seconds, 3),
             "corrections_kept": self.corrections_kept,
@@ -190,5 +214,7 @@ class TrainingSetResult:
         }
         if full:
             out["fitness_curve"] = list(self.fitness_curve)
+            out["fitness_generations"] = list(self.fitness_generations)
+            out["case_changes"] = list(self.case_changes)
             out["paths"] = {lap.direction: [list(map(list, s)) for s in lap.path] for lap in self.laps}
         return out

@@ -49,6 +49,7 @@ from roverd.app.daemon.runtime import Runtime
 from roverd.app.lab.coaching_floor import PoseTaggingRenderer, RuleController, rule_of
 from roverd.app.lab.modeled_chunks import ModeledChunks
 from roverd.app.lab.rig import Rig, load_track, step_cap, switch, world_for
+from roverd.app.lab.story_console import StoryConsole, Swap
 from roverd.app.lab.training_result import LapRecord as LapRecord
 from roverd.app.lab.training_result import TrainingSetResult as TrainingSetResult
 from roverd.app.lab.virtual_time import VirtualTimeLoop, run
@@ -138,10 +139,11 @@ def run_training_set(
             "generations": spec.generations}),
         "runtime": config.runtime.model_copy(update={"save_delay_s": STORY_SAVE_DELAY_S}),
     })
-    say = progress if progress is not None else (lambda _line: None)
-    story = _Story(spec, config, executor or InlineExecutor(), say, on_controller)
+    console = StoryConsole(progress if progress is not None else (lambda _line: None))
+    story = _Story(spec, config, executor or InlineExecutor(), console, on_controller)
     with tempfile.TemporaryDirectory(prefix="roverd-sim-") as state_dir:
         result = run(story.run(Path(state_dir)), VirtualTimeLoop())
+    console.flush()
     laps = len(result.interventions)
     if not (floor and laps and story.controller is not None):
         return result
@@ -150,14 +152,16 @@ def run_training_set(
         passes = run(coaching_floor(spec, config, story.controller, laps, story.pass_cap,
                                     Path(state_dir)), VirtualTimeLoop())
     for number, coached in enumerate(passes):
-        say(f"floor pass {number + 1} of {laps} (the rover driving the noise-free rule): "
-            f"{coached.presses} presses ({coached.rule.needed} needed, {coached.rule.noise} noise), "
-            f"{coached.placements} put back")
+        console.line(f"floor pass {number + 1} of {laps} (the rover driving the noise-free rule): "
+                     f"{coached.presses} presses ({coached.rule.needed} needed, "
+                     f"{coached.rule.noise} noise, {coached.rule.agreeing} agreeing), "
+                     f"{coached.placements} put back")
     return replace(
         result,
         coaching_floor=tuple(p.presses for p in passes),
         floor_needed=tuple(p.rule.needed for p in passes),
         floor_noise=tuple(p.rule.noise for p in passes),
+        floor_agreeing=tuple(p.rule.agreeing for p in passes),
         floor_placements=tuple(p.placements for p in passes),
         floor_seconds=time.perf_counter() - t0,
     )
@@ -199,12 +203,12 @@ class _Story:
     """One training set: the runtime, the person, and the steps of the story."""
 
     def __init__(
-        self, spec: TrainingSetSpec, config: RoverConfig, executor: Executor, say: Progress,
+        self, spec: TrainingSetSpec, config: RoverConfig, executor: Executor, console: StoryConsole,
         on_controller: Callable[[Controller], None] | None,
     ) -> None:
         self.spec = spec
         self.config = config
-        self.say = say
+        self.console = console
         self.on_controller = on_controller
         self.chunks = ModeledChunks(executor, config.sim)
         self.started_at = 0  # cases when evolution started
@@ -222,14 +226,21 @@ class _Story:
             self.person.audit.stored(int(str(fields.get("frame"))), str(fields.get("kind")),
                                      str(fields.get("command")))
         elif event == "evolution_started" and not self.started_at:
+            # said as it happens: a hot swap can land before the person's next step
             self.started_at = len(runtime.state.cases)
+            self.say(f"training: every command has {self.config.cases.min_per_command} cases "
+                     f"({_counts(runtime.state.cases)}): evolution starts")
         elif event == "controller_swapped":
-            fitness = fields.get("fitness")
-            shown = f"{fitness:.4f}" if isinstance(fitness, float) else str(fitness)
-            self.say(f"evolution: generation {fields.get('generation')}: controller hot-swapped, "
-                     f"best fitness {shown}")
+            fitness, generation = fields.get("fitness"), fields.get("generation")
+            if isinstance(fitness, float) and isinstance(generation, int):
+                self.console.swap(Swap(asyncio.get_running_loop().time(), generation, fitness,
+                                       len(runtime.state.cases)))
             if self.on_controller is not None and runtime.state.controller is not None:
                 self.on_controller(runtime.state.controller)
+
+    def say(self, line: str) -> None:
+        """A line of the story, at the story's time (the hot swaps before it summed up first)."""
+        self.console.line(line, asyncio.get_running_loop().time())
 
     async def run(self, state_dir: Path) -> TrainingSetResult:
         t0 = time.perf_counter()
@@ -258,19 +269,9 @@ class _Story:
         # 2. Training: every step stores a case; evolution starts when the mode machine says
         await switch(person, runtime, "training")
         cases, per_command = state.cases, config.cases.per_command
-
-        said = False
-
-        def full() -> bool:
-            nonlocal said
-            if self.started_at and not said:
-                said = True
-                say(f"training: every command has {config.cases.min_per_command} cases "
-                    f"({_counts(cases)}): evolution starts")
-            return min(cases.counts) >= per_command
-
         try:
-            await person.demonstrate(track, full, sim.teacher_max_steps, demo)
+            await person.demonstrate(track, lambda: min(cases.counts) >= per_command,
+                                     sim.teacher_max_steps, demo)
         except InputError:
             raise InputError(
                 f"after {demo.steps - vision_steps} drive steps the cases are {_counts(cases)}, "
@@ -299,7 +300,8 @@ class _Story:
             coached = await person.coach_pass(track, 1 if number % 2 == 0 else -1, pass_cap)
             passes.append(coached)
             say(f"coaching pass {number + 1} of {laps}: {coached.presses} presses ({coached.taps} taps; "
-                f"{coached.rule.needed} needed, {coached.rule.noise} noise) in {coached.steps} steps "
+                f"{coached.rule.needed} needed, {coached.rule.noise} noise, "
+                f"{coached.rule.agreeing} agreeing) in {coached.steps} steps "
                 f"({coached.looks_off_rule} of {coached.looks} looks differed from the noise-free "
                 f"rule), {coached.placements} put back; corrections kept {cases.corrections}")
         if state.controller is None:
@@ -309,6 +311,7 @@ class _Story:
         # from here on, evolution stops), carries it to the test room and starts it again.
         # In a coached Autonomous evolution resumes on the same cases for one more budget.
         await switch(person, runtime, "idle")
+        runtime.machine.ask_for_help = False  # the test judges the controller alone: nobody answers
         test_track = load_track(spec.track)
         course = Course(test_track)
         camera.show(Renderer(world_for(test_track, sim), sim))
@@ -325,7 +328,7 @@ class _Story:
         person.mode("idle")
         await asyncio.sleep(0)
         boxes = controller.boxes
-        lineage = runtime.supervisor.lineage
+        history = state.history  # the daemon's record of the lineage: the whole run, thinned
         loop = asyncio.get_running_loop()
         return TrainingSetResult(
             track=test_track.name,
@@ -339,7 +342,9 @@ class _Story:
             middle_third=float(middle_third_share(boxes)),
             best_fitness=float(controller.fitness),
             boxes=tuple((int(b[0]), int(b[1]), int(b[2]), int(b[3])) for b in boxes),
-            fitness_curve=tuple(float(f) for f in (lineage.history if lineage is not None else [])),
+            fitness_curve=tuple(history.fitness),
+            fitness_generations=tuple(history.generations),
+            case_changes=tuple(self.chunks.case_changes),
             evolution_started_at=self.started_at,
             generations_while_training=while_training,
             road_samples=len(state.library),
@@ -365,6 +370,12 @@ class _Story:
             demonstration_taps=demo.taps,
             coaching_taps=tuple(p.taps for p in passes),
             coaching_placements=tuple(p.placements for p in passes),
+            coaching_look_s=tuple(p.look_s for p in passes),
+            coaching_s=tuple(p.seconds for p in passes),
+            questions_asked=tuple(p.asked for p in passes),
+            questions_answered=tuple(p.answered for p in passes),
+            questions_go_on=tuple(p.go_on for p in passes),
+            questions_needed=tuple(p.asked_needed for p in passes),
             reaction_s=person.params.reaction_s,
             mean_reaction_s=float(np.mean(person.reactions)) if person.reactions else 0.0,
             lookaways=person.attention.lookaways,

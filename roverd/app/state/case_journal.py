@@ -1,13 +1,14 @@
 """The case store's saves: cases.base as a base file, and an append-only journal beside it.
 
 A save appends records to `cases.journal` naming the cases dropped since the last save and
-carrying the cases added, about 40 kB an approval, instead of rewriting the whole 5-7.5 MB
-`cases.base`. The base is rewritten (compacted) only when the journal has grown to twice
-the base's size (`JOURNAL_RATIO`, at least `JOURNAL_MIN_BYTES`), or when an append cannot
+carrying the cases added, about 21 kB an approval, instead of rewriting the whole 5-7.5 MB
+`cases.base`. The base is rewritten (compacted) only when the journal has grown to three
+times the base's size (`JOURNAL_RATIO`, at least `JOURNAL_MIN_BYTES`), or when an append cannot
 say what changed (the first save of a process that restored no journal, a save that
 failed, a journal whose tail was cut short or that had a damaged record, a base read from
-an older `cases.npz`). So the bytes written stay within about 1.5 times the bytes of the new
-cases saved, and a restore replays at most about twice the base.
+an older `cases.npz`). So the bytes written stay within about 1.33 times the bytes of the
+new cases saved (1.5 at twice the base: a third of an hour of coaching's writes went to
+rewriting the base), and a restore replays at most about three times the base.
 
 Both files are framed records (roverd.app.state.case_records): each record has its own length
 and CRC-32, so a damaged byte costs the record it falls in. A save writes one record for
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -38,9 +39,9 @@ from roverd.app.state.case_records import (
     Case,
     Damage,
     Scan,
+    base_records,
     case_record,
     cases_of,
-    encode_base,
     library_cases,
     record,
     scan,
@@ -51,6 +52,7 @@ from roverd.app.state.state_files import (
     LEGACY_CASES_FILE,
     Appended,
     Rewritten,
+    Streamed,
 )
 from roverd.errors import StateError
 
@@ -60,15 +62,18 @@ if TYPE_CHECKING:
 
 JOURNAL_FORMAT = "roverd.cases_journal"
 JOURNAL_VERSION = 1
-JOURNAL_RATIO = 2.0
+JOURNAL_RATIO = 3.0
 JOURNAL_MIN_BYTES = 1_000_000
 """The journal may grow to JOURNAL_RATIO times the base's size, and at least to this, before
 the base is rewritten."""
 
 
-def base_token(compactions: int, blob: bytes, serials: list[int]) -> str:
-    """The name of one base: how many compactions made it, and a hash of its cases."""
-    digest = hashlib.blake2b(blob, digest_size=8)
+def base_token(compactions: int, cells: Iterable[bytes], serials: list[int]) -> str:
+    """The name of one base: how many compactions made it, and a hash of its cases (their
+    cells in order, hashed one by one: the same as hashing them joined, without the copy)."""
+    digest = hashlib.blake2b(digest_size=8)
+    for blob in cells:
+        digest.update(blob)
     digest.update(struct.pack(f"<{len(serials)}q", *serials))
     return f"{compactions}-{digest.hexdigest()}"
 
@@ -278,10 +283,12 @@ class CaseJournal:
         return compact
 
     def _compact(self, after: _Written, items: list[tuple[int, Case]], spec: HistogramSpec) -> Rewritten:
-        blob = b"".join(case[0] for _, case in items)
-        token = base_token(after.compactions, blob, [serial for serial, _ in items])
-        data = encode_base(items, spec.to_dict(), token, after.compactions, sorted(after.excluded))
+        token = base_token(after.compactions, (case[0] for _, case in items), [serial for serial, _ in items])
+        # made record by record as it is written: the library is not copied whole (27 MB more
+        # at the roverd profile's full store, three copies before)
+        size, records = base_records(items, spec.to_dict(), token, after.compactions, sorted(after.excluded))
         header = record({"format": JOURNAL_FORMAT, "version": JOURNAL_VERSION, "base": token})
-        after.base, after.base_bytes, after.journal_bytes = token, len(data), len(header)
+        after.base, after.base_bytes, after.journal_bytes = token, size, len(header)
         self.compactions_written += 1
-        return Rewritten(((CASES_FILE, data), (CASES_JOURNAL_FILE, header)), removed=(LEGACY_CASES_FILE,))
+        return Rewritten(((CASES_FILE, Streamed(records, size)), (CASES_JOURNAL_FILE, header)),
+                         removed=(LEGACY_CASES_FILE,))

@@ -66,14 +66,14 @@ class CameraWatch:
             return
         jpeg = await asyncio.to_thread(encode, frame.image, d.config.remote.jpeg_quality)
         for remote in d.devices.remotes:
-            remote.publish_frame(jpeg)
+            remote.publish_frame(jpeg, frame.seq)
 
     def fresh_frame(self, what: str) -> Frame | None:
         """The newest frame if the camera is fresh; else None, and the operator is told."""
         d = self.daemon
         frame = d.devices.camera.latest()
         if frame is None or self.stale:
-            d.state.notice = f"{what}: no fresh camera frame"
+            d.state.tell(f"{what}: no fresh camera frame")
             d.log("rejected", request=what, reason="no fresh camera frame")
             return None
         return frame

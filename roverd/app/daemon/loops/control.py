@@ -14,10 +14,11 @@ import numpy as np
 import numpy.typing as npt
 
 from roverd.app.daemon.colour_lock import ColourLock
+from roverd.app.daemon.loops.asking import Asking
 from roverd.app.daemon.loops.camera_watch import CameraWatch
 from roverd.app.daemon.loops.learning import Learning
 from roverd.app.daemon.loops.motors import Motors
-from roverd.app.daemon.notices import mode_notice, untaught_notice
+from roverd.app.daemon.notices import mode_notice, road_full_notice, untaught_notice
 from roverd.app.daemon.shared import Beat, Daemon, QueueItem, translate
 from roverd.app.state import teaching_data
 from roverd.app.state.persistence import CASES_FILE, CONTROLLER_FILE, LIBRARY_FILE, LINEAGE_FILE
@@ -57,9 +58,8 @@ class ControlLoop:
         self.colours = ColourLock(daemon)  # [camera] lock, and what changed since the road was sampled
         self.cases_lock = asyncio.Lock()  # FIFO: cases are stored in the order they were taken
         self.samples_lock = asyncio.Lock()  # and road samples; an edit waits for those before it
-        # when each of the road library's newest samples was taken (this run's), for an undo
-        self.sample_times: deque[float] = deque(maxlen=daemon.state.library.capacity)
         self.presses = PressTally()  # the coaching figures the page shows (presses, not cases)
+        self.asking = Asking(daemon)  # how sure each decision is, and the question waiting
         self._last_decided_seq = -1
         # the frames of the newest decisions, by sequence number: an approval (recorded a
         # reaction time later) or a correction of a decision stores the frame decided on
@@ -157,6 +157,7 @@ class ControlLoop:
                     # would follow the stop).
                     self._storing += 1
                     self._stored_frames.append(frame.seq)
+                    self.asking.case_stored(effect.frame_seq, effect.kind)
                     d.spawn("record", self._store_case(frame, effect.command, effect.kind, d.clock.now()))
             elif isinstance(effect, mode_events.Untaught):
                 self.untaught_text = untaught_notice(effect)
@@ -165,6 +166,8 @@ class ControlLoop:
             elif isinstance(effect, mode_events.Intervened):
                 self.presses.press(d.clock.now())
                 d.log("intervention", command=effect.command.letter, total=d.machine.interventions)
+            elif isinstance(effect, mode_events.Asked | mode_events.Answered):
+                self.asking.effect(effect)
             elif isinstance(effect, mode_events.RequestDecision):
                 d.spawn("decision", self._decide(self._interruptions))
             elif isinstance(effect, mode_events.StartEvolution):
@@ -173,7 +176,8 @@ class ControlLoop:
                 supervisor.stop(effect.reason)
             elif isinstance(effect, mode_events.ModeChanged):
                 d.log("mode", old=effect.old.value, new=effect.new.value, reason=effect.reason)
-                d.state.notice = mode_notice(effect, d.machine.coaching)
+                library = d.state.library
+                d.state.tell(mode_notice(effect, d.machine.coaching, (len(library), library.capacity)))
                 self._interrupted()
                 self.colours.mode_changed(effect.old, effect.new)
                 self.presses.coaching(effect.new is mode_events.Mode.AUTONOMOUS and d.machine.coaching,
@@ -183,7 +187,7 @@ class ControlLoop:
                 d.spawn("edit", self._edit(effect.edit, d.clock.now()))
             elif isinstance(effect, mode_events.Rejected):
                 self._log_rejected(effect)
-                d.state.notice = f"{effect.request}: {effect.reason}"
+                d.state.tell(f"{effect.request}: {effect.reason}")
 
     def _stopped(self) -> None:
         if self._still_since is None:
@@ -261,16 +265,18 @@ class ControlLoop:
             async with self.samples_lock:
                 # the histogram is computed off the loop; the library changes only on the loop
                 hist = await asyncio.to_thread(library.sample_histogram, frame.image, d.config.vision.patch)
-                d.state.library.add_histogram(hist)
-                self.sample_times.append(at)
+                filled = len(d.state.library) == d.state.library.capacity - 1
+                d.state.library.add_histogram(hist, at)
         except RoverError as error:
             d.log("rejected", request="road sample", reason=str(error))
             return
         except Exception as error:  # an OpenCV or numpy error: lose this sample, not the daemon
             d.log("road_sample_failed", level="error", error=f"{type(error).__name__}: {error}",
                   fix="the sample was not stored; press again, and report the error if it repeats")
-            d.state.notice = f"road sample failed: {type(error).__name__}"
+            d.state.tell(f"road sample failed: {type(error).__name__}")
             return
+        if filled and d.machine.mode is mode_events.Mode.TRAIN_VISION:  # "drive over the road" is done
+            d.state.tell(road_full_notice(d.state.library.capacity))
         self.colours.sampled(settings, d.machine.mode)
         d.log("road_sample", road=len(d.state.library))
         self.mark(LIBRARY_FILE)
@@ -307,7 +313,7 @@ class ControlLoop:
             return
         except Exception as error:  # an odd frame (an OpenCV error) must not end the daemon
             d.log("case_failed", level="error", reason=f"{type(error).__name__}: {error}")
-            d.state.notice = "a training case could not be stored; see the log"
+            d.state.tell("a training case could not be stored; see the log")
             return
         finally:
             self._storing -= 1
@@ -329,18 +335,19 @@ class ControlLoop:
                 outcome = self._carry_out(edit, now)
             except RoverError as error:
                 d.log("rejected", request=edit.request, reason=str(error))
-                d.state.notice = f"{edit.request}: {error}"
+                d.state.tell(f"{edit.request}: {error}")
                 return
         d.log("teaching_edit", request=edit.request, cases_removed=outcome.cases_removed,
               cases_flagged=outcome.cases_flagged, road_removed=outcome.road_removed,
+              cases_back=outcome.cases_back, road_back=outcome.road_back,
               F=d.state.cases.counts[0], L=d.state.cases.counts[1], R=d.state.cases.counts[2],
               road=len(d.state.library))
-        d.state.notice = outcome.text
+        d.state.tell(outcome.text)
         if outcome.cases_changed:
             self.mark(CASES_FILE)
-        if outcome.road_removed:
+        if outcome.road_changed:
             self.mark(LIBRARY_FILE)
-        if outcome.cases_changed or outcome.road_removed:
+        if outcome.cases_changed or outcome.road_changed:
             self.learning.supervisor.data_changed()
             cases = d.state.cases
             d.events.put_nowait(mode_events.CasesChanged(cases.counts, cases.ready))
@@ -348,14 +355,13 @@ class ControlLoop:
     def _carry_out(self, edit: mode_events.TeachingEdit, now: float) -> teaching_data.EditOutcome:
         s = self.daemon.state
         if edit.kind == "undo":
-            return teaching_data.undo_since(s.cases, s.library, self.sample_times, now - edit.seconds,
-                                            edit.seconds)
+            return teaching_data.undo_since(s.cases, s.library, now - edit.seconds, edit.seconds)
         if edit.kind in ("exclude", "include"):
             return teaching_data.exclude(s.cases, edit.serials, edit.kind == "exclude")
         if edit.kind == "clear_cases":
             return teaching_data.clear_cases(s.cases)
         if edit.kind == "clear_road":
-            return teaching_data.clear_road(s.library, self.sample_times)
+            return teaching_data.clear_road(s.library)
         return self._fresh_lineage()
 
     def _fresh_lineage(self) -> teaching_data.EditOutcome:
@@ -381,16 +387,18 @@ class ControlLoop:
         d = self.daemon
         command: Command | None = None
         seq: int | None = None
+        sure = True
         try:
             async with asyncio.timeout(d.config.camera.stale_after_s):
                 frame = await self._frame_after_step()
             controller = d.state.controller
             if controller is not None:
-                # Algorithm 1 and the net cost ~1 ms here, several on a Pi: off the loop.
-                outputs = await asyncio.to_thread(controller.outputs, frame.image)
+                # Algorithm 1, the net and the confidence cost ~1 ms here, several on a Pi: off the loop.
+                assessment = await asyncio.to_thread(self.asking.judge(controller).assess, frame.image)
                 if interruptions == self._interruptions:
-                    command = self._choose(controller, outputs, frame)
+                    command = self._choose(controller, assessment.outputs, frame)
                     seq = frame.seq
+                    sure = self.asking.decided(assessment, int(command), seq)
                 else:  # the machine no longer waits for it: the fresh decider must not see it
                     d.log("decision_skipped", reason="a mode change, fault or stop came while deciding")
         except (TimeoutError, RoverError) as error:
@@ -398,7 +406,7 @@ class ControlLoop:
         except Exception as error:  # an odd frame must not end the daemon: no decision, no drive
             d.log("decision_failed", level="error", reason=f"{type(error).__name__}: {error}")
             command = None
-        d.events.put_nowait(mode_events.Decided(command, seq))
+        d.events.put_nowait(mode_events.Decided(command, seq, sure))
 
     def _choose(self, controller: Controller, outputs: npt.NDArray[np.float64], frame: Frame) -> Command:
         d = self.daemon

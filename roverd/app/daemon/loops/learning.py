@@ -6,13 +6,16 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Executor
 
+from roverd.app.daemon.notices import swap_line
 from roverd.app.daemon.shared import Daemon
 from roverd.app.learning.evolution_supervisor import EvolutionSupervisor, Progress
 from roverd.app.learning.evolution_worker import CaseSnapshot, ChunkResult, snapshot_of
 from roverd.app.state.lineage import LineageSpec
 from roverd.app.state.persistence import CONTROLLER_FILE, HISTORY_FILE, LINEAGE_FILE
 from roverd.core import mode_events
+from roverd.core.confidence import Voters, best_genomes
 from roverd.core.controller import Controller
+from roverd.core.regions import RegionLayout
 
 
 class Learning:
@@ -24,6 +27,7 @@ class Learning:
         """`mark(name)`: the state behind state file `name` changed (the saver's)."""
         self.daemon = daemon
         self.mark = mark
+        self.restored: Controller | None = None  # the controller read back at start, if any
         c = daemon.config
         self.supervisor = EvolutionSupervisor(
             c.evolution,
@@ -52,11 +56,18 @@ class Learning:
         d = self.daemon
         previous = d.state.controller
         d.state.controller = controller
+        d.state.familiar = result.familiar  # the cases' values under its regions (the worker's)
         d.events.put_nowait(mode_events.ControllerChanged(True))
         d.state.history.swap(result.generation, result.best_fitness, time.time())
         d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
               previous=previous.fitness if previous is not None else None)
-        d.state.notice = f"new controller: generation {result.generation}, fitness {result.best_fitness:.4f}"
+        # no generation evolved since the one in use: the same lineage's best, scored on the
+        # cases now (a restored controller's first chunk, or new cases): not a new controller
+        rescored = previous is not None and result.generation <= previous.provenance.get("generation", -1)
+        cases = d.state.cases
+        d.state.routine = swap_line(result.generation, result.best_fitness,
+                                    sum(cases.counts) + sum(cases.coached_counts),
+                                    rescored=rescored, restored=previous is self.restored)
         self.mark(CONTROLLER_FILE)
         self.mark(HISTORY_FILE)
 
@@ -69,3 +80,14 @@ class Learning:
             self.mark(HISTORY_FILE)
         if lineage is not None:  # a fresh one too: its number must outlive a restart
             self.mark(LINEAGE_FILE)
+        self.refresh_voters()
+
+    def refresh_voters(self) -> None:
+        """The lineage's best few nets, who vote on each decision (`[learning] ask_voters`)."""
+        lineage = self.supervisor.lineage
+        state = lineage.state if lineage is not None else None
+        if state is None or not state.evaluated:
+            self.daemon.state.voters = None
+            return
+        genomes = best_genomes(state.population, state.fitness, self.daemon.config.learning.ask_voters)
+        self.daemon.state.voters = Voters.of(RegionLayout.parse(state.layout), genomes)
