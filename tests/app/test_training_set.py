@@ -11,6 +11,7 @@ import pytest
 
 from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
+from roverd.app.lab.agreement import demonstration
 from roverd.app.lab.charts import FitnessChart
 from roverd.app.lab.pictures import RegionPicture
 from roverd.app.lab.story_console import SWAP_SUMMARY_S
@@ -181,13 +182,21 @@ def test_roverd_profile_coaches_on_the_training_track_and_counts_the_presses(loo
     assert [p["floor"] for p in passes] == list(result.coaching_floor)
     assert [p["putbacks"] for p in passes] == list(result.coaching_placements)
     assert [len(p["needed_at_m"]) for p in passes] == list(result.coaching_needed)
-    # pinned, as the reduced set below: the presses of the demonstration and of each pass
-    assert (result.presses, result.teacher_steps, result.interventions) == (418, 397, (12, 9))
+    # pinned as the reduced set below is: the demonstration exactly, on every CPU (the person
+    # before any learned controller drives), and the first pass, which follows the first
+    # controller (12 presses on x86-64 and on aarch64); the second follows what evolution made
+    # of the first pass's cases, which another CPU's float32 last bits make another run (9 on
+    # x86-64, 13 on aarch64 under scripts/arm64-run): 9 +- 5
+    assert demonstration(result.to_dict()) == {
+        "road_samples": 30, "case_counts": [25, 25, 25], "teacher_steps": 397, "demonstration_presses": 120,
+        "demonstration_taps": 67, "hands": "touch", "evolution_started_at": 47}
+    assert result.interventions[0] == 12 and abs(result.interventions[1] - 9) <= 5, result.interventions
     assert result.coaching_steps > sum(result.interventions)  # most steps the rover drove itself
     assert 0 < result.corrections_kept <= result.coaching_steps
     assert result.mean_reaction_s > 0.3  # a person's reaction times were drawn
-    # the teaching took 5.3 minutes of the story's 9.5 simulated ones (the rest: test laps)
-    assert result.teaching_minutes == pytest.approx(5.275)
+    # the teaching took 5.3 minutes of the story's 9.5 simulated ones (the rest: test laps;
+    # 5.275 on x86-64): a pass lasts as long as its controller takes to drive it, so +- 0.5
+    assert result.teaching_minutes == pytest.approx(5.275, abs=0.5)
     assert result.teaching_minutes * 60 < result.virtual_seconds
     again = run_training_set(spec, config)
     wall = {"seconds": 0, "learning_seconds": 0, "floor_seconds": 0}
@@ -199,20 +208,46 @@ def test_one_roverd_training_set_with_the_person_passes_its_pinned_corners(loop_
     of 0.55 s on average), fixed10 with a first budget of 300 and 10 generations per case
     (the per-case schedule), on the daemon's Runtime. Reduced so it runs in well under a
     minute: one coaching pass, the hexagonal loop as the test track, and a constant modeled
-    evolution rate of 10 generations a second, too slow to keep up with a case a step (so
-    the owed generations reach their cap of 300 and the oldest are dropped). Virtual time
-    makes it bit-reproducible, with the person's default hands (one thumb, taps) and the rule
-    that a press keeps its command: measured 12 of 12 corners, 64 of the demonstration presses
-    taps (with the hands alone, before that rule and schedule, 11 of 12). The full sets,
-    `roverd sim` seeds 1-3, are in docs/simulator.md."""
+    evolution rate of 10 generations a second (1/14 of the 142 a second the shipped Pi 4 cost
+    model gives fixed10 on a full library, 1/33 of its 333 on a first one of 30 cases), too
+    slow to keep up with a case a step, so the owed generations reach their cap of 300 and
+    the oldest are dropped. With the person's default hands (one thumb, taps) and the rule
+    that a press keeps its command it passes 12 of 12 corners (with the hands alone, before
+    that rule and schedule, 11 of 12). The full sets, `roverd sim` seeds 1-3, are in
+    docs/simulator.md.
+
+    On one machine the story is bit-reproducible (virtual time). scripts/arm64-run runs this
+    test on aarch64 (Debian 12's CPython 3.11, cortex-a72, the rover's wheels), where the
+    floor raster, OpenCV's HSV on saturation ties and the evolution's float32 last bits round
+    differently (roverd.app.lab.agreement) and the genetic algorithm turns that into another
+    run of the same story. So the pin is in two parts:
+
+    - exact, on every CPU: the demonstration (`agreement.DEMONSTRATION`: road samples, cases
+      per command, the person's steps, presses and taps, when evolution started), one
+      coaching pass, and the outcome, 12 of 12 corners: measured the same on x86-64 and on
+      aarch64;
+    - within a stated tolerance, what the evolution's own run decides: the presses of the
+      coaching pass 15 +- 3, the best fitness 0.40 +- 0.05 (Algorithm 2, lower is better; a
+      first generation scores about 0.9) and the teaching time 3.5 +- 0.1 simulated minutes
+      (the coaching pass lasts as long as the controller takes to drive it). Measured on
+      x86-64: 15, 0.396 and 3.43; on aarch64 inside all three (scripts/arm64-run); with a
+      floor raster made the same on both CPUs (tried, not kept) the two gave 16 and 16,
+      0.381 and 0.417, 3.47 and 3.52: the spread the tolerances allow for."""
     config = parse_config({"learning": {"coaching_laps": 1, "ask_for_help": False},
                            "sim": {"evolution_generations_per_s": 10.0}}, profile="roverd")
     spec = TrainingSetSpec(regions="fixed10", generations=300, seed=1, track=str(loop_file))
     result = run_training_set(spec, config)
+    record = result.to_dict()
     assert result.profile == "roverd" and result.reaction_s == pytest.approx(0.55)
-    assert result.case_counts == (25, 25, 25) and len(result.interventions) == 1
-    assert result.hands == "touch" and result.demonstration_taps == 64
+    assert demonstration(record) == {
+        "road_samples": 30, "case_counts": [25, 25, 25], "teacher_steps": 296, "demonstration_presses": 111,
+        "demonstration_taps": 64, "hands": "touch", "evolution_started_at": 45}
+    assert len(result.interventions) == 1
     assert result.corners_passed == 12, [lap.failed for lap in result.laps]
+    learned = {key: record[key] for key in ("interventions", "best_fitness", "teaching_minutes")}
+    assert abs(learned["interventions"][0] - 15) <= 3, learned
+    assert learned["best_fitness"] == pytest.approx(0.40, abs=0.05), learned
+    assert learned["teaching_minutes"] == pytest.approx(3.5, abs=0.1), learned
     # the report's curve is the whole run (the daemon's history, thinned), where the
     # evolution state keeps only its last 1,000 generations
     chart = FitnessChart.of(result)
