@@ -3,29 +3,17 @@ runs it and fails (not skips) where it cannot run. The emulated run itself is CI
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pytest
+from scripts_module import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "arm64-run"
 
 
-def load_script() -> ModuleType:
-    loader = importlib.machinery.SourceFileLoader("arm64_run", str(SCRIPT))
-    spec = importlib.util.spec_from_loader(loader.name, loader)
-    assert spec is not None
-    module = importlib.util.module_from_spec(spec)
-    loader.exec_module(module)
-    return module
-
-
-script = load_script()
+script = load_script("arm64-run")
 
 
 def test_the_root_runs_with_the_pi_4s_cpu_a_clean_environment_and_the_checkout_read_only() -> None:
