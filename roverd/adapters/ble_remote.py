@@ -3,10 +3,18 @@
 The peripheral (a button box, or a phone app in peripheral mode) notifies lines on the NUS TX
 characteristic: `F`, `L`, `R` (drive, repeated while held, like the web page), `S` (stop:
 latches the e-stop), `C` (clear the e-stop), `T` (take over driving), `M <mode>` (idle,
-train_vision, training, autonomous). This adapter only turns them into the protocol's client
-messages and hands them to the runtime's RemoteHub, which applies the one policy of every
-remote; an ErrorReply of the hub (a bad line, a refusal) is written back as `err <reason>` on
-the NUS RX characteristic.
+train_vision, training, autonomous), `G` (go on: answer the rover's question by letting its
+own command stand). This adapter only turns them into the protocol's client messages and
+hands them to the runtime's RemoteHub, which applies the one policy of every remote; an
+ErrorReply of the hub (a bad line, a refusal) is written back as `err <reason>` on the NUS RX
+characteristic.
+
+Asking (`[learning] ask_for_help`): the box has a lamp. When the rover stands and asks, the
+box is written `ask <command>` (the command the rover would drive: light the lamp); when the
+question is answered or dropped, `ask off`; a box that connects is told the current state.
+The box answers with a press (`F`/`L`/`R`) or `G`. A box shows no frame, so its `G` is never
+recorded as an approval (the page's "go on" is, when the page showed the frame asked about):
+it only lets the rover drive on.
 
 Pairing: only a box whose address is paired (`roverd ble pair ADDRESS`, the page, or
 `[remote] ble_address`) is connected. The scan looks for paired addresses and for boxes
@@ -47,6 +55,7 @@ from roverd.core.remote import (
     ClientMessage,
     DriveMessage,
     ErrorReply,
+    GoOnMessage,
     ModeMessage,
     ModeName,
     ResetMessage,
@@ -129,6 +138,8 @@ def parse_line(line: str) -> ClientMessage | ErrorReply:
         return ResetMessage()
     if upper == "T" and not rest:
         return ClaimMessage()
+    if upper == "G" and not rest:
+        return GoOnMessage(frame=-1)  # no frame shown: drives on, never an approval
     if upper == "M":
         mode = rest.strip().lower()
         for name in MODE_NAMES:
@@ -137,8 +148,17 @@ def parse_line(line: str) -> ClientMessage | ErrorReply:
                 return ModeMessage(mode=chosen)
         return ErrorReply(field="mode", message=f"mode {mode!r} unknown; one of {', '.join(MODE_NAMES)}")
     return ErrorReply(
-        field="(line)", message=f"line {text[:40]!r} unknown; send F, L, R, S, C, T or M <mode>"
+        field="(line)", message=f"line {text[:40]!r} unknown; send F, L, R, S, C, T, G or M <mode>"
     )
+
+
+def lamp_line(status: dict[str, object]) -> bytes:
+    """What the box's lamp shows for a status: `ask <command>` while the rover asks (its
+    `question`), else `ask off`."""
+    question = status.get("question")
+    if isinstance(question, dict) and isinstance(question.get("command"), str):
+        return f"ask {question['command']}\n".encode()
+    return b"ask off\n"
 
 
 def unpaired_hint(address: str, name: str) -> str:
@@ -224,6 +244,9 @@ class BleRemote:
         self.failures = 0
         self.last_error = ""
         self.address = ""  # the connected box's ("" while none is)
+        self.lamp = b"ask off\n"  # what the newest status says the box's lamp shows
+        self._lamp_sent = b""  # what the connected box was last written of it
+        self._outbox: asyncio.Queue[bytes] | None = None  # the connected box's replies
 
     @classmethod
     def from_config(cls, config: RemoteConfig, pairing: BoxPairing, clock: Clock | None = None) -> BleRemote:
@@ -238,7 +261,18 @@ class BleRemote:
         )
 
     def publish_status(self, status: dict[str, object]) -> None:
-        """A button box has no screen: nothing to send."""
+        """A button box has no screen, only its lamp: written when the question comes or goes."""
+        self.lamp = lamp_line(status)
+        self._send_lamp()
+
+    def _send_lamp(self) -> None:
+        """Write the lamp's state to the connected box if it changed (a full outbox: the next
+        status tries again)."""
+        if self._outbox is None or self.lamp == self._lamp_sent:
+            return
+        with contextlib.suppress(asyncio.QueueFull):
+            self._outbox.put_nowait(self.lamp)
+            self._lamp_sent = self.lamp
 
     def publish_frame(self, jpeg: bytes, camera: int = -1) -> None:
         """A button box has no screen: frames are not sent over BLE."""
@@ -307,6 +341,8 @@ class BleRemote:
         # just for connecting.
         hub.connect(CLIENT_ID, deliver, keepalive=False, press_claims=True)
         writer = asyncio.create_task(self._write_replies(client, outbox), name="ble-remote-replies")
+        self._outbox, self._lamp_sent = outbox, b"" if self.lamp != b"ask off\n" else self.lamp
+        self._send_lamp()  # a box that connects while the rover asks lights its lamp
         decoder = LineDecoder(self.max_line_bytes)
         try:
             while client.is_connected:
@@ -318,6 +354,7 @@ class BleRemote:
         finally:
             self.connected = False
             self.address = ""
+            self._outbox = None
             hub.disconnect(CLIENT_ID)
             writer.cancel()
             await asyncio.wait([writer])  # neither swallows nor ignores a cancel of this task

@@ -18,7 +18,8 @@ Every remote (the phone pages, the BLE button box) hands its clients' messages t
   (`undo`, `exclude`, `clear`, `fresh_lineage`: `EditData` events) are the driver's; from a watcher
   they are refused with "<type>: <who> drives and you are watching; send claim to drive".
   A client connected with `press_claims` (the BLE box, which has no claim button) claims with
-  its drive press when nobody drives; when somebody else drives the press is refused so.
+  its drive press (or its "go on") when nobody drives; when somebody else drives the press is
+  refused so.
 - A driver that leaves is remembered: when the same client id comes back before anyone else
   claimed (a BLE dropout and reconnect), it drives again; otherwise it comes back watching.
   Nobody else's role changes either way, and nothing is driven until its next press.
@@ -324,10 +325,9 @@ class RemoteSession:
             return Outcome([], [], case_lists=(ListCases(client, message.after),))
         driver = self._arbiter.driver
         if client != driver:
-            if isinstance(message, DriveMessage) and state.press_claims and driver is None:
+            if isinstance(message, DriveMessage | GoOnMessage) and state.press_claims and driver is None:
                 claimed = self._claim(client)  # the box's press is its claim: nobody drives
-                drive = self._arbiter.drive(client, message.drive_command, now)
-                return Outcome(claimed.events + drive, claimed.replies)
+                return Outcome(claimed.events + self._driver_message(client, message, now), claimed.replies)
             refusal = ErrorReply(
                 field="type",
                 message=f"{message.type}: {driver or 'nobody'} drives and you are watching; "

@@ -24,6 +24,8 @@ from roverd.core.remote import (
     Drive,
     DriveMessage,
     ErrorReply,
+    GoOn,
+    GoOnMessage,
     ModeMessage,
     Release,
     Reset,
@@ -50,13 +52,14 @@ CONFIG = RemoteConfig(hold_timeout_s=5.0)  # no hold expires between two lines o
         ("t", ClaimMessage()),
         ("M training", ModeMessage(mode="training")),
         ("m Train_Vision", ModeMessage(mode="train_vision")),
+        ("g", GoOnMessage(frame=-1)),  # a box shows no frame: never an approval
     ],
 )
 def test_lines_parse(line: str, expected: ClientMessage) -> None:
     assert parse_line(line) == expected
 
 
-@pytest.mark.parametrize("line", ["X", "FF", "F 1", "M fly", "M", "S now", "\x00"])
+@pytest.mark.parametrize("line", ["X", "FF", "F 1", "M fly", "M", "S now", "G on", "\x00"])
 def test_bad_lines_give_an_error_reply(line: str) -> None:
     result = parse_line(line)
     assert isinstance(result, ErrorReply) and "unknown" in result.message
@@ -264,3 +267,32 @@ def test_a_configured_address_counts_as_paired_and_is_validated() -> None:
     assert boxes.is_paired("AA:BB:CC:DD:EE:01") and not boxes.is_paired("AA:BB:CC:DD:EE:02")
     with pytest.raises(ValidationError, match="ble_address"):
         RemoteConfig(ble_address="box-1")
+
+
+def asking(command: str | None) -> dict[str, object]:
+    """A status as the daemon publishes it, with or without a question waiting."""
+    question = None if command is None else {"command": command, "frame": 7, "waiting_s": 0.0}
+    return {"mode": "autonomous", "question": question}
+
+
+async def test_the_boxs_lamp_follows_the_rovers_question_and_its_g_answers_it() -> None:
+    factory = BoxFactory()
+    remote = BleRemote(factory, paired(), clock=InstantSleepClock())
+    async with running_hub(CONFIG) as hub:
+        hub.start(remote.run(hub.hub))
+        box = await factory.connected(0)
+        remote.publish_status(asking(None))  # no question: the lamp stays as it was (off)
+        remote.publish_status(asking("L"))
+        remote.publish_status(asking("L"))  # the same question: written once
+        await wait_until(lambda: len(box.replies()) >= 1, 5.0, "the lamp lit")
+        assert box.replies() == [b"ask L\n"]
+        box.press("G")  # nobody drives: the box's "go on" claims, as its presses do
+        assert await hub.next_event() == GoOn(-1, "ble")
+        remote.publish_status(asking(None))
+        await wait_until(lambda: len(box.replies()) >= 2, 5.0, "the lamp put out")
+        assert box.replies() == [b"ask L\n", b"ask off\n"]
+        remote.publish_status(asking("R"))
+        box.drop()  # it drops out while the rover asks, and is told again when it is back
+        second = await factory.connected(1)
+        await wait_until(lambda: len(second.replies()) >= 1, 5.0, "the lamp lit again")
+        assert second.replies() == [b"ask R\n"]

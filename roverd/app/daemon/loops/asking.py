@@ -66,7 +66,7 @@ class Asking:
                   signal=d.config.learning.ask_signal,
                   value=c.value(d.config.learning.ask_signal) if c is not None else None,
                   total=d.machine.questions["asked"])
-            # A BLE box has no lamp output in its protocol yet: the page alone shows the question.
+            # the page shows the question and a BLE box lights its lamp, both from the status
             return
         waited = now - self.asked_at if self.asked_at is not None else 0.0
         self.answer_s.append(waited)
