@@ -211,3 +211,13 @@ async def test_the_page_and_the_command_line_say_how_many_cases_were_lost(
     (tmp_path / CASES_JOURNAL_FILE).write_bytes(bytes(damaged))
     assert main(["cases", "list", "--state-dir", str(tmp_path)]) == 0
     assert "1 training case could not be read back" in capsys.readouterr().err
+
+
+def test_a_reason_that_itself_holds_a_semicolon_counts_as_one_place() -> None:
+    from roverd.app.state.case_files import restore_warning
+
+    one = restore_warning(3, ["cases.base record 4: bad length; past the end of the file"])
+    assert "(and" not in one and "bad length; past the end" in one
+    two = restore_warning(3, ["record 4: bad CRC", "record 9: bad magic"])
+    assert "record 4: bad CRC (and 1 more damaged places)" in two
+    assert restore_warning(0, []) == ""

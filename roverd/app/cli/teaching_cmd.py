@@ -167,7 +167,7 @@ class _Held:
             raise StateError(f"{self.store.path(CASES_FILE)}: {error}; `roverd run` would set it aside "
                              "at start (it starts without it)") from None
         self._replayed = replayed
-        warning = restore_warning(replayed.lost, "; ".join(replayed.problems), self.read_only)
+        warning = restore_warning(replayed.lost, replayed.problems, self.read_only)
         if warning:
             _say(warning)
         return cases

@@ -125,7 +125,7 @@ class Runtime:
             self.state.road_camera = restored.library_camera
         if restored.cases is not None:
             self.state.cases = restored.cases
-        self.state.restore_warning = restore_warning(restored.cases_lost, restored.cases_lost_why)
+        self.state.restore_warning = restore_warning(restored.cases_lost, restored.cases_lost_reasons)
         self.saver.case_journal.restored(restored.cases_journal, restored.cases)
         if restored.controller is not None:
             self.state.controller = self.learning.restored = restored.controller

@@ -3,6 +3,7 @@ journal, each damaged record costing its case, and what a person is told of the 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -24,12 +25,12 @@ if TYPE_CHECKING:
     from roverd.core.cases import Replacement, TrainingCases
 
 
-def restore_warning(lost: int, why: str, read_only: bool = False) -> str:
+def restore_warning(lost: int, reasons: Sequence[str], read_only: bool = False) -> str:
     """What a person is told of the training cases a restore could not read back ("" when it
-    read them all): how many, and the first reason; `read_only`: a reading that moved nothing."""
-    if not why:
+    read them all): how many, and the first reason (one a damaged record or file); `read_only`:
+    a reading that moved nothing."""
+    if not reasons:
         return ""
-    reasons = why.split("; ")
     more = f" (and {len(reasons) - 1} more damaged places)" if len(reasons) > 1 else ""
     what = f"{lost} training case{'s' if lost != 1 else ''} could not be read back" if lost else \
         "the training cases' files were damaged"
@@ -269,9 +270,9 @@ def restore_cases(store: StateStore, restored: Restored, per_command: int, min_p
                     "the daemon starts without training cases; to use these, set [vision] back "
                     "and move the files back to their names" if mismatch else
                     "the daemon starts without training cases; delete the moved file once inspected"))
-        restored.cases_lost_why = reason
+        restored.cases_lost_reasons = [reason]
         return
     restored.cases_journal = replayed
     restored.quarantined += replayed.moved
     restored.cases_lost = replayed.lost
-    restored.cases_lost_why = "; ".join(replayed.problems)
+    restored.cases_lost_reasons = list(replayed.problems)

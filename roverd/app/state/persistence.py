@@ -71,8 +71,13 @@ class Restored:
     lineage_number: int = 0  # the newest lineage number recorded, of one set aside too
     cases_journal: Replayed | None = None  # what the case base and its journal hold
     cases_lost: int = 0  # cases the files held that could not be read back
-    cases_lost_why: str = ""  # why: one clause a damaged record or file
+    cases_lost_reasons: list[str] = field(default_factory=list)  # why: one a damaged record or file
     quarantined: list[Path] = field(default_factory=list)
+
+    @property
+    def cases_lost_why(self) -> str:
+        """The reasons as one line (the log's field)."""
+        return "; ".join(self.cases_lost_reasons)
 
 
 LogFn = Callable[..., None]
