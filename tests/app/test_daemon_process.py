@@ -189,8 +189,8 @@ def test_service_unit_passes_systemd_analyze_verify(tmp_path: Path) -> None:
     assert result.returncode == 0 and not complaints, complaints
 
 
-def start_sim(state: Path) -> subprocess.Popen[str]:
-    """`roverd run --sim` from this tree, once it listens."""
+def start_sim(state: Path, until: str = "event=listening") -> subprocess.Popen[str]:
+    """`roverd run --sim` from this tree, once it printed a line that starts with `until`."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT))
     env.pop("NOTIFY_SOCKET", None)
     process = subprocess.Popen(
@@ -199,11 +199,26 @@ def start_sim(state: Path) -> subprocess.Popen[str]:
     )
     assert process.stdout is not None
     for line in process.stdout:
-        if line.startswith("event=listening"):
+        if line.startswith(until):
             return process
     process.kill()
     process.wait()
     raise AssertionError("the daemon exited before it listened")
+
+
+@pytest.mark.timeout(30 * PATIENCE)
+def test_a_sigterm_while_starting_stops_the_daemon_cleanly_once_it_runs(tmp_path: Path) -> None:
+    # `starting` comes before the devices are built (the simulated world takes seconds): the
+    # signal falls in the start-up, before the loop's own handlers exist
+    process = start_sim(tmp_path, until="event=starting")
+    process.send_signal(signal.SIGTERM)
+    out, _ = process.communicate(timeout=20 * PATIENCE)
+    lines = [parse_line(x) for x in out.splitlines() if x.startswith("event=")]
+    assert process.returncode == 0, (process.returncode, out[-2000:])  # not -15: killed by it
+    requested = [f for f in lines if f["event"] == "shutdown_requested"]
+    assert [f["reason"] for f in requested] == ["SIGTERM"], out[-2000:]
+    assert any(f["event"] == "motor" and f.get("action") == "stop" for f in lines), out[-2000:]
+    assert lines[-1]["event"] == "stopped" and lines[-1]["reason"] == "SIGTERM" and lines[-1]["code"] == "0"
 
 
 @pytest.mark.timeout(30 * PATIENCE)

@@ -214,8 +214,28 @@ def build_devices(
 OFF_LOOP_THREADS = 2
 
 
+def stop_signals_at_start() -> list[str]:
+    """Until the loop's own handlers take over, a stop signal is noted (the daemon then stops
+    as soon as it runs: nothing drives before that) instead of killing the process by the
+    signal; a second one exits 1 at once. The list the names are noted in."""
+    noted: list[str] = []
+
+    def note(signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        if noted:
+            with contextlib.suppress(OSError):
+                os.write(sys.stderr.fileno(), f"roverd: second {name} while starting: exit\n".encode())
+            os._exit(1)
+        noted.append(name)
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, note)
+    return noted
+
+
 def run_daemon(args: argparse.Namespace) -> int:
     """Build everything from the config and serve until a signal."""
+    stopped_at_start = stop_signals_at_start()
     if os.environ.get("ROVERD_MALLOC", "") != "default":  # "default": glibc's own, to compare
         tune_malloc()
     config = effective_config(args)
@@ -335,6 +355,8 @@ def run_daemon(args: argparse.Namespace) -> int:
         for sig in STOP_SIGNALS:
             loop.add_signal_handler(sig, on_signal, sig.name)
         loop.add_signal_handler(PUT_BACK_SIGNAL, put_back, "signal")
+        if stopped_at_start:  # a stop signal came while starting: stop now, by the same path
+            on_signal(stopped_at_start[0])
         try:
             return await runtime.run()
         finally:
