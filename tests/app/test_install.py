@@ -28,6 +28,33 @@ from roverd.app.setup.uninstall import uninstall as uninstall_from
 
 VENV = Path(sys.executable).parent.parent  # its bin/roverd exists, for systemd-analyze verify
 SCRIPT = CHECKOUT / "scripts" / "install-system-deps"
+CHECKOUT_FILES = ("pyproject.toml", "config.toml", "systemd/roverd.service", "scripts/install-system-deps")
+
+
+def copy_checkout(into: Path) -> Path:
+    """The files of this checkout the installer reads, copied into `into`."""
+    for name in CHECKOUT_FILES:
+        (into / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(CHECKOUT / name, into / name)
+    return into
+
+
+def checkout_to_install_from() -> Path:
+    """This checkout, or, when it is under /tmp (which the installer rightly refuses: the unit's
+    PrivateTmp=yes hides it from the daemon), a copy of the files the installer reads in
+    /dev/shm, a tmpfs the unit does not hide (removed at exit)."""
+    real = CHECKOUT.resolve()
+    if not (real.is_relative_to("/tmp") or real.is_relative_to("/var/tmp")):
+        return CHECKOUT
+    import atexit
+    import tempfile
+
+    copy = copy_checkout(Path(tempfile.mkdtemp(prefix="roverd-checkout-", dir="/dev/shm")))
+    atexit.register(shutil.rmtree, copy, True)
+    return copy
+
+
+SOURCE = checkout_to_install_from()
 SYSTEM_COMMANDS = ("useradd", "usermod", "userdel", "gpasswd", "systemctl", "udevadm", "runuser",
                    "apt-get", "bash", "python3", "dpkg-query")
 
@@ -108,13 +135,15 @@ class FakeSystem:
 
 def install(root: Path, system: FakeSystem, **kw: object) -> tuple[int, list[str]]:
     said: list[str] = []
-    installer = Installer(root, system, said.append, venv=Path("/opt/roverd/venv"), **kw)  # type: ignore[arg-type]
+    installer = Installer(root, system, said.append, checkout=SOURCE, venv=Path("/opt/roverd/venv"),
+                          **kw)  # type: ignore[arg-type]
     return installer.install(), said
 
 
 def uninstall(root: Path, system: FakeSystem) -> list[str]:
     said: list[str] = []
-    assert uninstall_from(Installer(root, system, said.append, venv=Path("/opt/roverd/venv"))) == 0
+    installer = Installer(root, system, said.append, checkout=SOURCE, venv=Path("/opt/roverd/venv"))
+    assert uninstall_from(installer) == 0
     return said
 
 
@@ -234,7 +263,7 @@ def test_the_package_groups_are_the_scripts_own() -> None:
 
 def test_a_venv_under_home_or_no_checkout_is_refused_with_the_fix(tmp_path: Path) -> None:
     with pytest.raises(InstallError, match=r"ProtectHome=yes hides /home .* clone roverd to /opt/roverd"):
-        Installer(tmp_path, FakeSystem(tmp_path), checkout=CHECKOUT, venv=Path("/home/pi/venv"))
+        Installer(tmp_path, FakeSystem(tmp_path), checkout=SOURCE, venv=Path("/home/pi/venv"))
     with pytest.raises(InstallError, match=r"is not a roverd checkout \(no pyproject.toml, config.toml"):
         Installer(tmp_path, FakeSystem(tmp_path), checkout=tmp_path)
 
@@ -257,7 +286,7 @@ def test_install_into_a_root_runs_nothing_and_writes_a_unit_systemd_accepts(tmp_
     bin_dir, ran = fake_bin(tmp_path)
     env = {"PATH": str(bin_dir), "PYTHONPATH": str(CHECKOUT), "HOME": str(tmp_path)}
     command = [sys.executable, "-S", "-m", "roverd.app.setup.install", "--root", str(root), "--camera", "usb",
-               "--venv", str(VENV)]
+               "--venv", str(VENV), "--checkout", str(SOURCE)]
     first = subprocess.run(command, capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     assert not ran.exists(), ran.read_text()
@@ -274,7 +303,9 @@ def test_install_into_a_root_runs_nothing_and_writes_a_unit_systemd_accepts(tmp_
     for line in (f"ok         {CONFIG_FILE} kept as it is",
                  f"ok         {UNIT_FILE} (ExecStart {VENV}/bin/roverd)"):
         assert line in second.stdout.splitlines()
-    assert main(["install", "--root", str(root), "--camera", "usb", "--venv", str(VENV)]) == 0
+    again = ["install", "--root", str(root), "--camera", "usb", "--venv", str(VENV),
+             "--checkout", str(SOURCE)]
+    assert main(again) == 0
     assert tree(root) == files
 
     tool = shutil.which("systemd-analyze")
@@ -294,7 +325,8 @@ def test_a_trial_root_is_created_takes_no_camera_and_says_would_for_what_it_only
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     root = tmp_path / "not" / "there"
-    assert main(["install", "--root", str(root), "--venv", str(VENV)]) == 0  # no camera under root
+    trial = ["install", "--root", str(root), "--venv", str(VENV), "--checkout", str(SOURCE)]
+    assert main(trial) == 0  # no camera under root
     out = capsys.readouterr().out.splitlines()
     assert root.is_dir()
     assert f"WARN       no camera found under {root}: the config names the first camera; on the rover " \
@@ -316,13 +348,10 @@ def test_a_checkout_or_venv_under_tmp_is_refused_with_the_fix(tmp_path: Path) ->
 
     with pytest.raises(InstallError, match=r"venv /tmp/roverd/venv: the unit's PrivateTmp=yes .* "
                                            r"clone roverd to /opt/roverd"):
-        Installer(tmp_path, FakeSystem(tmp_path), checkout=CHECKOUT, venv=Path("/tmp/roverd/venv"))
+        Installer(tmp_path, FakeSystem(tmp_path), checkout=SOURCE, venv=Path("/tmp/roverd/venv"))
     checkout = Path(tempfile.mkdtemp(prefix="roverd-checkout-", dir="/tmp"))
     try:
-        needed = ("pyproject.toml", "config.toml", "systemd/roverd.service", "scripts/install-system-deps")
-        for name in needed:
-            (checkout / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy(CHECKOUT / name, checkout / name)
+        copy_checkout(checkout)
         with pytest.raises(InstallError, match=rf"checkout {checkout}: the unit's PrivateTmp=yes"):
             Installer(tmp_path, FakeSystem(tmp_path), checkout=checkout, venv=Path("/opt/roverd/venv"))
     finally:

@@ -370,6 +370,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--usb-id", action="append", type=usb_id, default=None, metavar="VID:PID",
                         help=f"the Arduino's USB id for the udev rule (default: {', '.join(ARDUINO_IDS)})")
     parser.add_argument("--venv", default=None, help=f"the venv (default: {CHECKOUT / 'venv'})")
+    parser.add_argument("--checkout", default=None,
+                        help=f"the roverd checkout to install from (default: this one, {CHECKOUT})")
 
 
 def run(args: argparse.Namespace, say: Callable[[str], None] = print) -> int:
@@ -391,7 +393,9 @@ def run(args: argparse.Namespace, say: Callable[[str], None] = print) -> int:
                                "pass a directory you can write to") from None
         runner = Printed(say)
         say(f"into the root {root}: files are written there; commands are printed, not run")
-    installer = Installer(root, runner, say, venv=Path(args.venv).absolute() if args.venv else None,
+    checkout = Path(args.checkout).absolute() if getattr(args, "checkout", None) else CHECKOUT
+    installer = Installer(root, runner, say, checkout=checkout,
+                          venv=Path(args.venv).absolute() if args.venv else None,
                           camera=args.camera, usb_ids=args.usb_id or ARDUINO_IDS)
     if args.uninstall:
         from roverd.app.setup.uninstall import uninstall  # (it imports this module)
