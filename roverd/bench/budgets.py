@@ -3,6 +3,7 @@ saying its budget and whether it is within, and a line in the text output, loud 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -73,6 +74,20 @@ BUDGETS: dict[str, tuple[Budget, ...]] = {
 }
 
 
+def machine_load() -> dict[str, float]:
+    """The machine's load average over the last minute and its cores, as a section ends: a
+    timing measured while other jobs held the cores is the machine's figure as much as ours."""
+    return {"load_1min": round(os.getloadavg()[0], 2), "cores": float(os.cpu_count() or 1)}
+
+
+def _loaded(load: dict[str, float] | None) -> str:
+    """A note for a timing judged on a loaded machine ("" on a quiet one: load under its cores)."""
+    if load is None or load["load_1min"] < load["cores"]:
+        return ""
+    return (f" (measured on a loaded machine: load average {load['load_1min']:.1f} on {load['cores']:.0f} "
+            "cores; judge a quiet run)")
+
+
 def _place(result: dict[str, Any], figure: str) -> tuple[dict[str, Any], str] | None:
     """The dict that holds `figure` (`row.key`: in the row), and its key there."""
     *rows, key = figure.split(".")
@@ -84,10 +99,12 @@ def _place(result: dict[str, Any], figure: str) -> tuple[dict[str, Any], str] | 
     return holder, key
 
 
-def mark(section: str, result: dict[str, Any]) -> list[str]:
+def mark(section: str, result: dict[str, Any], load: dict[str, float] | None = None) -> list[str]:
     """Judge the section's figures against their budgets: beside each figure a field
     `<figure>_budget` (`budget`, `unit`, `within`: true, false, or null when unproven,
-    `verdict`), and the text lines that say so, OVER BUDGET or UNPROVEN in capitals."""
+    `verdict`; for a timing, `machine_load` when given: `machine_load()` as it was measured),
+    and the text lines that say so, OVER BUDGET or UNPROVEN in capitals, a timing measured
+    on a loaded machine saying so."""
     lines = []
     for budget in BUDGETS.get(section, ()):
         found = _place(result, budget.figure)
@@ -101,6 +118,7 @@ def mark(section: str, result: dict[str, Any]) -> list[str]:
         holder[f"{key}_budget"] = {
             "budget": budget.limit, "unit": budget.unit, "verdict": verdict,
             "within": None if verdict == UNPROVEN else verdict == WITHIN,
+            **({"machine_load": load} if load is not None and budget.unit == "ms" else {}),
         }
         try:
             what = budget.what.format(**result)
@@ -108,5 +126,6 @@ def mark(section: str, result: dict[str, Any]) -> list[str]:
             what = budget.what.split(" (")[0]
         shown = f"{value:.2f}" if budget.unit == "ms" else f"{value:.0f}"
         line = f"  {verdict}: {what}: {shown} {budget.unit}, budget {budget.limit:g} {budget.unit}"
-        lines.append(line + (f" ({budget.unproven})" if verdict == UNPROVEN else ""))
+        line += f" ({budget.unproven})" if verdict == UNPROVEN else ""
+        lines.append(line + (_loaded(load) if budget.unit == "ms" else ""))
     return lines

@@ -124,3 +124,19 @@ def test_deciding_with_its_confidence_is_judged_by_the_decision_budget() -> None
                 for key in ("outputs_ms", "margin_novelty_ms", "all_signals_ms")]
     assert verdicts == ["within", "within", "OVER BUDGET"] and len(lines) == 3
     assert lines[2].startswith("  OVER BUDGET: ") and "6.20 ms, budget 1 ms" in lines[2]
+
+
+def test_a_timing_judged_on_a_loaded_machine_says_so_and_a_quiet_one_does_not() -> None:
+    def judged(load: float) -> tuple[str, dict[str, Any]]:
+        result: dict[str, Any] = {"loop_lag_max_ms": 25.0}
+        (line,) = mark("loop_lag", result, load={"load_1min": load, "cores": 2.0})
+        return line, result["loop_lag_max_ms_budget"]
+
+    line, field = judged(6.9)
+    assert line.endswith("(measured on a loaded machine: load average 6.9 on 2 cores; judge a quiet run)")
+    assert field["machine_load"] == {"load_1min": 6.9, "cores": 2.0} and field["within"] is False
+    line, _ = judged(0.5)
+    assert "loaded" not in line and line.startswith("  OVER BUDGET: ")
+    memory: dict[str, Any] = {"rss_total_peak_mb": 200.0}
+    (line,) = mark("memory", memory, load={"load_1min": 9.0, "cores": 2.0})
+    assert "loaded" not in line and "machine_load" not in memory["rss_total_peak_mb_budget"]  # not a timing

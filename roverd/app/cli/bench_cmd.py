@@ -13,7 +13,7 @@ from typing import Any
 
 import cv2
 
-from roverd.bench.budgets import mark
+from roverd.bench.budgets import machine_load, mark
 from roverd.bench.coaching_hour import bench_memory_coaching_hour
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
 from roverd.bench.decide import bench_decide, print_decide
@@ -285,7 +285,8 @@ def run(args: argparse.Namespace) -> int:
         if name == "cost_model":
             results[name]["written"] = str(save_cost_model(results[name], args))
         print(f"bench: {name} done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
-        marks = mark(name, results[name])  # `<figure>_budget` fields, and their lines
+        # `<figure>_budget` fields, and their lines; a timing says what it shared the cores with
+        marks = mark(name, results[name], load=machine_load())
         if not args.json:
             PRINTERS.get(name, lambda r, n=name: _print_generic(n, r))(results[name])
             for line in marks:
