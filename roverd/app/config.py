@@ -92,6 +92,7 @@ _THESIS_PROFILE: dict[str, dict[str, Any]] = {
     },
     "cases": {"per_command": 15, "replacement": "oldest", "coached_per_command": 0},
     "evolution": {"mutation_step": 0.1, "coordinate_step": 2, "optimiser": "ga", "generations_per_case": 0},
+    "drive": {"whole_step_per_press": True},  # the thesis's remote sent commands, a whole step each
 }
 
 

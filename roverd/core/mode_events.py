@@ -64,9 +64,11 @@ class DriveHeld:
 
 @dataclass(frozen=True, slots=True)
 class Released:
-    """Nothing is held any more (button let go, dead-man expiry, driver gone)."""
+    """Nothing is held any more (button let go, dead-man expiry, driver gone); `let_go`: the
+    person let go of the button (with whole steps, a press's first step then runs to its end)."""
 
     reason: str
+    let_go: bool = False
 
 
 @dataclass(frozen=True, slots=True)

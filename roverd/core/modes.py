@@ -27,9 +27,19 @@ Driving is step-wise: a step drives one command for `step_s`, then the motors st
 starts `interval_s` after the previous one began, whatever the message rate (a held command
 repeats steps; in Autonomous the machine asks for a decision each interval). The one
 exception: in coaching a press during a decided step takes it over at once, once.
+Whole steps (`whole_step=True`, `[drive] whole_step_per_press`; the thesis's remote sent
+commands, each one step): in a manual mode a press drives at least its one whole step. Let go
+of during its first step, that step runs to its end and the motors stop then; let go of before
+its first step began (a step of another press under way, or the interval not yet over), the
+step is owed and begins when due (a new press replaces it; a repeat of another press's hold
+under way stops at once, that press's first step runs on). Let go of after its first step, the
+motors stop at once as always. Only the person's letting go (`Released.let_go`) waits: a
+dead-man expiry, a lost driver, a stop, a fault and a mode change stop at once and drop an
+owed step.
 Teaching data (EditRequested) may change only while a person drives by hand; elsewhere the
 request is refused with the reason. Safety wins every race: a fault stops the motors and
-blocks driving until it clears; a release in a manual mode stops the motors; a stop latches.
+blocks driving until it clears; a release in a manual mode stops the motors (with whole
+steps, once the press's first step is over); a stop latches.
 
 The runtime feeds events with the current time to `handle`, calls `tick` at
 `next_deadline()`, and carries out the returned effects in order.
@@ -95,6 +105,7 @@ class ModeMachine:
         approval_margin_s: float = 0.7,
         press_lag_s: float = 0.0,
         ask_for_help: bool = False,
+        whole_step: bool = False,
     ) -> None:
         for name, value in (("approval_window_s", approval_window_s),
                             ("approval_margin_s", approval_margin_s), ("press_lag_s", press_lag_s)):
@@ -104,6 +115,7 @@ class ModeMachine:
         self.coaching = coaching
         self.approval_window_s, self.approval_margin_s = approval_window_s, approval_margin_s
         self.press_lag_s, self.ask_for_help = press_lag_s, ask_for_help
+        self.whole_step = whole_step  # a press in a manual mode drives at least one whole step
         self.labels = Labeller(press_lag_s)  # which command each teaching step's case takes
         self.needs_watcher = needs_watcher
         self.question: tuple[Command, int | None] | None = None  # (command, frame) asked about
@@ -122,6 +134,9 @@ class ModeMachine:
         self._step_ends_at: float | None = None
         self._next_step_at: float | None = None
         self._decided_step = False  # the step under way is the controller's (an override may take it)
+        self._press_steps = 0  # manual steps begun since the command held was pressed
+        self._first_of_press = False  # the manual step under way is the first of the press that began it
+        self._owed: Command | None = None  # whole steps: a press let go of before its first step
 
     # ------------------------------------------------------------------ queries
 
@@ -159,7 +174,7 @@ class ModeMachine:
         if isinstance(event, DriveHeld):
             return self._drive_held(event.command, now)
         if isinstance(event, Released):
-            return self._released(event.reason, now)
+            return self._released(event.reason, now, event.let_go)
         if isinstance(event, StopPressed):
             if self.mode is Mode.ESTOP:
                 # Already latched, motors stopped, nothing can drive: a repeat costs nothing.
@@ -214,6 +229,12 @@ class ModeMachine:
         if self._wants_step() and self._next_step_at is not None and now >= self._next_step_at:
             if self.held is not None and (self.mode.manual or self._coached):
                 effects.extend(self._begin_step(self.held, now))
+            elif self._owed is not None and self.mode.manual:
+                # the owed whole step of a press let go of: it begins, then the press is over
+                effects.extend(self._begin_step(self._owed, now))
+                self._owed = None
+                if self._labels_presses:
+                    effects.extend(self.labels.release(now))
             elif self.mode is Mode.AUTONOMOUS:
                 self.awaiting_decision = True
                 effects.append(RequestDecision())
@@ -234,7 +255,7 @@ class ModeMachine:
         if self.faults or self._step_ends_at is not None:
             return False
         if self.mode.manual:
-            return self.held is not None
+            return self.held is not None or self._owed is not None
         return self.mode is Mode.AUTONOMOUS and not self.awaiting_decision and self.question is None
 
     def _begin_step(
@@ -255,6 +276,9 @@ class ModeMachine:
             commit_at = now + self.timing.interval_s + self.approval_margin_s if self._watching(now) else None
             effects.extend(self.labels.rover_step(command, now, frame_seq, commit_at))
         self._decided_step = decided
+        if self.mode.manual:
+            self._first_of_press = self._press_steps == 0
+            self._press_steps += 1
         effects.append(Drive(command))
         self.motion = command
         self._step_ends_at = now + self.timing.duration(command)
@@ -267,9 +291,11 @@ class ModeMachine:
         effects: list[Effect] = []
         if self.mode is Mode.AUTONOMOUS and not self.coaching:
             effects.extend(self._set_mode(Mode.IDLE, now, "manual takeover", "takeover"))
+        self._owed = None  # a new press replaces a step owed to the one before
         if self.held == command:
             return effects  # a repeat: the step schedule carries on in tick()
         self.held = command
+        self._press_steps = 0
         if self._labels_presses:
             kind: CaseKind = "correction" if self._coached else "demonstration"
             effects.extend(self.labels.press(command, now, kind, refused=bool(self.faults)))
@@ -321,7 +347,20 @@ class ModeMachine:
     def _due(self, now: float) -> bool:
         return self._next_step_at is None or now >= self._next_step_at
 
-    def _released(self, reason: str, now: float) -> list[Effect]:
+    def _released(self, reason: str, now: float, let_go: bool = False) -> list[Effect]:
+        if self.whole_step and let_go and self.mode.manual and self.held is not None and not self.faults:
+            if self._press_steps == 1 and self.motion is not None:
+                # the press's first step runs to its end; tick() stops the motors then
+                self.held = None
+                return self.labels.release(now) if self._labels_presses else []
+            if self._press_steps == 0:  # its step has not begun: it is owed, and begins when due
+                self._owed, self.held = self.held, None
+                if self.motion is None or self._first_of_press:
+                    return []  # (another press's first step runs on to its end)
+                self.motion = None  # a repeat of another press's hold stops at once
+                self._step_ends_at = None
+                return [StopMotors(f"released: {reason}")]
+        self._owed = None  # anything else stops at once, an owed step with it
         # letting go drops what the hold repeated within the press lag (labels.py)
         effects = self.labels.release(now) if self._labels_presses else []
         self.held = None
@@ -389,6 +428,7 @@ class ModeMachine:
         self.question = None
         effects = self.labels.interrupt(now, ends_press=True)
         self.held = None
+        self._owed = None
         self.motion = None
         self.awaiting_decision = False
         self._step_ends_at = None
@@ -433,6 +473,10 @@ class ModeMachine:
         new = kind not in self.faults
         self.faults[kind] = detail
         kept = self.labels.interrupt(now, ends_press=False)
+        if self._owed is not None:  # a press let go of whose step had not begun: it never will
+            self._owed = None
+            if self._labels_presses:
+                kept.extend(self.labels.release(now))
         self.motion = None
         self.question = None
         self.awaiting_decision = False

@@ -328,9 +328,10 @@ class Drive:
 
 @dataclass(frozen=True, slots=True)
 class Release:
-    """Nothing is held any more: the driver let go, the repeat was late, or the driver left."""
+    """Nothing is held any more: the driver let go (`let_go`), the repeat was late, or the driver left."""
 
     reason: str
+    let_go: bool = False
 
 
 @dataclass(frozen=True, slots=True)

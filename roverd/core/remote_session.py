@@ -178,7 +178,7 @@ class DriverArbiter:
         if client != self.driver or self.held is None:
             return []
         self._clear()
-        return [Release(reason)]
+        return [Release(reason, let_go=True)]
 
     def disconnect(self, client: str) -> list[RemoteEvent]:
         """`client` is gone; if it was the driver, Release (always) and nobody drives."""

@@ -192,6 +192,11 @@ class DriveConfig(Section):
     step_s: float = Field(0.3, gt=0.0, le=10.0)
     turn_step_s: float = Field(0.15, gt=0.0, le=10.0)
     decision_interval_s: float = Field(0.5, gt=0.0, le=10.0)
+    # In a manual mode a press drives at least its one whole step: let go of sooner, the step
+    # runs to its end (the thesis's commands, a step each); after the first step a release
+    # stops at once, and a stop, a fault, the dead-man or a mode change always do (modes.py).
+    # The roverd profile's: off; the thesis profile's: on.
+    whole_step_per_press: bool = False
 
     @model_validator(mode="after")
     def _step_fits(self) -> DriveConfig:
@@ -223,6 +228,7 @@ def mode_machine(drive: DriveConfig, learning: LearningConfig, *, needs_watcher:
         drive.timing(), coaching=learning.coaching, approval_window_s=learning.approval_window_s,
         needs_watcher=needs_watcher, approval_margin_s=learning.approval_margin_s,
         press_lag_s=learning.press_lag_s, ask_for_help=learning.ask_for_help and learning.coaching,
+        whole_step=drive.whole_step_per_press,
     )
 
 

@@ -47,7 +47,7 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
         "--generations",
         "4",
         "--seed",
-        "7",
+        "8",
         "--profile",
         "thesis",
         "--out",
@@ -68,10 +68,11 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
     assert len(swaps) <= summary["virtual_seconds"] / SWAP_SUMMARY_S + len(lines) - len(swaps)
     assert summary["corners_total"] == 12  # six corners, both ways
     # pinned (virtual time makes the story reproducible): 4 generations barely evolve a
-    # controller, so 3 of 12 corners; the count is the laps' own corners, the share of 12
-    assert summary["corners_passed"] == 3
-    assert sum(len(lap["passed"]) for lap in summary["laps"]) == 3
-    assert summary["success"] == pytest.approx(3 / 12)
+    # controller, so 5 of 12 corners (seed 8: under the thesis profile's whole steps seed 7
+    # passed none, too weak a pin); the count is the laps' own corners, the share of 12
+    assert summary["corners_passed"] == 5
+    assert sum(len(lap["passed"]) for lap in summary["laps"]) == 5
+    assert summary["success"] == pytest.approx(5 / 12)
     # the daemon's schedule: a budget of 4 generations more for every new case, chunks landing
     # at the modeled rate while the person drives
     assert summary["regions"] == "fixed3" and summary["generations"] >= 4
@@ -102,7 +103,7 @@ def test_short_sim_run_writes_its_report_and_same_seed_gives_same_numbers(
 
     # Same seed, same numbers: evolution inline this time (the command used a process pool).
     again = run_training_set(
-        TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file)),
+        TrainingSetSpec(regions="fixed3", generations=4, seed=8, track=str(loop_file)),
         profile_defaults("thesis"),
     ).to_dict(full=True)
     for key in ("seconds", "learning_seconds", "floor_seconds"):  # wall time: a seed does not fix it

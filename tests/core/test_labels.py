@@ -1,6 +1,7 @@
 """The press lag's invariants (roverd.core.labels), tried by hypothesis over a person's gestures
 on the mode machine: one thumb (a release before each change, then the thumb's travel) and
-two thumbs (a change with no release), taps shorter than a step, a loop late for its ticks."""
+two thumbs (a change with no release), taps shorter than a step, a dead-man expiry now and
+then, a loop late for its ticks; with and without whole steps (a press drives at least one)."""
 
 from __future__ import annotations
 
@@ -22,19 +23,23 @@ DECIDE_S = 0.05  # a decision's answer comes this long after it was asked for
 @dataclass(frozen=True)
 class Gesture:
     """One press: its command, how long it is held, then either a release and `gap_s` of the
-    thumb's travel, or (`second_thumb`) the next press comes while this one is still held."""
+    thumb's travel, or (`second_thumb`) the next press comes while this one is still held; a
+    release is the thumb let go (`let_go`) or the dead-man's expiry."""
 
     command: Command
     hold_s: float
     gap_s: float
     second_thumb: bool
+    let_go: bool = True
 
 
 gestures = st.lists(
     st.builds(Gesture, st.sampled_from(COMMANDS), st.floats(0.02, 2.0), st.floats(0.0, 1.0),
-              st.booleans()),
+              st.booleans(), st.sampled_from([True, True, True, False])),
     min_size=1, max_size=14,
 )
+LET_GO = ev.Released("up", let_go=True)
+DEAD_MAN = ev.Released("hold timeout: drive repeat late")
 
 
 @dataclass
@@ -57,9 +62,9 @@ def events_of(script: list[Gesture]) -> list[tuple[float, ev.Event]]:
         events += [(t + k * REPEAT_S, ev.DriveHeld(g.command)) for k in range(repeats)]
         t += g.hold_s
         if not g.second_thumb:
-            events.append((t, ev.Released("up")))
+            events.append((t, LET_GO if g.let_go else DEAD_MAN))
             t += g.gap_s
-    events.append((t, ev.Released("up")))
+    events.append((t, LET_GO))
     return events
 
 
@@ -97,6 +102,7 @@ def play(m: ModeMachine, script: list[Gesture], late: list[float], decisions: li
 
 def check(m: ModeMachine, story: Story, kind: ev.CaseKind) -> None:
     lag = story.lag
+    manual = kind == "demonstration"  # Training (else coached Autonomous)
     labels = m.labels
     effects = story.effects()
     drives = [e for e in effects if isinstance(e, ev.Drive)]
@@ -144,20 +150,37 @@ def check(m: ModeMachine, story: Story, kind: ev.CaseKind) -> None:
     assert labels.dropped["repeat"] == let_go  # a release drops the hold's repeats, nothing else
     # 2 and 5: a press's first step stores its case in the call that began it; a press that
     # stored no case said so, once
+    # With whole steps a press let go of before its first step began owes that step (`owed`):
+    # it begins when due, unless another press, a stop path or a fault comes first.
     untaught = 0
     held: Command | None = None
-    stepped = relabelled = False
+    owed: Command | None = None
+    stepped = relabelled = owed_relabelled = False
+    faulted = False
     for _t, event, out in story.calls:
         at_press = isinstance(event, ev.DriveHeld) and event.command is not held
+        first = [e.command for e in out if isinstance(e, ev.Drive)]
+        if owed is not None and (first or at_press or isinstance(event, ev.FaultRaised | ev.Released
+                                                                    | ev.ModeRequested)):
+            if first and not at_press:  # the owed step began: it stored its case as driven
+                assert first[0] is owed and ev.RecordCase(owed, kind) in out, out
+            else:  # a new press, a stop path or a fault came first
+                untaught += not owed_relabelled
+            owed = None
         if at_press or isinstance(event, (ev.Released, ev.ModeRequested)):
-            untaught += held is not None and not (stepped or relabelled)
+            if (m.whole_step and manual and isinstance(event, ev.Released) and event.let_go
+                    and not faulted and held is not None and not stepped):
+                owed, owed_relabelled = held, relabelled  # let go of before its step: owed
+            else:
+                untaught += held is not None and not (stepped or relabelled)
             held, stepped, relabelled = None, False, False
+        if isinstance(event, ev.FaultRaised | ev.FaultCleared):
+            faulted = isinstance(event, ev.FaultRaised)
         if at_press:
             assert isinstance(event, ev.DriveHeld)
             held = event.command
             relabelled = any(isinstance(e, ev.RecordCase) and e.command is held
                              and (e.frame_tag, e.frame_seq) != (None, None) for e in out)
-        first = [e.command for e in out if isinstance(e, ev.Drive)]
         if held is not None and first and not stepped:
             stepped = True
             assert first[0] is held
@@ -165,6 +188,32 @@ def check(m: ModeMachine, story: Story, kind: ev.CaseKind) -> None:
                 assert ev.RecordCase(held, kind) in out, out
     said = [e for e in effects if isinstance(e, ev.Untaught)]
     assert len(said) == untaught == sum(labels.untaught.values())
+    if manual:
+        check_stops(story, m.whole_step)
+
+
+def check_stops(story: Story, whole_step: bool) -> None:
+    """A release in a manual mode stops the step under way at once; with whole steps a let-go
+    while the step under way is its press's first (and no fault) lets that step end on time."""
+    running_until: float | None = None  # the step under way ends then
+    first_step = pending_first = faulted = False
+    pressed: Command | None = None
+    for t, event, out in story.calls:
+        if isinstance(event, ev.Released) and running_until is not None and t < running_until:
+            keeps = whole_step and event.let_go and not faulted and first_step and pressed is not None
+            assert any(isinstance(e, ev.StopMotors) for e in out) is not keeps, (t, event, out)
+        if isinstance(event, ev.FaultRaised | ev.FaultCleared):
+            faulted = isinstance(event, ev.FaultRaised)
+        if isinstance(event, ev.DriveHeld) and event.command is not pressed:
+            pressed, pending_first = event.command, True
+        elif isinstance(event, ev.Released):
+            pressed = None
+        for e in out:
+            if isinstance(e, ev.Drive):
+                running_until = t + TIMING.duration(e.command)
+                first_step, pending_first = pending_first, False
+            elif isinstance(e, ev.StopMotors):
+                running_until = None
 
 
 lags = st.sampled_from([0.0, 0.3, 0.6, 0.9])
@@ -173,23 +222,25 @@ faults = st.none() | st.tuples(st.floats(1.0, 6.0), st.floats(0.05, 1.5)).map(la
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(gestures, lags, lateness, faults)
+@given(gestures, lags, lateness, faults, st.booleans())
 def test_training_labels_keep_their_invariants(
-    script: list[Gesture], lag: float, late: list[float], fault: tuple[float, float] | None
+    script: list[Gesture], lag: float, late: list[float], fault: tuple[float, float] | None,
+    whole_step: bool,
 ) -> None:
-    m = ModeMachine(TIMING, press_lag_s=lag)
+    m = ModeMachine(TIMING, press_lag_s=lag, whole_step=whole_step)
     m.handle(ev.ModeRequested(Mode.TRAINING), 0.0)
     check(m, play(m, script, late, [Command.FORWARD], fault), "demonstration")
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(gestures, lags, lateness, st.lists(st.sampled_from(COMMANDS), min_size=1, max_size=5),
-       st.sampled_from([0.0, 30.0]))
+       st.sampled_from([0.0, 30.0]), st.booleans())
 def test_coaching_labels_keep_their_invariants(
-    script: list[Gesture], lag: float, late: list[float], decisions: list[Command], window: float
+    script: list[Gesture], lag: float, late: list[float], decisions: list[Command], window: float,
+    whole_step: bool,
 ) -> None:
     m = ModeMachine(TIMING, press_lag_s=lag, has_controller=True, coaching=True,
-                    approval_window_s=window)
+                    approval_window_s=window, whole_step=whole_step)
     m.handle(ev.ModeRequested(Mode.AUTONOMOUS), 0.0)
     story = play(m, script, late, decisions, None)
     # the story's end: back to Idle, as a person does (the rover would decide on for ever)

@@ -288,7 +288,7 @@ async def test_dead_man_release_when_repeats_stop(served: Served) -> None:
         await send(ws, type="drive", command="L")
         assert await served.next_event() == Drive(Command.LEFT, "web-1")
         await send(ws, type="release")
-        assert await served.next_event() == Release("released")
+        assert await served.next_event() == Release("released", let_go=True)
 
 
 async def test_driver_disconnect_releases(served: Served) -> None:

@@ -87,7 +87,7 @@ def translate(item: QueueItem) -> mode_events.Event | Beat:
     if isinstance(item, remote_events.Drive):
         return mode_events.DriveHeld(item.command)
     if isinstance(item, remote_events.Release):
-        return mode_events.Released(item.reason)
+        return mode_events.Released(item.reason, item.let_go)
     if isinstance(item, remote_events.Stop):
         return mode_events.StopPressed(item.client)
     if isinstance(item, remote_events.Reset):
