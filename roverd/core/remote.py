@@ -103,9 +103,12 @@ class DriveMessage(_Message):
 
 
 class ReleaseMessage(_Message):
-    """The held drive button was let go: stop now instead of waiting for the hold timeout."""
+    """The held drive button was let go: stop now instead of waiting for the hold timeout.
+    `up`: the finger or key was lifted (with whole steps a press's first step then runs to its
+    end); false for a lost touch, a lost window or a hidden page, which stop at once."""
 
     type: Literal["release"] = "release"
+    up: bool = False
 
 
 class StopMessage(_Message):

@@ -173,12 +173,12 @@ class DriverArbiter:
         self._deadline = now + self.hold_timeout
         return [Drive(command, client)]
 
-    def release(self, client: str, reason: str = "released") -> list[RemoteEvent]:
-        """The driver let go of the button."""
+    def release(self, client: str, reason: str = "released", *, let_go: bool = False) -> list[RemoteEvent]:
+        """The driver's button is no longer held (`let_go`: the finger or key was lifted)."""
         if client != self.driver or self.held is None:
             return []
         self._clear()
-        return [Release(reason, let_go=True)]
+        return [Release(reason, let_go=let_go)]
 
     def disconnect(self, client: str) -> list[RemoteEvent]:
         """`client` is gone; if it was the driver, Release (always) and nobody drives."""
@@ -434,7 +434,7 @@ class RemoteSession:
         if isinstance(message, DriveMessage):
             return self._arbiter.drive(client, message.drive_command, now)
         if isinstance(message, ReleaseMessage):
-            return self._arbiter.release(client)
+            return self._arbiter.release(client, let_go=message.up)
         if isinstance(message, ResetMessage):
             return [Reset(client)]
         if isinstance(message, ModeMessage):

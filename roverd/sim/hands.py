@@ -60,7 +60,7 @@ class PageButtons:
         if self.held_by != by:
             return []
         was, self.held, self.held_by = self.held, None, None
-        return [ReleaseMessage()] if was is not None else []
+        return [ReleaseMessage(up=True)] if was is not None else []
 
     def repeat(self) -> list[ClientMessage]:
         """The repeat timer fired."""

@@ -819,12 +819,14 @@
     }, REPEAT_MS);
   }
 
-  function stopHold(tell) {
+  // `up`: the finger or key was lifted (with whole steps the press's first step then runs to
+  // its end); any other release (a lost touch, window or page) stops the rover at once.
+  function stopHold(tell, up) {
     clearInterval(io.repeatTimer);
     io.repeatTimer = null;
     const was = state.held;
     update({ held: null, heldBy: null });
-    if (was && tell !== false) send({ type: "release" });
+    if (was && tell !== false) send(up === true ? { type: "release", up: true } : { type: "release" });
   }
 
   for (const b of el.drives) {
@@ -833,7 +835,7 @@
       try { b.setPointerCapture(ev.pointerId); } catch (err) { /* synthetic pointer */ }
       startHold(b.dataset.cmd, "p" + ev.pointerId);
     });
-    const end = (ev) => { if (state.heldBy === "p" + ev.pointerId) stopHold(true); };
+    const end = (ev) => { if (state.heldBy === "p" + ev.pointerId) stopHold(true, ev.type === "pointerup"); };
     b.addEventListener("pointerup", end);
     b.addEventListener("pointercancel", end);
     b.addEventListener("lostpointercapture", end);
@@ -853,7 +855,7 @@
     startHold(cmd, "key:" + ev.code);
   });
   window.addEventListener("keyup", (ev) => {
-    if (state.heldBy === "key:" + ev.code) stopHold(true);
+    if (state.heldBy === "key:" + ev.code) stopHold(true, true);
   });
   // Losing the page (app switch, screen off) must never leave a command held.
   window.addEventListener("blur", () => stopHold(true));

@@ -62,6 +62,8 @@ class Stored:
 class Phone:
     """A phone page in-process: claims the wheel, pings, plays a script through the hub."""
 
+    release = ReleaseMessage(up=True)  # what the page sends when the finger lifts
+
     def __init__(self, script: Script = SCRIPT) -> None:
         self.script = script
         self.replies: list[ServerMessage] = []
@@ -92,7 +94,7 @@ class Phone:
                 for i in range(repeats):
                     send(DriveMessage(command=what))
                     await asyncio.sleep(min(REPEAT_S, seconds - i * REPEAT_S))
-                send(ReleaseMessage())
+                send(self.release)
                 await asyncio.sleep(gap[0] if gap else GAP_S)
             await asyncio.sleep(1.0)  # the last cases are stored beside the control loop
             self.done.set()

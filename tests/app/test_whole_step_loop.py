@@ -1,6 +1,7 @@
 """Whole steps through the runtime of `roverd run --sim`: a tap on the page (a `drive`, then a
 `release` 50 ms later) drives the simulated rover one whole step with `[drive]
-whole_step_per_press`, and a fifth of one without; a STOP in that step stops it at once."""
+whole_step_per_press`, and a fifth of one without; a STOP in that step, and a release that is
+no lift of the finger, stop it at once."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from roverd.app.lab.virtual_time import VirtualTimeLoop, run
 from roverd.app.learning.evolution_worker import InlineExecutor
 from roverd.app.logs import MemoryLog
 from roverd.app.state.persistence import StateStore
-from roverd.core.remote import StopMessage
+from roverd.core.remote import ReleaseMessage, StopMessage
 from roverd.ports import LoopClock, RemoteHub
 
 pytestmark = pytest.mark.timeout(120)
@@ -28,9 +29,10 @@ class StoppingPhone(Phone):
     """The phone of test_one_runtime, which also presses STOP `stop_after_s` after the script's
     first press began (its script: a mode, then the press)."""
 
-    def __init__(self, script: Script, stop_after_s: float | None) -> None:
+    def __init__(self, script: Script, stop_after_s: float | None, lifted: bool = True) -> None:
         super().__init__(script)
         self.stop_after_s = stop_after_s
+        self.release = ReleaseMessage(up=lifted)  # (not lifted: a lost touch, window or page)
 
     async def run(self, hub: RemoteHub) -> None:
         async def stop() -> None:
@@ -46,14 +48,15 @@ class StoppingPhone(Phone):
             stopper.cancel()
 
 
-def driven_m(tmp_path: Path, whole_step: bool, script: Script, stop_after_s: float | None = None) -> float:
+def driven_m(tmp_path: Path, whole_step: bool, script: Script, stop_after_s: float | None = None,
+             lifted: bool = True) -> float:
     """How far the simulated rover drove for the script (metres, its odometer)."""
     config = parse_config({"camera": {"source": "sim"}, "link": {"kind": "sim"},
                            "drive": {"whole_step_per_press": whole_step}}, "<whole steps>")
     log = MemoryLog()
     devices, body = build_devices(config, log)
     assert body is not None
-    phone = StoppingPhone(script, stop_after_s)
+    phone = StoppingPhone(script, stop_after_s, lifted)
     devices.remotes = [phone]
     runtime = Runtime(config, devices, StateStore(tmp_path, log), log=log,
                       executor_factory=InlineExecutor, clock=LoopClock())
@@ -91,3 +94,10 @@ def test_stop_in_the_whole_step_stops_the_rover_at_once(tmp_path: Path) -> None:
     stopped = driven_m(tmp_path / "stopped", True, TAP, stop_after_s=0.1)
     assert stopped < 0.6 * held  # stopped a third of the way through its step
     assert stopped > driven_m(tmp_path / "cut", False, TAP)  # (it did drive on after the release)
+
+
+def test_a_release_that_is_no_lift_stops_the_whole_step_at_once(tmp_path: Path) -> None:
+    """The page's release on a lost touch, a lost window or a hidden page has no `up`."""
+    lost = driven_m(tmp_path / "lost", True, TAP, lifted=False)
+    assert lost == driven_m(tmp_path / "cut", False, TAP)  # as without whole steps
+    assert lost < 0.4 * driven_m(tmp_path / "held", True, ONE_STEP)

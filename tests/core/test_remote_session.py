@@ -86,8 +86,11 @@ def test_the_drivers_messages_become_events() -> None:
     s.connect("a", 0.0)
     s.receive("a", ClaimMessage(), 0.0)
     assert s.receive("a", L, 0.1) == Outcome([Drive(Command.LEFT, "a")], [])
-    assert s.receive("a", ReleaseMessage(), 0.2) == Outcome([Release("released", let_go=True)], [])
+    assert s.receive("a", ReleaseMessage(up=True), 0.2) == Outcome([Release("released", let_go=True)], [])
     assert s.receive("a", ReleaseMessage(), 0.3) == Outcome([], [])  # nothing held
+    s.receive("a", L, 0.35)
+    # a release that is no lift (a lost touch, window or page) is no let-go: it stops at once
+    assert s.receive("a", ReleaseMessage(), 0.38) == Outcome([Release("released", let_go=False)], [])
     assert s.receive("a", ResetMessage(), 0.4).events == [Reset("a")]
     assert s.receive("a", ModeMessage(mode="autonomous"), 0.5).events == [SetMode("autonomous", "a")]
 

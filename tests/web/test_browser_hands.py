@@ -220,6 +220,9 @@ def test_the_page_and_the_model_send_the_same_for_one_gesture_script(tmp_path: P
     touched = page_touches(seen)
     assert same_fingers(touches, touched), touched  # the page saw the script
     on_page = drive_messages(sent, seen[0][0])
+    # every release of the script is a finger lifted: the page says so (`up`, whole steps)
+    releases = [json.loads(data) for _at, data in sent if json.loads(data)["type"] == "release"]
+    assert releases and all(r.get("up") is True for r in releases), releases
     # The gesture's messages: the model's and the page's the same, repeats aside (their
     # number depends on when the touches really came)...
     assert runs(on_page) == runs(model), (on_page, model)
@@ -242,3 +245,32 @@ def test_the_page_and_the_model_send_the_same_for_one_gesture_script(tmp_path: P
         assert -allowed <= page_run - model_run <= 1, (run_lengths(on_page), run_lengths(expected), late)
     sent_data = [data for _at, data in sent]
     assert [f for f in frames if f in sent_data] == sent_data  # what left the page is what was recorded
+
+
+def test_only_a_lifted_finger_or_key_is_a_let_go(tmp_path: Path, browser: Any) -> None:  # noqa: F811
+    """With whole steps only a lift lets a press's first step end on time: a key let go of
+    sends `release` with `up`, the window lost while a key is held sends it without."""
+    process = scripted_rover(tmp_path / "state")
+    try:
+        base, token = process.url()
+        page = phone_page(browser)
+        page.add_init_script(f"({RECORD_JS})()")
+        page.goto(f"{base}/?token={token}")
+        page.wait_for_selector('#role[data-role="driver"]', timeout=20_000)
+        page.keyboard.down("ArrowUp")
+        page.keyboard.up("ArrowUp")
+        page.keyboard.down("ArrowLeft")
+        page.evaluate("() => window.dispatchEvent(new Event('blur'))")
+        page.keyboard.up("ArrowLeft")  # (the page holds nothing any more: no second release)
+        page.wait_for_timeout(300)
+        sent = page.evaluate("() => window.__sent")
+    finally:
+        process.stop()
+    messages = [json.loads(data) for _at, data in sent]
+    drives_and_releases: list[tuple[str, str | None, bool | None]] = []
+    for m in messages:  # a hold's repeats (however many the machine's load let in) count once
+        entry = (m["type"], m.get("command"), m.get("up"))
+        if m["type"] in ("drive", "release") and entry not in drives_and_releases[-1:]:
+            drives_and_releases.append(entry)
+    assert drives_and_releases == [("drive", "F", None), ("release", None, True),
+                                   ("drive", "L", None), ("release", None, None)], drives_and_releases

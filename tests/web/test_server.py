@@ -287,8 +287,12 @@ async def test_dead_man_release_when_repeats_stop(served: Served) -> None:
         assert isinstance(event, Release) and "late" in event.reason
         await send(ws, type="drive", command="L")
         assert await served.next_event() == Drive(Command.LEFT, "web-1")
-        await send(ws, type="release")
+        await send(ws, type="release", up=True)  # the finger lifted
         assert await served.next_event() == Release("released", let_go=True)
+        await send(ws, type="drive", command="L")
+        assert await served.next_event() == Drive(Command.LEFT, "web-1")
+        await send(ws, type="release")  # a lost touch, window or page: no let-go
+        assert await served.next_event() == Release("released", let_go=False)
 
 
 async def test_driver_disconnect_releases(served: Served) -> None:
