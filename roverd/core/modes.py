@@ -18,6 +18,12 @@ driven; the rover stands and asks (`Asked`) until the person answers with a pres
 question's frame is stored as `asked` with the press's command, and the press drives) or
 "go on" (`GoOn`: an approval of the rover's command if the page showed its frame, then the
 rover drives it). A stop, a fault, a mode change or the end of watching drops the question.
+After an answer the next `ask_quiet_steps` decisions are driven without asking (an unsure
+one is then no approval: nobody looked at it); a press still takes any of them over, and a
+stop, a fault, a mode change or the end of watching ends the quiet as it drops a question.
+Without `ask_silent_approvals` a rover that asks takes no step nobody objected to for an
+approval (the person relies on the questions and does not watch every step): only "go on"
+approves, and a press within the lag still relabels a step as a correction.
 
 Supervised autonomy (`needs_watcher=True`, the daemon): Autonomous needs a person watching
 (SupervisionChanged). When none is left the rover stops and the mode goes to Idle saying
@@ -95,9 +101,12 @@ class ModeMachine:
         approval_margin_s: float = 0.7,
         press_lag_s: float = 0.0,
         ask_for_help: bool = False,
+        ask_quiet_steps: int = 0,
+        ask_silent_approvals: bool = True,
     ) -> None:
         for name, value in (("approval_window_s", approval_window_s),
-                            ("approval_margin_s", approval_margin_s), ("press_lag_s", press_lag_s)):
+                            ("approval_margin_s", approval_margin_s), ("press_lag_s", press_lag_s),
+                            ("ask_quiet_steps", ask_quiet_steps)):
             if value < 0:
                 raise InputError(f"{name} {value}: must be >= 0")
         self.timing = timing
@@ -107,7 +116,11 @@ class ModeMachine:
         self.labels = Labeller(press_lag_s)  # which command each teaching step's case takes
         self.needs_watcher = needs_watcher
         self.question: tuple[Command, int | None] | None = None  # (command, frame) asked about
-        self.questions = {"asked": 0, "press": 0, "go on": 0}  # asked, and answered how
+        self.questions = {"asked": 0, "press": 0, "go on": 0, "quiet": 0}  # asked, answered how;
+        # "quiet": unsure decisions driven without asking after an answer
+        self.ask_quiet_steps = ask_quiet_steps
+        self.ask_silent_approvals = ask_silent_approvals
+        self.quiet = 0  # decisions still to drive without asking (after an answer)
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
         self.interventions = 0
         self.repeated_stops = 0  # STOPs that found the e-stop already latched
@@ -239,7 +252,7 @@ class ModeMachine:
 
     def _begin_step(
         self, command: Command, now: float, decided: bool = False, frame_seq: int | None = None,
-        at_press: bool = False, labelled: bool = True,
+        at_press: bool = False, labelled: bool = True, approvable: bool = True,
     ) -> list[Effect]:
         effects: list[Effect] = []
         if self.mode is Mode.TRAIN_VISION:
@@ -252,7 +265,9 @@ class ModeMachine:
         elif self._coached and labelled:
             # An approval only once a person could have objected: the next decision plus a
             # reaction; unwatched, the decision still waits a press lag in case a press relabels it.
-            commit_at = now + self.timing.interval_s + self.approval_margin_s if self._watching(now) else None
+            silent_ok = self.ask_silent_approvals or not self.ask_for_help
+            watching = approvable and silent_ok and self._watching(now)
+            commit_at = now + self.timing.interval_s + self.approval_margin_s if watching else None
             effects.extend(self.labels.rover_step(command, now, frame_seq, commit_at))
         self._decided_step = decided
         effects.append(Drive(command))
@@ -282,6 +297,7 @@ class ModeMachine:
             if self.question is not None:  # the press answers the question (labels.press stored it)
                 self.question = None
                 self.questions["press"] += 1
+                self.quiet = self.ask_quiet_steps
                 effects.append(Answered("press"))
             self.awaiting_decision = False  # a decision still on its way is not driven
             self._last_correction_at = now
@@ -387,6 +403,7 @@ class ModeMachine:
     def _halt(self, now: float) -> list[Effect]:
         self._last_correction_at = None
         self.question = None
+        self.quiet = 0
         effects = self.labels.interrupt(now, ends_press=True)
         self.held = None
         self.motion = None
@@ -404,11 +421,17 @@ class ModeMachine:
         if command is None or (self.held is not None and self._coached):
             self._next_step_at = now + self.timing.interval_s
             return []
-        if self.ask_for_help and self._coached and not sure:  # stand still and ask
+        asks = self.ask_for_help and self._coached
+        quiet = asks and self.quiet > 0
+        if quiet:
+            self.quiet -= 1
+        if asks and not sure and not quiet:  # stand still and ask
             self.question = (command, seq)
             self.questions["asked"] += 1
             return [*self.labels.ask(command, now, seq), Asked(command, seq)]
-        return self._begin_step(command, now, decided=True, frame_seq=seq)
+        unasked = asks and not sure  # driven in the quiet after an answer: nobody approved it
+        self.questions["quiet"] += int(unasked)
+        return self._begin_step(command, now, decided=True, frame_seq=seq, approvable=not unasked)
 
     def _go_on(self, frame: int, now: float) -> list[Effect]:
         """"Go on": drive the command asked about (an approval if the page showed its frame)."""
@@ -417,6 +440,7 @@ class ModeMachine:
         command, frame_seq = self.question
         self.question = None
         self.questions["go on"] += 1
+        self.quiet = self.ask_quiet_steps
         seen = frame_seq is not None and frame >= frame_seq
         effects = [*self.labels.go_on(now, seen=seen), Answered("go on", seen)]
         drives = not self.faults and self.held is None
@@ -435,6 +459,7 @@ class ModeMachine:
         kept = self.labels.interrupt(now, ends_press=False)
         self.motion = None
         self.question = None
+        self.quiet = 0
         self.awaiting_decision = False
         self._step_ends_at = None
         return ([StopMotors(f"fault {kind}: {detail}")] if new else []) + kept
