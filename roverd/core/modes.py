@@ -18,9 +18,10 @@ driven; the rover stands and asks (`Asked`) until the person answers with a pres
 question's frame is stored as `asked` with the press's command, and the press drives) or
 "go on" (`GoOn`: an approval of the rover's command if the page showed its frame, then the
 rover drives it). A stop, a fault, a mode change or the end of watching drops the question.
-After an answer the next `ask_quiet_steps` decisions are driven without asking (an unsure
-one is then no approval: nobody looked at it); a press still takes any of them over, and a
-stop, a fault, a mode change or the end of watching ends the quiet as it drops a question.
+After a "go on" (`ask_quiet_after="go on"`) or any answer ("answer") the next
+`ask_quiet_steps` decisions are driven without asking (an unsure one is then no approval:
+nobody looked at it); a press still takes any of them over, and a stop, a fault, a mode
+change or the end of watching ends the quiet as it drops a question.
 Without `ask_silent_approvals` a rover that asks takes no step nobody objected to for an
 approval (the person relies on the questions and does not watch every step): only "go on"
 approves, and a press within the lag still relabels a step as a correction.
@@ -42,6 +43,8 @@ The runtime feeds events with the current time to `handle`, calls `tick` at
 """
 
 from __future__ import annotations
+
+from typing import Literal
 
 from roverd.core.commands import Command
 from roverd.core.labels import Labeller
@@ -83,6 +86,8 @@ from roverd.core.mode_events import (
 )
 from roverd.errors import InputError
 
+QuietAfter = Literal["go on", "answer"]  # what starts the quiet: a "go on", or any answer
+
 # --------------------------------------------------------------------------- the machine
 
 
@@ -102,6 +107,7 @@ class ModeMachine:
         press_lag_s: float = 0.0,
         ask_for_help: bool = False,
         ask_quiet_steps: int = 0,
+        ask_quiet_after: QuietAfter = "go on",
         ask_silent_approvals: bool = True,
     ) -> None:
         for name, value in (("approval_window_s", approval_window_s),
@@ -119,6 +125,9 @@ class ModeMachine:
         self.questions = {"asked": 0, "press": 0, "go on": 0, "quiet": 0}  # asked, answered how;
         # "quiet": unsure decisions driven without asking after an answer
         self.ask_quiet_steps = ask_quiet_steps
+        if ask_quiet_after not in ("go on", "answer"):
+            raise InputError(f"ask_quiet_after {ask_quiet_after!r}: use \"go on\" or \"answer\"")
+        self.ask_quiet_after = ask_quiet_after
         self.ask_silent_approvals = ask_silent_approvals
         self.quiet = 0  # decisions still to drive without asking (after an answer)
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
@@ -297,7 +306,7 @@ class ModeMachine:
             if self.question is not None:  # the press answers the question (labels.press stored it)
                 self.question = None
                 self.questions["press"] += 1
-                self.quiet = self.ask_quiet_steps
+                self.quiet = self.ask_quiet_steps if self.ask_quiet_after == "answer" else 0
                 effects.append(Answered("press"))
             self.awaiting_decision = False  # a decision still on its way is not driven
             self._last_correction_at = now

@@ -176,6 +176,7 @@ class LearningConfig(Section):
     # After an answer the next this many decisions are driven without asking (a press still
     # takes any over; an unsure one is no approval); 0: ask at every unsure decision.
     ask_quiet_steps: int = Field(0, ge=0, le=1000)
+    ask_quiet_after: Literal["go on", "answer"] = "go on"  # what starts the quiet
     # Whether a rover that asks takes a step nobody objected to for an approval, as one that
     # does not ask does (false: only "go on" approves; the person no longer watches every step).
     ask_silent_approvals: bool = True
@@ -229,7 +230,8 @@ def mode_machine(drive: DriveConfig, learning: LearningConfig, *, needs_watcher:
         drive.timing(), coaching=learning.coaching, approval_window_s=learning.approval_window_s,
         needs_watcher=needs_watcher, approval_margin_s=learning.approval_margin_s,
         press_lag_s=learning.press_lag_s, ask_for_help=learning.ask_for_help and learning.coaching,
-        ask_quiet_steps=learning.ask_quiet_steps, ask_silent_approvals=learning.ask_silent_approvals,
+        ask_quiet_steps=learning.ask_quiet_steps, ask_quiet_after=learning.ask_quiet_after,
+        ask_silent_approvals=learning.ask_silent_approvals,
     )
 
 

@@ -85,6 +85,7 @@ class PersonParams:
     placement_noise_deg: float = 4.0
     step_by_step: bool = False  # demonstrating, it taps one step at a time, the rover standing
     watch_every_s: float = 0.0  # coaching a rover that asks: it glances this often (roverd.sim.watching)
+    answer_hold: bool = False  # it answers a question as a watcher presses (held until it disagrees)
 
     def __post_init__(self) -> None:
         for name in ("reaction_s", "lookaway_per_min", "lookaway_s", "placement_noise_m",
@@ -100,7 +101,7 @@ class PersonParams:
         return cls(config.person_reaction_s, config.person_lookaway_per_min,
                    config.person_lookaway_s, look_s, config.placement_noise_m,
                    config.placement_noise_deg, config.person_pace == "step_by_step",
-                   config.person_watch_every_s)
+                   config.person_watch_every_s, config.person_answer == "hold")
 
 
 def reaction_time(rng: np.random.Generator, mean_s: float) -> float:

@@ -75,6 +75,10 @@ class SimConfig(Section):
     # with [learning] ask_for_help, the coaching person looks when asked and otherwise once in
     # this many seconds (a glance: one judgement); 0: it watches every step as without asking
     person_watch_every_s: float = Field(5.0, ge=0.0, le=3600.0)
+    # how it answers a question it disagrees with: "tap" (one step of its judgement) or "hold"
+    # (as a watcher presses: held, a short turn tapped, and let go when its judgement differs,
+    # watching the rover all the while it holds)
+    person_answer: Literal["tap", "hold"] = "tap"
     # evolution's modeled compute on the rover (docs/simulator.md): a cost model by layout,
     # population and cases, from `cost_model` (a file `roverd bench` wrote; empty: the shipped
     # Raspberry Pi 4 figures), or, when this is above 0, a constant rate instead

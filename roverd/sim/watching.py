@@ -9,8 +9,11 @@ costs `GLANCE_S` of looking and a reaction time before any press or answer; a pu
 look and a press. At a glance it judges as when watching (the Teacher's noisy judgement) and
 taps where the judgement differs from the step it sees; at a question it judges the scene
 asked about: "go on" when its judgement agrees with the command the rover would drive, else a
-tap of its judgement (the mode machine stores that as an `asked` case). A question is needed
-when the rover's command differs from the noise-free rule where it stands.
+tap of its judgement (the mode machine stores that as an `asked` case). With `[sim]
+person_answer = "hold"` that press is made as a watcher makes one (a short turn tapped, else
+held) and a held one is followed as a watcher follows the rover, every step judged and let go
+when the judgement differs; the seconds it holds are looking time. A question is needed when
+the rover's command differs from the noise-free rule where it stands.
 """
 
 from __future__ import annotations
@@ -138,7 +141,10 @@ async def coach_when_asked(person: Person, track: Track, direction: int, max_ste
             else:
                 # the rover stands where it decided: the rule there is the rule now
                 record.rule.pressed(judged, command, intended, intended, track.progress(pose.x, pose.y, 1))
-                await p._press(judged, error, record, tap=True)
+                await p._press(judged, error, record, tap=not p.params.answer_hold)
+                if p.held is not None:
+                    record.look_s += await _follow_hold(p, track, direction, odometer, record,
+                                                        first + max_steps)
             await _until_gone(p, frame)
         elif p.doing is not None and judged != p.doing:  # a glance that disagrees with the step
             began = p.step_pose
@@ -151,6 +157,28 @@ async def coach_when_asked(person: Person, track: Track, direction: int, max_ste
     record.seconds = p.now() - started
     p.audit.teaching = None
     return record
+
+
+async def _follow_hold(person: Person, track: Track, direction: int, odometer: float,
+                       record: CoachedPass, last_step: int) -> float:
+    """Watch the rover while holding an answer's command, as a watcher does (each step judged,
+    a look-away or a put-back as a watcher's), and let go when the judgement differs or the
+    pass ends; the seconds watched."""
+    p, started = person, person.now()
+    while p.held is not None and p.steps < last_step:
+        seen = await p._glance(track, direction, odometer, record)
+        if seen is None:
+            continue  # looked away (still holding), or put the rover back (which lets go)
+        pose, done = seen
+        if done:
+            break
+        judged, _ = p.teacher.judge(track, pose, direction, p.judge_rng)
+        record.rule.judged(judged, p.teacher.intended(track, pose, direction))
+        if judged != p.held:
+            await p.react()
+            break
+    p.release()
+    return p.now() - started
 
 
 async def _react(person: Person) -> float:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 from roverd.core import mode_events as ev
@@ -18,7 +20,7 @@ def kinds(effects: list[ev.Effect]) -> list[str]:
     return [type(e).__name__ for e in effects]
 
 
-def machine(mode: Mode = Mode.IDLE, **kw: bool) -> ModeMachine:
+def machine(mode: Mode = Mode.IDLE, **kw: Any) -> ModeMachine:
     m = ModeMachine(TIMING, **kw)
     if mode is not Mode.IDLE:
         m.handle(ev.ModeRequested(mode), 0.0)

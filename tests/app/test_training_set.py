@@ -16,6 +16,7 @@ from roverd.app.lab.charts import FitnessChart
 from roverd.app.lab.pictures import RegionPicture
 from roverd.app.lab.story_console import SWAP_SUMMARY_S
 from roverd.app.lab.training_set import TrainingSetResult, TrainingSetSpec, run_training_set
+from roverd.errors import RoverError
 
 # A small hexagonal loop (2.4 m x 1.8 m): test laps stay short.
 LOOP = {
@@ -288,6 +289,31 @@ def test_a_rover_that_asks_is_coached_by_a_person_who_looks_when_asked(loop_file
     assert all(0 < look < length for look, length in passes)
     assert watched.coaching_look_s == watched.coaching_s and all(s > 0 for s in watched.coaching_s)
     assert asked.corners_total == watched.corners_total  # the test laps are driven (unaided)
+
+
+def test_a_person_who_answers_with_a_hold_holds_its_judgement_until_it_differs(loop_file: Path) -> None:
+    """`[sim] person_answer = "hold"` against "tap", the same reduced coaching of a rover that
+    asks: the tapping person's coaching presses are all taps; the holding one holds some of
+    its answers (a short turn is still tapped), each held step a correction case of the
+    command held, and it looks at the rover while it holds."""
+    def coached(answer: str) -> TrainingSetResult:
+        config = parse_config({"learning": {"coaching_laps": 2, "ask_for_help": True,
+                                            "ask_signal": "margin", "ask_threshold": 0.3},
+                               "evolution": {"population": 20},
+                               "sim": {"evolution_generations_per_s": 10.0, "person_answer": answer}},
+                              profile="roverd")
+        spec = TrainingSetSpec(regions="fixed3", generations=4, seed=7, track=str(loop_file))
+        return run_training_set(spec, config, floor=False)
+
+    tapped, held = coached("tap"), coached("hold")
+    assert sum(tapped.coaching_taps) == sum(tapped.interventions) > 0
+    assert sum(held.coaching_taps) < sum(held.interventions)
+    corrections = held.label_agreement.get("correction", (0, 0))[1]
+    assert corrections > tapped.label_agreement.get("correction", (0, 0))[1]
+    assert held.help_requests["answered"] == held.help_requests["asked"] > 0
+    assert all(0 < look < length for look, length in zip(held.coaching_look_s, held.coaching_s, strict=True))
+    with pytest.raises(RoverError):
+        parse_config({"sim": {"person_answer": "nod"}})
 
 
 def test_a_step_by_step_person_taps_every_step_and_labels_the_scene_it_judged(loop_file: Path) -> None:

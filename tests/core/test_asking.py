@@ -1,7 +1,7 @@
 """The rover asks for help: an unsure decision in coached Autonomous stands the rover still and
 asks; a press answers it with an `asked` case, "go on" with an approval where the page saw the
 frame; a stop, a fault, a mode change or the end of watching drops the question. After an
-answer the next `ask_quiet_steps` decisions are driven without asking."""
+answer (or a "go on" only) the next `ask_quiet_steps` decisions are driven without asking."""
 
 from __future__ import annotations
 
@@ -12,17 +12,17 @@ from hypothesis import strategies as st
 from roverd.core import mode_events as ev
 from roverd.core.commands import COMMANDS, Command
 from roverd.core.mode_events import Mode
-from roverd.core.modes import ModeMachine
+from roverd.core.modes import ModeMachine, QuietAfter
 
 F, L, R = Command.FORWARD, Command.LEFT, Command.RIGHT
 TIMING = ev.DriveTiming(step_s=0.3, interval_s=0.5, turn_step_s=0.15)
 
 
 def asking(ask: bool = True, lag: float = 0.6, watcher: bool = False, quiet: int = 0,
-           silent: bool = True) -> ModeMachine:
+           silent: bool = True, after: QuietAfter = "answer") -> ModeMachine:
     m = ModeMachine(TIMING, has_controller=True, cases_ready=True, coaching=True, approval_window_s=5.0,
                     press_lag_s=lag, ask_for_help=ask, needs_watcher=watcher, ask_quiet_steps=quiet,
-                    ask_silent_approvals=silent)
+                    ask_quiet_after=after, ask_silent_approvals=silent)
     if watcher:
         m.handle(ev.SupervisionChanged(True, "page"), 0.0)
     assert ev.RequestDecision() in m.handle(ev.ModeRequested(Mode.AUTONOMOUS), 0.0)
@@ -111,6 +111,18 @@ def test_after_a_press_answer_the_next_quiet_steps_are_driven_without_asking() -
     assert m.questions["asked"] == 2
 
 
+def test_with_quiet_after_go_on_a_press_answer_starts_no_quiet() -> None:
+    m = asking(quiet=2, after="go on")
+    m.handle(ev.Decided(L, 7, sure=False), 0.05)
+    m.handle(ev.DriveHeld(R), 1.0)
+    m.handle(ev.Released("up"), 1.05)
+    assert m.quiet == 0
+    assert _decide(m, L, 8, 1.5) == [ev.Asked(L, 8)]  # the rover was wrong: it asks again
+    m.handle(ev.GoOn(8), 2.5)
+    assert m.quiet == 2
+    assert _decide(m, L, 9, 3.0) == [ev.Drive(L)]
+
+
 def test_an_unsure_step_driven_in_the_quiet_is_no_approval() -> None:
     for sure in (False, True):
         m = asking(quiet=1)
@@ -189,12 +201,14 @@ def test_without_silent_approvals_a_rover_that_asks_approves_only_on_go_on(ask: 
     assert ev.RecordCase(R, "correction", 8) in m.handle(ev.DriveHeld(R), 1.7)  # a press still relabels
 
 
-def test_quiet_steps_must_not_be_negative() -> None:
+def test_quiet_steps_must_not_be_negative_nor_start_on_anything_else() -> None:
     from roverd.errors import InputError, RoverError
 
     assert issubclass(InputError, RoverError)
     with pytest.raises(InputError, match="ask_quiet_steps"):
         ModeMachine(TIMING, ask_quiet_steps=-1)
+    with pytest.raises(InputError, match="ask_quiet_after"):
+        ModeMachine(TIMING, ask_quiet_after="press")  # type: ignore[arg-type]
 
 
 Step = tuple[str, Command, float]
@@ -203,13 +217,13 @@ steps = st.lists(st.tuples(st.sampled_from(["unsure", "sure", "press", "go_on", 
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(steps, st.sampled_from([0.0, 0.6]), st.sampled_from([0, 2]))
+@given(steps, st.sampled_from([0.0, 0.6]), st.sampled_from([0, 2]), st.sampled_from(["go on", "answer"]))
 def test_every_question_ends_stored_or_dropped_and_counted(
-        script: list[Step], lag: float, quiet: int) -> None:
+        script: list[Step], lag: float, quiet: int, after: QuietAfter) -> None:
     """Invariant 1 of roverd.core.labels with questions: begun == stored + dropped + waiting,
     and a question's case is on its own frame, `asked` by a press or an approval by "go on";
     in the quiet after an answer no question is asked and no unsure step is approved."""
-    m = asking(lag=lag, quiet=quiet)
+    m = asking(lag=lag, quiet=quiet, after=after)
     unsure: set[int] = set()
     t, seq = 0.0, 0
     effects: list[ev.Effect] = []
