@@ -168,15 +168,17 @@ class LearningConfig(Section):
     reversal_forward_every: int = Field(4, ge=1, le=1000)
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
-    # Off until it pays: on the validation loop it cut the looking time by a quarter but not
-    # the presses, and it is not yet measured on the testing loop (docs/experiment.md).
+    # Off until it pays: on the validation loop, with answers held and ask_quiet_steps = 4, it
+    # keeps the success and halves the presses but not the looking time, and it is not yet
+    # measured on the testing loop (docs/experiment.md).
     ask_for_help: bool = False
     ask_signal: Signal = "novelty"
     ask_threshold: float = Field(0.5, ge=0.0, le=1.0)
-    # After an answer the next this many decisions are driven without asking (a press still
-    # takes any over; an unsure one is no approval); 0: ask at every unsure decision.
+    # After a "go on" (ask_quiet_after "go on") or any answer ("answer": a press too) the next
+    # this many decisions are driven without asking (a press still takes any over; an unsure
+    # one is no approval); 0: ask at every unsure decision.
     ask_quiet_steps: int = Field(0, ge=0, le=1000)
-    ask_quiet_after: Literal["go on", "answer"] = "go on"  # what starts the quiet
+    ask_quiet_after: Literal["go on", "answer"] = "go on"
     # Whether a rover that asks takes a step nobody objected to for an approval, as one that
     # does not ask does (false: only "go on" approves; the person no longer watches every step).
     ask_silent_approvals: bool = True
