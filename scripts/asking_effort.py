@@ -4,7 +4,8 @@
 Usage: `scripts/asking_effort.py OUT.png LABEL=EXPERIMENT.json ...`, each JSON what
 `roverd experiment --json` printed (a list, one object per configuration). Left: success
 against the coaching presses plus put-backs a set; right: against the person's looking time a
-set (seconds). One colour per configuration, each mark named by its run's label.
+set (seconds). One colour per configuration and number of sets, each mark named by its run's
+label.
 """
 
 from __future__ import annotations
@@ -60,11 +61,13 @@ def main(argv: list[str]) -> int:
         return 2
     out, runs = Path(argv[0]), argv[1:]
     configs: dict[str, int] = {}
+    colours: dict[tuple[str, int], int] = {}
     effort, looking = [], []
     for run in runs:
         label, _, path = run.partition("=")
         for row in json.loads(Path(path).read_text(encoding="utf-8")):
-            colour = configs.setdefault(row["config"], len(configs))
+            configs.setdefault(row["config"], len(configs))
+            colour = colours.setdefault((row["config"], int(row.get("sets", 0))), len(colours))
             success = 100.0 * row["success"]
             name = label if len(configs) == 1 else f"{label} {row['config']}"
             effort.append((name, colour, float(row["coaching_effort"]), success))
