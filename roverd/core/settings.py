@@ -168,11 +168,20 @@ class LearningConfig(Section):
     reversal_forward_every: int = Field(4, ge=1, le=1000)
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
-    # Off until it pays: on the validation loop it cut the looking time by a quarter but not
-    # the presses, and it is not yet measured on the testing loop (docs/experiment.md).
+    # Off until it pays: on the validation loop, with answers held and ask_quiet_steps = 4, it
+    # keeps the success and halves the presses but not the looking time, and it is not yet
+    # measured on the testing loop (docs/experiment.md).
     ask_for_help: bool = False
     ask_signal: Signal = "novelty"
     ask_threshold: float = Field(0.5, ge=0.0, le=1.0)
+    # After a "go on" (ask_quiet_after "go on") or any answer ("answer": a press too) the next
+    # this many decisions are driven without asking (a press still takes any over; an unsure
+    # one is no approval); 0: ask at every unsure decision.
+    ask_quiet_steps: int = Field(0, ge=0, le=1000)
+    ask_quiet_after: Literal["go on", "answer"] = "go on"
+    # Whether a rover that asks takes a step nobody objected to for an approval, as one that
+    # does not ask does (false: only "go on" approves; the person no longer watches every step).
+    ask_silent_approvals: bool = True
     ask_voters: int = Field(5, ge=1, le=100)  # the lineage's best few who vote (agreement)
 
     def decider(self, controller: Controller) -> Decider:
@@ -229,6 +238,8 @@ def mode_machine(drive: DriveConfig, learning: LearningConfig, *, needs_watcher:
         needs_watcher=needs_watcher, approval_margin_s=learning.approval_margin_s,
         press_lag_s=learning.press_lag_s, ask_for_help=learning.ask_for_help and learning.coaching,
         whole_step=drive.whole_step_per_press,
+        ask_quiet_steps=learning.ask_quiet_steps, ask_quiet_after=learning.ask_quiet_after,
+        ask_silent_approvals=learning.ask_silent_approvals,
     )
 
 
