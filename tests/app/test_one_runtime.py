@@ -109,6 +109,18 @@ class Phone:
         """No video was asked for."""
 
 
+async def run_until_done(runtime: Runtime, phone: Phone) -> None:
+    """Run the daemon's runtime until the phone's script is done (60 s of its clock at most), then stop it."""
+    task = asyncio.create_task(runtime.run())
+    try:
+        async with asyncio.timeout(60.0):
+            await phone.done.wait()
+    finally:
+        runtime.request_stop("end of the script")
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
 def config_of() -> RoverConfig:
     # `roverd run --sim`: the simulated camera and link; the shipped defaults otherwise, but
     # for a press lag of two quarters of an interval, so the script's releases (a quarter
@@ -129,14 +141,7 @@ def story(directory: Path, config: RoverConfig | None = None,
     runtime.restore()
 
     async def main() -> Stored:
-        task = asyncio.create_task(runtime.run())
-        try:
-            async with asyncio.timeout(60.0):
-                await phone.done.wait()
-        finally:
-            runtime.request_stop("end of the script")
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await run_until_done(runtime, phone)
         cases = runtime.state.cases
         return Stored(
             road=len(runtime.state.library),

@@ -6,11 +6,10 @@ no lift of the finger, stop it at once."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from pathlib import Path
 
 import pytest
-from test_one_runtime import GAP_S, Phone, Script
+from test_one_runtime import GAP_S, Phone, Script, run_until_done
 
 from roverd.app.cli.run_cmd import build_devices
 from roverd.app.config import parse_config
@@ -63,14 +62,7 @@ def driven_m(tmp_path: Path, whole_step: bool, script: Script, stop_after_s: flo
     runtime.restore()
 
     async def main() -> float:
-        task = asyncio.create_task(runtime.run())
-        try:
-            async with asyncio.timeout(60.0):
-                await phone.done.wait()
-        finally:
-            runtime.request_stop("end of the script")
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await run_until_done(runtime, phone)
         assert [r for r in phone.replies if r.type == "error"] == []
         return body.rover.odometer
 
