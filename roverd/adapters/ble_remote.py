@@ -152,13 +152,17 @@ def parse_line(line: str) -> ClientMessage | ErrorReply:
     )
 
 
+LAMP_OFF = b"ask off\n"
+"""The lamp line while nothing is asked (and what a box that just connected is taken to show)."""
+
+
 def lamp_line(status: dict[str, object]) -> bytes:
     """What the box's lamp shows for a status: `ask <command>` while the rover asks (its
     `question`), else `ask off`."""
     question = status.get("question")
     if isinstance(question, dict) and isinstance(question.get("command"), str):
         return f"ask {question['command']}\n".encode()
-    return b"ask off\n"
+    return LAMP_OFF
 
 
 def unpaired_hint(address: str, name: str) -> str:
@@ -244,7 +248,7 @@ class BleRemote:
         self.failures = 0
         self.last_error = ""
         self.address = ""  # the connected box's ("" while none is)
-        self.lamp = b"ask off\n"  # what the newest status says the box's lamp shows
+        self.lamp = LAMP_OFF  # what the newest status says the box's lamp shows
         self._lamp_sent = b""  # what the connected box was last written of it
         self._outbox: asyncio.Queue[bytes] | None = None  # the connected box's replies
 
@@ -341,7 +345,7 @@ class BleRemote:
         # just for connecting.
         hub.connect(CLIENT_ID, deliver, keepalive=False, press_claims=True)
         writer = asyncio.create_task(self._write_replies(client, outbox), name="ble-remote-replies")
-        self._outbox, self._lamp_sent = outbox, b"" if self.lamp != b"ask off\n" else self.lamp
+        self._outbox, self._lamp_sent = outbox, LAMP_OFF
         self._send_lamp()  # a box that connects while the rover asks lights its lamp
         decoder = LineDecoder(self.max_line_bytes)
         try:

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from roverd.bench.budgets import DECIDE_MS as DECIDE_BUDGET_MS
+from roverd.bench.budgets import DECIDE_MS
 from roverd.bench.core import _world
 from roverd.core.cases import CaseTable, RegionValues
 from roverd.core.confidence import Familiar, Judge, Voters, best_genomes
@@ -36,7 +36,7 @@ def bench_decide(seed: int = 0, generations: int = 200, voters: int = 5) -> dict
     library, cases, frames = _world(seed)
     frame = frames[1]
     table = CaseTable(library.integrals_from_cells(list(cases.cells())), cases.labels)
-    results: dict[str, Any] = {"voters": voters, "budget_ms": DECIDE_BUDGET_MS}
+    results: dict[str, Any] = {"voters": voters, "budget_ms": DECIDE_MS}
     for name in ("fixed10", "static32"):
         layout = RegionLayout.parse(name)
         evolution = Evolution(layout, GAParams(), table, np.random.default_rng(seed))
