@@ -30,6 +30,7 @@ from roverd.core.remote import (
     ServerMessage,
 )
 from roverd.ports import LoopClock, RemoteHub
+from roverd.sim.devices import SimBody
 
 REPEAT_S = 0.1  # the page repeats a held button every 100 ms
 PING_S = 0.25  # and pings every 250 ms
@@ -109,6 +110,18 @@ class Phone:
         """No video was asked for."""
 
 
+def phone_runtime(config: RoverConfig, directory: Path, phone: Phone) -> tuple[Runtime, SimBody | None]:
+    """The daemon's Runtime with the devices `roverd run --sim` builds and `phone` its one
+    remote, restored from `directory` (evolution inline, the loop's clock); and the simulated body."""
+    log = MemoryLog()
+    devices, body = build_devices(config, log)
+    devices.remotes = [phone]
+    runtime = Runtime(config, devices, StateStore(directory, log), log=log,
+                      executor_factory=InlineExecutor, clock=LoopClock())
+    runtime.restore()
+    return runtime, body
+
+
 async def run_until_done(runtime: Runtime, phone: Phone) -> None:
     """Run the daemon's runtime until the phone's script is done (60 s of its clock at most), then stop it."""
     task = asyncio.create_task(runtime.run())
@@ -131,14 +144,8 @@ def config_of() -> RoverConfig:
 
 def story(directory: Path, config: RoverConfig | None = None,
           script: Script = SCRIPT) -> Coroutine[Any, Any, Stored]:
-    config = config or config_of()
-    log = MemoryLog()
-    devices, _body = build_devices(config, log)  # as `roverd run --sim` builds them
     phone = Phone(script)
-    devices.remotes = [phone]
-    runtime = Runtime(config, devices, StateStore(directory, log), log=log,
-                      executor_factory=InlineExecutor, clock=LoopClock())
-    runtime.restore()
+    runtime, _body = phone_runtime(config or config_of(), directory, phone)
 
     async def main() -> Stored:
         await run_until_done(runtime, phone)

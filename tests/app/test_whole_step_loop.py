@@ -9,17 +9,12 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from test_one_runtime import GAP_S, Phone, Script, run_until_done
+from test_one_runtime import GAP_S, Phone, Script, phone_runtime, run_until_done
 
-from roverd.app.cli.run_cmd import build_devices
 from roverd.app.config import parse_config
-from roverd.app.daemon.runtime import Runtime
 from roverd.app.lab.virtual_time import VirtualTimeLoop, run
-from roverd.app.learning.evolution_worker import InlineExecutor
-from roverd.app.logs import MemoryLog
-from roverd.app.state.persistence import StateStore
 from roverd.core.remote import ReleaseMessage, StopMessage
-from roverd.ports import LoopClock, RemoteHub
+from roverd.ports import RemoteHub
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -52,14 +47,9 @@ def driven_m(tmp_path: Path, whole_step: bool, script: Script, stop_after_s: flo
     """How far the simulated rover drove for the script (metres, its odometer)."""
     config = parse_config({"camera": {"source": "sim"}, "link": {"kind": "sim"},
                            "drive": {"whole_step_per_press": whole_step}}, "<whole steps>")
-    log = MemoryLog()
-    devices, body = build_devices(config, log)
-    assert body is not None
     phone = StoppingPhone(script, stop_after_s, lifted)
-    devices.remotes = [phone]
-    runtime = Runtime(config, devices, StateStore(tmp_path, log), log=log,
-                      executor_factory=InlineExecutor, clock=LoopClock())
-    runtime.restore()
+    runtime, body = phone_runtime(config, tmp_path, phone)
+    assert body is not None
 
     async def main() -> float:
         await run_until_done(runtime, phone)
