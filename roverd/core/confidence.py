@@ -27,14 +27,13 @@ import numpy.typing as npt
 
 from roverd.core.controller import Controller
 from roverd.core.net import forward, n_weights
-from roverd.core.regions import RegionLayout, clip_boxes
-from roverd.core.vision import ImageArray, RoadLibrary, check_frame
+from roverd.core.regions import RegionLayout
+from roverd.core.vision import ImageArray, RoadLibrary
 from roverd.errors import InputError
 
 Signal: TypeAlias = Literal["margin", "agreement", "novelty", "combined"]
 SIGNALS: tuple[Signal, ...] = ("margin", "agreement", "novelty", "combined")
 FloatArray = npt.NDArray[np.float64]
-SMALL = 10  # rows of one matrix product (box_values)
 
 
 def output_margin(outputs: npt.ArrayLike) -> float:
@@ -104,26 +103,9 @@ class Voters:
 
 def box_values(library: RoadLibrary, frame_bgr: ImageArray, boxes: npt.ArrayLike,
                models: npt.NDArray[np.float32] | None = None) -> FloatArray:
-    """`RoadLibrary.region_probabilities` of many boxes, the frame converted once (not per box);
-    `models`: `library.models()`, when the caller keeps them."""
-    import cv2
-
-    spec = library.spec
-    frame = check_frame(frame_bgr)
-    clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
-    converted = spec.convert(frame)
-    counts = np.empty((len(clipped), spec.total_bins), dtype=np.float32)
-    areas = np.empty(len(clipped), dtype=np.float32)
-    for i, (x0, y0, x1, y1) in enumerate(clipped):
-        hist = cv2.calcHist([converted[y0:y1, x0:x1]], list(spec.channels), None, list(spec.bins),
-                            spec.flat_ranges)
-        counts[i] = hist.ravel()
-        areas[i] = (x1 - x0) * (y1 - y0)
-    by_bin = (library.models() if models is None else models).T
-    # a product of at most SMALL rows at a time, as one decision's: a larger one is handed to a
-    # threaded BLAS, whose threads wait for busy cores (measured: 20-100x slower under load)
-    scores = np.concatenate([counts[i:i + SMALL] @ by_bin for i in range(0, len(counts), SMALL)])
-    return np.asarray((scores / areas[:, None]).max(axis=1), dtype=np.float64)
+    """`RoadLibrary.region_probabilities` of many boxes, as float64; `models`: `library.models()`,
+    when the caller keeps them."""
+    return np.asarray(library.region_probabilities(frame_bgr, boxes, models), dtype=np.float64)
 
 
 def vote_share(votes: npt.ArrayLike, chosen: int) -> float:

@@ -43,6 +43,7 @@ _CONVERSIONS: dict[str, str | None] = {
 # How `RoadLibrary.fingerprint` (a case table's fingerprint) is computed; a saved lineage
 # records it, and one computed another way is not carried on.
 FINGERPRINT_SCHEME = "blake2b-128(repr(spec), float32 histograms)"
+PRODUCT_ROWS = 10  # boxes' counts by the road models, at most this many rows a matrix product
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,9 +113,12 @@ class HistogramSpec:
 
     def histogram(self, image_bgr: ImageArray) -> FloatArray:
         """Pixel counts per bin of a BGR image, shape `bins`."""
+        return self.histogram_of_converted(self.convert(image_bgr))
+
+    def histogram_of_converted(self, converted: ImageArray) -> FloatArray:
+        """Pixel counts per bin of an image already in this spec's space (`convert`), shape `bins`."""
         import cv2
 
-        converted = self.convert(image_bgr)
         hist = cv2.calcHist([converted], list(self.channels), None, list(self.bins), self.flat_ranges)
         return hist.reshape(self.bins).astype(np.float32)
 
@@ -335,18 +339,32 @@ class RoadLibrary:
         if not self._hists:
             raise InputError("road library is empty: sample the road in Train Vision mode first")
 
-    def region_probabilities(self, frame_bgr: ImageArray, boxes: npt.ArrayLike) -> FloatArray:
-        """For each box, the max over road histograms of the mean road probability inside it."""
+    def region_probabilities(self, frame_bgr: ImageArray, boxes: npt.ArrayLike,
+                             models: FloatArray | None = None) -> FloatArray:
+        """For each box, the max over road histograms of the mean road probability inside it;
+        `models`: `self.models()`, when the caller keeps them."""
         frame = check_frame(frame_bgr)
         clipped = clip_boxes(boxes, frame.shape[1], frame.shape[0])
-        models = self.models()
         counts = np.empty((len(clipped), self.spec.total_bins), dtype=np.float32)
-        areas = np.empty(len(clipped), dtype=np.float32)
-        for i, (x0, y0, x1, y1) in enumerate(clipped):
-            counts[i] = self.spec.histogram(frame[y0:y1, x0:x1]).ravel()
-            areas[i] = (x1 - x0) * (y1 - y0)
-        scores = (counts @ models.T) / areas[:, None]
-        return np.asarray(scores.max(axis=1), dtype=np.float32)
+        areas = ((clipped[:, 2] - clipped[:, 0]) * (clipped[:, 3] - clipped[:, 1])).astype(np.float32)
+        left, top = int(clipped[:, 0].min()), int(clipped[:, 1].min())
+        right, bottom = int(clipped[:, 2].max()), int(clipped[:, 3].max())
+        if (right - left) * (bottom - top) < float(areas.sum()):
+            # boxes that overlap (variable regions, a crowd's boxes, the static tiles' whole
+            # frame): their bounding box converted once, not each pixel once per box; the same counts
+            converted = self.spec.convert(frame[top:bottom, left:right])
+            for i, (x0, y0, x1, y1) in enumerate(clipped):
+                region = converted[y0 - top:y1 - top, x0 - left:x1 - left]
+                counts[i] = self.spec.histogram_of_converted(region).ravel()
+        else:
+            for i, (x0, y0, x1, y1) in enumerate(clipped):
+                counts[i] = self.spec.histogram(frame[y0:y1, x0:x1]).ravel()
+        by_bin = (self.models() if models is None else models).T
+        # at most PRODUCT_ROWS rows a product: a larger one (static32's 32) is handed to a threaded
+        # BLAS, whose threads wait for busy cores (measured on 2 cores, one busy: 12.7 ms, not 0.08)
+        scores = np.concatenate([counts[i:i + PRODUCT_ROWS] @ by_bin
+                                 for i in range(0, len(counts), PRODUCT_ROWS)])
+        return np.asarray((scores / areas[:, None]).max(axis=1), dtype=np.float32)
 
     def cell_integrals(self, frames_bgr: list[ImageArray]) -> FloatArray:
         """Per frame, the integral image over 20 px cells of each model's summed road probability.

@@ -11,8 +11,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import cv2
-
 from roverd.bench.budgets import machine_load, mark
 from roverd.bench.coaching_hour import bench_memory_coaching_hour
 from roverd.bench.core import bench_generation, bench_learning, bench_vision
@@ -275,7 +273,6 @@ def save_cost_model(result: dict[str, Any], args: argparse.Namespace) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Run the sections and print them (or one JSON object); the cost model is saved."""
-    cv2.setNumThreads(1)
     chosen = [s for s in sections() if not args.only or s[0] in args.only]
     results: dict[str, Any] = {}
     for number, (name, measure) in enumerate(chosen, 1):  # progress on stderr, --json or not

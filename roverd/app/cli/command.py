@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from roverd.errors import RoverError
+from roverd.workers import pin_threads
 
 # Each module defines `add_parser(subparsers)`; the parser it adds sets `func(args) -> int`.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -41,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `roverd` console script."""
     args = build_parser().parse_args(argv)
+    # One BLAS and one OpenCV thread, as in the pool's workers: this process's matrices are
+    # small (a decision's 32 x 960 by 960 x 30), and OpenBLAS's thread per core made that one
+    # product take 12.7 ms instead of 0.08 ms on a 2-core machine whose other core was busy.
+    pin_threads()
     try:
         code: int = args.func(args)
     except RoverError as error:
