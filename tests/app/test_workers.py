@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
-from roverd.workers import spawn_pool, thread_counts
+from roverd.workers import ONE_THREAD_ENV, spawn_pool, thread_counts
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -46,3 +50,20 @@ def test_malloc_is_tuned_to_give_freed_frames_back_on_glibc() -> None:
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("mallopt is glibc's")
     assert tune_malloc() is True  # both options taken (the effect is `roverd bench`'s memory)
+
+
+def test_a_roverd_command_runs_one_blas_and_one_opencv_thread(tmp_path: Path) -> None:
+    # the daemon decides in its own process: a threaded BLAS there waits for busy cores
+    script = ("import json, sys\n"
+              "import cv2, numpy\n"  # loaded before, as every command's modules load them
+              "from roverd.app.cli.command import main\n"
+              "from roverd.workers import thread_counts\n"
+              "main(['config', 'check', sys.argv[1]])\n"
+              "print(json.dumps(thread_counts()))\n")
+    config = tmp_path / "roverd.toml"
+    config.write_text("", encoding="utf-8")
+    env = {k: v for k, v in os.environ.items() if k not in ONE_THREAD_ENV}
+    done = subprocess.run([sys.executable, "-c", script, str(config)], capture_output=True, text=True,
+                          env=env, timeout=90, check=True)
+    counts = json.loads(done.stdout.strip().splitlines()[-1])
+    assert counts["blas"] == 1 and counts["opencv"] == 1, (counts, done.stderr)

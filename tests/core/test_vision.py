@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from roverd.core.regions import CELL, fixed_boxes, static_tiles
+from roverd.core.regions import CELL, RegionLayout, fixed_boxes, static_tiles
 from roverd.core.vision import (
     HistogramSpec,
     RoadLibrary,
@@ -73,6 +73,18 @@ def test_fast_region_probabilities_match_backprojection(
     assert fast.dtype == np.float32
     np.testing.assert_allclose(fast, reference, atol=1e-6)
     assert np.all((fast >= 0) & (fast <= 1))
+
+
+@pytest.mark.parametrize("name", ["static32", "variable10", "fixed10"])
+def test_many_and_overlapping_boxes_get_algorithm_1s_values(name: str) -> None:
+    # more boxes than one matrix product takes, and boxes that overlap (converted once)
+    rng = np.random.default_rng(11)
+    library = library_for(SPECS[0], rng, 4)
+    frame = felt_frame(rng)
+    layout = RegionLayout.parse(name)
+    boxes = np.concatenate([layout.boxes(c) for c in layout.random_coords(rng, 4)])
+    np.testing.assert_allclose(library.region_probabilities(frame, boxes),
+                               region_probabilities_as_written(library, frame, boxes), atol=1e-6)
 
 
 @pytest.mark.parametrize("spec", SPECS, ids=lambda s: f"{s.space}{len(s.channels)}")
