@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from waiting import PATIENCE
 
 from roverd.app.cli.command import main
 from roverd.app.config import RoverConfig, parse_config, profile_defaults
@@ -26,7 +27,9 @@ LOOP = {
     "points": [[0.0, 0.0], [1.2, -0.3], [2.4, 0.2], [2.6, 1.3], [1.4, 1.8], [0.2, 1.3]],
 }
 
-pytestmark = pytest.mark.timeout(240)
+# a hang guard, stretched like every wait (tests/waiting.py): each test here is a whole training
+# set, CPU-bound, and a loaded machine took the coaching one past 240 s
+pytestmark = pytest.mark.timeout(150 * PATIENCE)
 
 
 @pytest.fixture(scope="module")
