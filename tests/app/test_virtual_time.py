@@ -139,6 +139,12 @@ class CountingPool(concurrent.futures.ThreadPoolExecutor):
         future.add_done_callback(self.running.discard)
         return future
 
+    def busy(self) -> int:
+        """The jobs not done. A done job's callback may not have run yet: its worker thread sets
+        the result, wakes the loop, and only then discards it from `running` (a loaded machine
+        once showed 5 such jobs as busy when the clock moved)."""
+        return sum(not future.done() for future in list(self.running))
+
 
 @dataclass
 class Outcome:
@@ -216,7 +222,7 @@ def run_story(directory: Path, seed: int) -> Outcome:
     pool = CountingPool()
     loop.set_default_executor(pool)
     busy_at_jumps: list[int] = []
-    loop.on_jump = lambda old, new: busy_at_jumps.append(len(pool.running))
+    loop.on_jump = lambda old, new: busy_at_jumps.append(pool.busy())
     clock = LoopClock()
     camera, link, body = sim_devices(config.sim, clock, config.camera.fps, seed=seed)
     phone = ScriptedPhone(story(seed))

@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 
 import pytest
-from waiting import PATIENCE
+from waiting import PATIENCE, wait_until
 
 from roverd.app.logs import parse_line
 from roverd.bench.daemon_process import Pinger, listening_url, socket_uri
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(60 * PATIENCE)  # a hang guard, stretched as every wait
 HOLD_TIMEOUT_S = 0.3  # the shipped [remote] hold_timeout_s
 
 
@@ -82,6 +82,11 @@ class Daemon:
                 self.process.wait()
 
 
+def repeated_stops(daemon: Daemon) -> int:
+    """The STOPs that found the e-stop latched, as the daemon's `stop_repeated` lines count them."""
+    return sum(int(f["count"]) for _, f in daemon.events("stop_repeated"))
+
+
 async def _client(url: str):  # type: ignore[no-untyped-def]
     from websockets.asyncio.client import connect
 
@@ -136,6 +141,9 @@ async def _scenario(daemon: Daemon) -> dict[str, float]:
         stop_flood_start = time.monotonic()
         for _ in range(20_000):
             await flooder.send(json.dumps({"v": 1, "type": "stop"}))
+        # every STOP read and counted before the clients close: a loaded machine reads them later
+        # (one run closed with 828 still unread), and what is unread when a socket closes is lost
+        await wait_until(lambda: repeated_stops(daemon) >= 19_999, 10.0, "19,999 repeated STOPs counted")
         await asyncio.sleep(1.0)
         flood_end = time.monotonic()
         await asyncio.sleep(1.5)  # a second baseline, after the flood: the load may have changed
@@ -182,8 +190,7 @@ def test_floods_from_paired_clients_neither_stall_the_loop_nor_delay_the_dead_ma
     # 20,000 STOPs: the first latched the e-stop; the rest did nothing and cost a few lines
     after_flood = [f for t, f in list(daemon.lines) if t >= marks["stop_flood_start"]]
     assert len(after_flood) < 200
-    repeated = daemon.events("stop_repeated")
-    assert repeated and sum(int(f["count"]) for _, f in repeated) == 19_999
+    assert repeated_stops(daemon) == 19_999
     # Timing, against the quiet baseline before any flood: the daemon's own worst loop lag
     # and the pinging client's worst round trip (which adds this process's own delays).
     baseline = max(marks["baseline_ping_s"], marks["baseline_loop_lag_s"])
