@@ -29,6 +29,11 @@ from roverd.errors import InputError, RoverError, StateError, first_problem
 
 FORMAT = "roverd-controller"
 VERSION = 2
+# The road ahead is judged on the centre column of the lower half, above its bottom 80 px:
+# x 280-360, y 240-400 of a 640 x 480 frame, the floor about 0.35-0.65 m straight ahead
+# (where a person looking 0.45 m ahead looks). The bottom rows are no good for it: at the
+# vertex of a sharp corner they still see the corner's own felt (docs/experiment.md).
+ROAD_AHEAD_BOX = (280, 240, 360, 400)
 
 
 class _SpecModel(BaseModel):
@@ -86,15 +91,24 @@ class Controller:
         """Net outputs (forward, left, right) for one frame."""
         return np.asarray(forward_one(self.weights, self.region_values(frame_bgr)), dtype=np.float64)
 
+    def road_ahead(self, frame_bgr: ImageArray) -> float:
+        """Algorithm 1's road probability of `ROAD_AHEAD_BOX`, the floor straight ahead:
+        about 0 where it is not felt, the road's own value (about 0.95) where it is."""
+        frame = check_frame_size(frame_bgr)
+        box = np.array([ROAD_AHEAD_BOX], dtype=np.int32)
+        return float(self.library.region_probabilities(frame, box)[0])
+
     def decide(self, frame_bgr: ImageArray) -> Command:
         """The command with the largest output."""
         return Command(int(np.argmax(self.outputs(frame_bgr))))
 
     def decider(
-        self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1
+        self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1,
+        turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
     ) -> Decider:
         """A stateful decider for driving with this controller (see `Decider`)."""
-        return Decider(self, hysteresis, reversal_forward, reversal_every)
+        return Decider(self, hysteresis, reversal_forward, reversal_every, turn_until_road,
+                       turn_until_road_steps)
 
     def to_json(self) -> str:
         """JSON text that `from_json` reads back to an identical controller."""
@@ -197,13 +211,20 @@ class Decider:
     previous command's output by at least h; otherwise the previous command is repeated.
     Both off is the thesis's plain argmax.
 
+    `turn_until_road` r > 0: a forward step straight after a turn, decided by the net while
+    the road ahead (`Controller.road_ahead`, the floor straight ahead) is below r, continues
+    the turn instead: the rover is turning at a corner whose outgoing road is not in view
+    yet, and a step forward there leaves the felt. At most `turn_until_road_steps` such steps
+    in a row (a forward step driven ends the run); never a forced forward step of
+    `reversal_forward`, never without a road value (`choose(outputs)` alone).
+
     `reset()` forgets the history; the daemon calls it on every mode change, fault and stop,
     the simulator also when the rover is put down by hand.
     """
 
     def __init__(
         self, controller: Controller, hysteresis: float = 0.0, reversal_forward: bool = False,
-        reversal_every: int = 1,
+        reversal_every: int = 1, turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
     ) -> None:
         if not 0.0 <= hysteresis <= 1.0:
             raise InputError(f"hysteresis {hysteresis}: must be in 0..1 (outputs are sigmoids)")
@@ -211,21 +232,32 @@ class Decider:
             raise InputError(
                 f"reversal_every {reversal_every}: must be >= 1 (1: every reversal becomes forward)"
             )
+        if not 0.0 <= turn_until_road <= 1.0:
+            raise InputError(
+                f"turn_until_road {turn_until_road}: must be in 0..1 (a road probability; 0: off)"
+            )
+        if turn_until_road_steps < 1:
+            raise InputError(f"turn_until_road_steps {turn_until_road_steps}: must be >= 1")
         self.controller = controller
         self.hysteresis = hysteresis
         self.reversal_forward = reversal_forward
         self.reversal_every = reversal_every
+        self.turn_until_road = turn_until_road
+        self.turn_until_road_steps = turn_until_road_steps
         self.previous: Command | None = None
         self._since_forced: int | None = None  # decisions since the last forced forward step
+        self._turned_on = 0  # forward decisions turned on since the last forward step driven
 
     def reset(self) -> None:
         """Forget the previous command and the last forced step (the rover was picked up or
         put down, the mode changed, a fault or a stop interrupted the drive)."""
         self.previous = None
         self._since_forced = None
+        self._turned_on = 0
 
-    def choose(self, outputs: npt.ArrayLike) -> Command:
-        """The command for net outputs (forward, left, right), remembering it."""
+    def choose(self, outputs: npt.ArrayLike, road_ahead: float | None = None) -> Command:
+        """The command for net outputs (forward, left, right), remembering it; `road_ahead`
+        (`Controller.road_ahead` of the same frame) is what `turn_until_road` reads."""
         out = np.asarray(outputs, dtype=np.float64)
         best = Command(int(np.argmax(out)))
         previous = self.previous
@@ -241,9 +273,23 @@ class Decider:
         ):
             best = Command.FORWARD
             self._since_forced = 0
+        elif (
+            best == Command.FORWARD
+            and previous is not None
+            and previous != Command.FORWARD
+            and road_ahead is not None
+            and road_ahead < self.turn_until_road
+            and self._turned_on < self.turn_until_road_steps
+        ):
+            best = previous
+            self._turned_on += 1
+        if best == Command.FORWARD:
+            self._turned_on = 0
         self.previous = best
         return best
 
     def decide(self, frame_bgr: ImageArray) -> Command:
         """The command for one 640 x 480 frame."""
-        return self.choose(self.controller.outputs(frame_bgr))
+        frame = check_frame_size(frame_bgr)
+        road = self.controller.road_ahead(frame) if self.turn_until_road > 0 else None
+        return self.choose(self.controller.outputs(frame), road)

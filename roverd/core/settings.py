@@ -166,6 +166,11 @@ class LearningConfig(Section):
     reversal_forward: bool = True
     # At most one forced forward step in this many decisions (1: no bound); docs/experiment.md.
     reversal_forward_every: int = Field(4, ge=1, le=1000)
+    # A forward step straight after a turn, with the road ahead (the bottom-centre patch's road
+    # probability) below this, continues the turn, at most turn_until_road_steps in a row;
+    # 0: off (roverd.core.controller.Decider; docs/experiment.md, "Sharp corners").
+    turn_until_road: float = Field(0.0, ge=0.0, le=1.0)
+    turn_until_road_steps: int = Field(12, ge=1, le=1000)
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
     # Off until it pays: on the validation loop, with answers held and ask_quiet_steps = 4, it
@@ -186,7 +191,8 @@ class LearningConfig(Section):
 
     def decider(self, controller: Controller) -> Decider:
         """The controller's decision rule under these settings."""
-        return controller.decider(self.hysteresis, self.reversal_forward, self.reversal_forward_every)
+        return controller.decider(self.hysteresis, self.reversal_forward, self.reversal_forward_every,
+                                  self.turn_until_road, self.turn_until_road_steps)
 
 
 WheelSpeeds = tuple[Annotated[int, Field(ge=-255, le=255)], Annotated[int, Field(ge=-255, le=255)]]

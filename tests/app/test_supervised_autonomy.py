@@ -55,9 +55,11 @@ class _SteadyController:
         return np.array([0.9, 0.1, 0.1])
 
     def decider(
-        self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1
+        self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1,
+        turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
     ) -> Decider:
-        return Decider(self, hysteresis, reversal_forward, reversal_every)  # type: ignore[arg-type]
+        return Decider(self, hysteresis, reversal_forward, reversal_every,  # type: ignore[arg-type]
+                       turn_until_road, turn_until_road_steps)
 
 
 class HubRemote:

@@ -181,3 +181,42 @@ def test_the_learning_section_sets_the_bound() -> None:
     assert decider.reversal_forward and decider.reversal_every == 3
     with pytest.raises(InputError, match="reversal_every 0"):
         make_controller().decider(reversal_every=0)
+
+
+def test_road_ahead_reads_the_centre_of_the_lower_half() -> None:
+    controller = make_controller()
+    frame = np.zeros((480, 640, 3), np.uint8)
+    assert controller.road_ahead(frame) == 0.0
+    frame[240:400, 280:360] = (200, 150, 70)  # the floor straight ahead is road
+    assert controller.road_ahead(frame) > 0.9
+    frame[:] = (200, 150, 70)  # road everywhere else changes nothing
+    frame[240:400, 280:360] = 0
+    assert controller.road_ahead(frame) == 0.0
+
+
+def test_turn_until_road_continues_a_turn_while_no_road_is_ahead() -> None:
+    decider = make_controller().decider(turn_until_road=0.2)
+    roads = [0.5, 0.05, 0.05, 0.5, 0.05]
+    got = "".join(decider.choose(o, r).letter for o, r in zip((R, F, F, F, F), roads, strict=True))
+    assert got == "RRRFF"  # road ahead again: forward; after a forward step no turn is continued
+    plain = make_controller().decider()
+    assert "".join(plain.choose(o, r).letter for o, r in zip((R, F, F), roads[:3], strict=True)) == "RFF"
+    # without a road value the rule is off
+    assert decider.choose(L, None).letter == "L" and decider.choose(F, None).letter == "F"
+
+
+def test_turn_until_road_is_bounded_and_leaves_forced_steps_alone() -> None:
+    decider = make_controller().decider(turn_until_road=0.2, turn_until_road_steps=3)
+    got = "".join(decider.choose(o, 0.0).letter for o in (L, F, F, F, F, F))
+    assert got == "LLLLFF"  # three continued, then the net's forward stands
+    both = make_controller().decider(reversal_forward=True, turn_until_road=0.2)
+    assert "".join(both.choose(o, 0.0).letter for o in (L, R, F)) == "LFF"  # forced F, then no turn
+    from roverd.core.settings import LearningConfig
+    from roverd.errors import InputError
+
+    configured = LearningConfig(turn_until_road=0.3, turn_until_road_steps=5).decider(make_controller())
+    assert (configured.turn_until_road, configured.turn_until_road_steps) == (0.3, 5)
+    with pytest.raises(InputError, match=r"turn_until_road 1\.5"):
+        make_controller().decider(turn_until_road=1.5)
+    with pytest.raises(InputError, match="turn_until_road_steps 0"):
+        make_controller().decider(turn_until_road_steps=0)

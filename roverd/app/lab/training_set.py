@@ -176,10 +176,11 @@ async def coaching_floor(
     noise-free rule exactly (`RuleController`, through the daemon's parts, in Autonomous with
     coaching); its presses are the person's own noise. Nothing is learnt: the case store's
     bounds are out of reach, so evolution never starts, and the decision rule's options
-    (hysteresis, a reversal's forward step) are off, so each step is the rule's."""
+    (hysteresis, a reversal's forward step, turning until the road) are off, so each step is the rule's."""
     floor_config = config.model_copy(update={
         "cases": config.cases.model_copy(update={"per_command": 1000, "min_per_command": 1000}),
-        "learning": config.learning.model_copy(update={"hysteresis": 0.0, "reversal_forward": False}),
+        "learning": config.learning.model_copy(update={"hysteresis": 0.0, "reversal_forward": False,
+                                                       "turn_until_road": 0.0}),
     })
     rig = Rig(spec.seed, floor_config, state_dir, EventLog(echo=False), InlineExecutor())
     tagger = PoseTaggingRenderer(rig.camera.renderer)

@@ -395,8 +395,11 @@ class ControlLoop:
             if controller is not None:
                 # Algorithm 1, the net and the confidence cost ~1 ms here, several on a Pi: off the loop.
                 assessment = await asyncio.to_thread(self.asking.judge(controller).assess, frame.image)
+                road = None
+                if d.config.learning.turn_until_road > 0:  # the decider reads the road ahead
+                    road = await asyncio.to_thread(controller.road_ahead, frame.image)
                 if interruptions == self._interruptions:
-                    command = self._choose(controller, assessment.outputs, frame)
+                    command = self._choose(controller, assessment.outputs, frame, road)
                     seq = frame.seq
                     sure = self.asking.decided(assessment, int(command), seq)
                 else:  # the machine no longer waits for it: the fresh decider must not see it
@@ -408,13 +411,16 @@ class ControlLoop:
             command = None
         d.events.put_nowait(mode_events.Decided(command, seq, sure))
 
-    def _choose(self, controller: Controller, outputs: npt.NDArray[np.float64], frame: Frame) -> Command:
+    def _choose(
+        self, controller: Controller, outputs: npt.NDArray[np.float64], frame: Frame,
+        road_ahead: float | None = None,
+    ) -> Command:
         d = self.daemon
         decider = d.state.decider
         if decider is None or decider.controller is not controller:
             decider = d.config.learning.decider(controller)
             d.state.decider = decider
-        command = decider.choose(outputs)
+        command = decider.choose(outputs, road_ahead)
         self._last_decided_seq = frame.seq
         self._decision_frames[frame.seq] = frame
         _keep_newest(self._decision_frames, self._frames_kept)
