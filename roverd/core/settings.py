@@ -166,7 +166,7 @@ class LearningConfig(Section):
     reversal_forward: bool = True
     # At most one forced forward step in this many decisions (1: no bound); docs/experiment.md.
     reversal_forward_every: int = Field(4, ge=1, le=1000)
-    # A forward step straight after a turn, with the road ahead (the bottom-centre patch's road
+    # A forward step straight after a turn, with the road ahead (the floor straight ahead's road
     # probability) below this, continues the turn, at most turn_until_road_steps in a row;
     # 0: off (roverd.core.controller.Decider; docs/experiment.md, "Sharp corners").
     turn_until_road: float = Field(0.0, ge=0.0, le=1.0)
