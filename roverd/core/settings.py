@@ -169,7 +169,7 @@ class LearningConfig(Section):
     # A forward step straight after a turn, with the road ahead (the floor straight ahead's road
     # probability) below this, continues the turn, at most turn_until_road_steps in a row;
     # 0: off (roverd.core.controller.Decider; docs/experiment.md, "Sharp corners").
-    turn_until_road: float = Field(0.0, ge=0.0, le=1.0)
+    turn_until_road: float = Field(0.3, ge=0.0, le=1.0)
     turn_until_road_steps: int = Field(12, ge=1, le=1000)
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").

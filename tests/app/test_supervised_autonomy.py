@@ -54,6 +54,9 @@ class _SteadyController:
     def outputs(self, image: object) -> object:
         return np.array([0.9, 0.1, 0.1])
 
+    def road_ahead(self, image: object) -> float:
+        return 0.95  # the felt straight ahead (the roverd profile's turn_until_road reads it)
+
     def decider(
         self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1,
         turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
