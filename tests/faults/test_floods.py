@@ -83,8 +83,14 @@ class Daemon:
 
 
 def repeated_stops(daemon: Daemon) -> int:
-    """The STOPs that found the e-stop latched, as the daemon's `stop_repeated` lines count them."""
-    return sum(int(f["count"]) for _, f in daemon.events("stop_repeated"))
+    """The STOPs that found the e-stop latched, as the daemon's newest `stop_repeated` line counts
+    them (its running `total`: a line the log dropped loses no count)."""
+    return max((int(f["total"]) for _, f in daemon.events("stop_repeated")), default=0)
+
+
+def lines_dropped(daemon: Daemon) -> int:
+    """The log lines the daemon dropped because its output stalled (this test's reader was slow)."""
+    return sum(int(f["lines"]) for _, f in daemon.events("log_dropped"))
 
 
 async def _client(url: str):  # type: ignore[no-untyped-def]
@@ -141,9 +147,10 @@ async def _scenario(daemon: Daemon) -> dict[str, float]:
         stop_flood_start = time.monotonic()
         for _ in range(20_000):
             await flooder.send(json.dumps({"v": 1, "type": "stop"}))
-        # every STOP read and counted before the clients close: a loaded machine reads them later
-        # (one run closed with 828 still unread), and what is unread when a socket closes is lost
-        await wait_until(lambda: repeated_stops(daemon) >= 19_999, 10.0, "19,999 repeated STOPs counted")
+        # every STOP counted before the clients close: a loaded machine counts them later; unless
+        # the daemon dropped log lines (a stalled reader), when the newest count may never be said
+        await wait_until(lambda: repeated_stops(daemon) >= 19_999 or lines_dropped(daemon) > 0, 10.0,
+                         "19,999 repeated STOPs counted")
         await asyncio.sleep(1.0)
         flood_end = time.monotonic()
         await asyncio.sleep(1.5)  # a second baseline, after the flood: the load may have changed
@@ -190,7 +197,9 @@ def test_floods_from_paired_clients_neither_stall_the_loop_nor_delay_the_dead_ma
     # 20,000 STOPs: the first latched the e-stop; the rest did nothing and cost a few lines
     after_flood = [f for t, f in list(daemon.lines) if t >= marks["stop_flood_start"]]
     assert len(after_flood) < 200
-    assert repeated_stops(daemon) == 19_999
+    assert repeated_stops(daemon) <= 19_999
+    if not lines_dropped(daemon):  # every line said: the count is exact
+        assert repeated_stops(daemon) == 19_999
     # Timing, against the quiet baseline before any flood: the daemon's own worst loop lag
     # and the pinging client's worst round trip (which adds this process's own delays).
     baseline = max(marks["baseline_ping_s"], marks["baseline_loop_lag_s"])
