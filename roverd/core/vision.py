@@ -206,6 +206,7 @@ class RoadLibrary:
     _version: int = field(init=False, default=0, repr=False)
     _replaced: Replaced[tuple[FloatArray, float | None]] = field(init=False, default_factory=Replaced,
                                                                  repr=False)
+    _models: tuple[int, FloatArray] | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.capacity < 1:
@@ -257,9 +258,16 @@ class RoadLibrary:
         return np.stack(list(self._hists))
 
     def models(self) -> FloatArray:
-        """Quantised models flattened to (k, total_bins): what backprojection would use."""
+        """Quantised models flattened to (k, total_bins): what backprojection would use.
+
+        Read-only, and kept until the library changes (`version`): every decision asks for them,
+        and stacking and quantising 30 histograms took 0.1 ms of a decision's 0.6."""
         self._require_samples()
-        return quantise_model(self.histograms.reshape(len(self), -1))
+        if self._models is None or self._models[0] != self._version:
+            models = quantise_model(self.histograms.reshape(len(self), -1))
+            models.flags.writeable = False
+            self._models = (self._version, models)
+        return self._models[1]
 
     def add_sample(self, frame_bgr: ImageArray, patch: int = 50) -> FloatArray:
         """Sample the road patch at the bottom centre of a frame; returns its histogram."""
