@@ -82,6 +82,7 @@ def test_bench_decide_times_the_confidence_beside_the_outputs(capsys: pytest.Cap
     for name in ("fixed10", "static32"):
         row = result[name]
         assert row["outputs_ms"] > 0 and row["margin_novelty_ms"] > 0 and row["all_signals_ms"] > 0
+        assert row["decided_ms"] > 0
         assert 1 <= row["distinct_voter_boxes"] <= result["voters"] * (32 if name == "static32" else 10)
     assert main(["bench", "--only", "decide"]) == 0
     assert "distinct boxes" in capsys.readouterr().out

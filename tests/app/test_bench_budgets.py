@@ -117,13 +117,13 @@ def test_the_coaching_hour_says_loudly_when_it_made_no_hot_swaps_or_left_autonom
 
 
 def test_deciding_with_its_confidence_is_judged_by_the_decision_budget() -> None:
-    row = {"outputs_ms": 0.7, "margin_novelty_ms": 0.75, "all_signals_ms": 6.2}
+    row = {"outputs_ms": 0.7, "decided_ms": 0.8, "margin_novelty_ms": 0.75, "all_signals_ms": 6.2}
     result: dict[str, Any] = {"fixed10": row}
     lines = mark("decide", result)
     verdicts = [result["fixed10"][f"{key}_budget"]["verdict"]
-                for key in ("outputs_ms", "margin_novelty_ms", "all_signals_ms")]
-    assert verdicts == ["within", "within", "OVER BUDGET"] and len(lines) == 3
-    assert lines[2].startswith("  OVER BUDGET: ") and "6.20 ms, budget 1 ms" in lines[2]
+                for key in ("outputs_ms", "decided_ms", "margin_novelty_ms", "all_signals_ms")]
+    assert verdicts == ["within", "within", "within", "OVER BUDGET"] and len(lines) == 4
+    assert lines[3].startswith("  OVER BUDGET: ") and "6.20 ms, budget 1 ms" in lines[3]
 
 
 def test_a_timing_judged_on_a_loaded_machine_says_so_and_a_quiet_one_does_not() -> None:
