@@ -173,9 +173,10 @@ class LearningConfig(Section):
     turn_until_road_steps: int = Field(12, ge=1, le=1000)
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
-    # Off until it pays: on the validation loop, with answers held and ask_quiet_steps = 4, it
-    # keeps the success and halves the presses but not the looking time, and it is not yet
-    # measured on the testing loop (docs/experiment.md).
+    # Off for now: with answers held and ask_quiet_steps = 4 it keeps the success on the
+    # validation and the testing loop with 51 % of the presses and 52 % of the looking, a hair
+    # from halving them, and every other roverd-profile figure was measured with the person
+    # who watches every step (docs/experiment.md).
     ask_for_help: bool = False
     ask_signal: Signal = "novelty"
     ask_threshold: float = Field(0.5, ge=0.0, le=1.0)
