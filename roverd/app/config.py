@@ -89,7 +89,7 @@ _THESIS_PROFILE: dict[str, dict[str, Any]] = {
     "learning": {
         "mirror": False, "coaching": False, "approval_window_s": 0.0, "coaching_laps": 0,
         "hysteresis": 0.0, "reversal_forward": False, "press_lag_s": 0.0, "ask_for_help": False,
-        "turn_until_road": 0.0,
+        "turn_until_road": 0.0, "turn_until_road_starts": False,
     },
     "cases": {"per_command": 15, "replacement": "oldest", "coached_per_command": 0},
     "evolution": {"mutation_step": 0.1, "coordinate_step": 2, "optimiser": "ga", "generations_per_case": 0},

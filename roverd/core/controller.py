@@ -105,10 +105,11 @@ class Controller:
     def decider(
         self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1,
         turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
+        turn_until_road_starts: bool = False,
     ) -> Decider:
         """A stateful decider for driving with this controller (see `Decider`)."""
         return Decider(self, hysteresis, reversal_forward, reversal_every, turn_until_road,
-                       turn_until_road_steps)
+                       turn_until_road_steps, turn_until_road_starts)
 
     def to_json(self) -> str:
         """JSON text that `from_json` reads back to an identical controller."""
@@ -217,6 +218,10 @@ class Decider:
     yet, and a step forward there leaves the felt. At most `turn_until_road_steps` such steps
     in a row (a forward step driven ends the run); never a forced forward step of
     `reversal_forward`, never without a road value (`choose(outputs)` alone).
+    `turn_until_road_starts`: the rule may also start a turn. A forward step after a forward
+    step (or after a reset) with the road ahead below r turns the way of the net's larger
+    turn output: a net that never began turning drives straight off at a corner whose
+    outgoing road is outside the view. The same bound counts these steps.
 
     `reset()` forgets the history; the daemon calls it on every mode change, fault and stop,
     the simulator also when the rover is put down by hand.
@@ -225,6 +230,7 @@ class Decider:
     def __init__(
         self, controller: Controller, hysteresis: float = 0.0, reversal_forward: bool = False,
         reversal_every: int = 1, turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
+        turn_until_road_starts: bool = False,
     ) -> None:
         if not 0.0 <= hysteresis <= 1.0:
             raise InputError(f"hysteresis {hysteresis}: must be in 0..1 (outputs are sigmoids)")
@@ -244,6 +250,7 @@ class Decider:
         self.reversal_every = reversal_every
         self.turn_until_road = turn_until_road
         self.turn_until_road_steps = turn_until_road_steps
+        self.turn_until_road_starts = turn_until_road_starts
         self.previous: Command | None = None
         self._since_forced: int | None = None  # decisions since the last forced forward step
         self._turned_on = 0  # forward decisions turned on since the last forward step driven
@@ -275,14 +282,16 @@ class Decider:
             self._since_forced = 0
         elif (
             best == Command.FORWARD
-            and previous is not None
-            and previous != Command.FORWARD
             and road_ahead is not None
             and road_ahead < self.turn_until_road
             and self._turned_on < self.turn_until_road_steps
         ):
-            best = previous
-            self._turned_on += 1
+            if previous is not None and previous != Command.FORWARD:
+                best = previous
+                self._turned_on += 1
+            elif self.turn_until_road_starts:
+                best = Command.LEFT if out[Command.LEFT] >= out[Command.RIGHT] else Command.RIGHT
+                self._turned_on += 1
         if best == Command.FORWARD:
             self._turned_on = 0
         self.previous = best

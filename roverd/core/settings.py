@@ -171,6 +171,9 @@ class LearningConfig(Section):
     # 0: off (roverd.core.controller.Decider; docs/experiment.md, "Sharp corners").
     turn_until_road: float = Field(0.3, ge=0.0, le=1.0)
     turn_until_road_steps: int = Field(12, ge=1, le=1000)
+    # The rule may also start a turn: a forward step with the road ahead below turn_until_road
+    # and no turn before it turns the way of the net's larger turn output (docs/experiment.md).
+    turn_until_road_starts: bool = True
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
     # Off for now: with answers held and ask_quiet_steps = 4 it keeps the success on the
@@ -193,7 +196,8 @@ class LearningConfig(Section):
     def decider(self, controller: Controller) -> Decider:
         """The controller's decision rule under these settings."""
         return controller.decider(self.hysteresis, self.reversal_forward, self.reversal_forward_every,
-                                  self.turn_until_road, self.turn_until_road_steps)
+                                  self.turn_until_road, self.turn_until_road_steps,
+                                  self.turn_until_road_starts)
 
 
 WheelSpeeds = tuple[Annotated[int, Field(ge=-255, le=255)], Annotated[int, Field(ge=-255, le=255)]]

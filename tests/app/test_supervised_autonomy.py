@@ -60,9 +60,10 @@ class _SteadyController:
     def decider(
         self, hysteresis: float = 0.0, reversal_forward: bool = False, reversal_every: int = 1,
         turn_until_road: float = 0.0, turn_until_road_steps: int = 12,
+        turn_until_road_starts: bool = False,
     ) -> Decider:
         return Decider(self, hysteresis, reversal_forward, reversal_every,  # type: ignore[arg-type]
-                       turn_until_road, turn_until_road_steps)
+                       turn_until_road, turn_until_road_steps, turn_until_road_starts)
 
 
 class HubRemote:

@@ -205,6 +205,21 @@ def test_turn_until_road_continues_a_turn_while_no_road_is_ahead() -> None:
     assert decider.choose(L, None).letter == "L" and decider.choose(F, None).letter == "F"
 
 
+def test_turn_until_road_starts_a_turn_the_way_of_the_larger_turn_output() -> None:
+    decider = make_controller().decider(turn_until_road=0.2, turn_until_road_steps=3,
+                                        turn_until_road_starts=True)
+    leaning_right = np.array([0.6, 0.1, 0.3])
+    leaning_left = np.array([0.6, 0.3, 0.1])
+    roads = [0.5, 0.05, 0.05, 0.05, 0.05, 0.05, 0.5]
+    got = "".join(decider.choose(leaning_right, r).letter for r in roads)
+    assert got == "FRRRFRF"  # started, continued to the bound, a forward step driven, again
+    decider.reset()
+    assert decider.choose(leaning_left, 0.05).letter == "L"  # after a reset too
+    assert decider.choose(leaning_left, None).letter == "F"  # never without a road value
+    off = make_controller().decider(turn_until_road=0.2)
+    assert "".join(off.choose(leaning_right, r).letter for r in roads) == "FFFFFFF"
+
+
 def test_turn_until_road_is_bounded_and_leaves_forced_steps_alone() -> None:
     decider = make_controller().decider(turn_until_road=0.2, turn_until_road_steps=3)
     got = "".join(decider.choose(o, 0.0).letter for o in (L, F, F, F, F, F))
