@@ -55,14 +55,16 @@ def _blas_call(names: tuple[str, ...], *args: int) -> list[int]:
     return results
 
 
-def pin_threads() -> None:
+def pin_threads(environment: bool = True) -> None:
     """One BLAS and one OpenCV thread in this process, for libraries loaded later (the
-    environment) and already loaded ones (OpenBLAS's and OpenCV's own calls).
+    environment; `environment=False` leaves it, and so the processes this one starts, alone)
+    and already loaded ones (OpenBLAS's and OpenCV's own calls).
 
     A worker is one of two busy processes on a 2-core Pi: with each library's default of a
     thread per core it would run three busy threads, and the daemon's loop would wait.
     """
-    os.environ.update(ONE_THREAD_ENV)
+    if environment:
+        os.environ.update(ONE_THREAD_ENV)
     _blas_call(_BLAS_SET, 1)
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:
