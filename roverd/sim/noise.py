@@ -23,6 +23,11 @@ class NoiseTally:
       began: the scene changed under a right step (a look after the step, before the next
       decision), and the rover would have decided afresh at its next step.
     So a rover that drives the rule exactly gets no needed press, whoever coaches it.
+
+    `needed_close` counts the needed presses whose step the rule would have said at its
+    start had the person misjudged the scene by at most their own misjudgement's spread
+    (`Teacher.margin_deg` up to `[sim] teacher_noise_deg`): steps a person's own presses
+    there would have taught now and then.
     """
 
     looks: int = 0  # judgements made
@@ -30,6 +35,7 @@ class NoiseTally:
     needed: int = 0
     noise: int = 0
     agreeing: int = 0
+    needed_close: int = 0
     needed_at: list[float] = field(default_factory=list)  # arc length (m) of each needed press
 
     def judged(self, judged: Command, intended: Command) -> None:
@@ -38,15 +44,17 @@ class NoiseTally:
         self.differed += int(judged != intended)
 
     def pressed(
-        self, pressed: Command, step: Command | None, step_rule: Command | None, intended: Command, s: float
+        self, pressed: Command, step: Command | None, step_rule: Command | None, intended: Command, s: float,
+        close: bool = False,
     ) -> None:
         """A press of `pressed` where the noise-free rule says `intended`, at arc length `s`
         of the pass, against the rover's step `step` (None: none seen), which the rule said
-        `step_rule` where it began."""
+        `step_rule` where it began; `close`: within the person's misjudgement of the rule there."""
         if pressed != intended:
             self.noise += 1
         elif step is None or step != step_rule:
             self.needed += 1
+            self.needed_close += int(close and step is not None)
             self.needed_at.append(round(s, 3))
         else:
             self.agreeing += 1

@@ -395,8 +395,9 @@ class Person:
                 else:
                     # sorted by the moment it reacts to (the rule there) and the step then
                     # begun (the rule where it began)
-                    step_rule = None if began is None else teacher.intended(track, began, direction)
-                    record.rule.pressed(wanted, doing, step_rule, intended, track.progress(pose.x, pose.y, 1))
+                    step_rule, close = teacher.step_judged(track, began, direction, doing)
+                    record.rule.pressed(wanted, doing, step_rule, intended, track.progress(pose.x, pose.y, 1),
+                                        close)
                     await self._press(wanted, error, record)
         self.release()
         record.steps = self.steps - first

@@ -140,17 +140,19 @@ async def coach_when_asked(person: Person, track: Track, direction: int, max_ste
                 p.send(GoOnMessage(frame=frame))  # it looked at the scene asked about
             else:
                 # the rover stands where it decided: the rule there is the rule now
-                record.rule.pressed(judged, command, intended, intended, track.progress(pose.x, pose.y, 1))
+                close = teacher.step_judged(track, pose, direction, command)[1]
+                record.rule.pressed(judged, command, intended, intended, track.progress(pose.x, pose.y, 1),
+                                    close)
                 await p._press(judged, error, record, tap=not p.params.answer_hold)
                 if p.held is not None:
                     record.look_s += await _follow_hold(p, track, direction, odometer, record,
                                                         first + max_steps)
             await _until_gone(p, frame)
         elif p.doing is not None and judged != p.doing:  # a glance that disagrees with the step
-            began = p.step_pose
-            step_rule = None if began is None else teacher.intended(track, began, direction)
+            step_rule, close = teacher.step_judged(track, p.step_pose, direction, p.doing)
             record.look_s += await _react(p)
-            record.rule.pressed(judged, p.doing, step_rule, intended, track.progress(pose.x, pose.y, 1))
+            record.rule.pressed(judged, p.doing, step_rule, intended, track.progress(pose.x, pose.y, 1),
+                                close)
             await p._press(judged, error, record, tap=True)
     p.release()
     record.steps = p.steps - first

@@ -84,15 +84,16 @@ def test_rows_sum_the_coaching_figures_per_pass() -> None:
     first = replace(_set(1, 24, 0.1), interventions=(12, 10, 15), coaching_needed=(11, 7, 8),
                     coaching_noise=(1, 3, 7), coaching_floor=(20, 16, 12), floor_needed=(6, 3, 6),
                     floor_noise=(14, 13, 6), coaching_agreeing=(0, 0, 0), floor_agreeing=(0, 0, 0),
-                    coaching_placements=(0, 1, 0))
+                    coaching_placements=(0, 1, 0), coaching_needed_close=(5, 2, 4))
     second = replace(first, set_number=2, interventions=(14, 10, 14), coaching_needed=(9, 6, 5),
-                     coaching_noise=(5, 4, 9), coaching_placements=(2, 0, 0))
+                     coaching_noise=(5, 4, 9), coaching_placements=(2, 0, 0), coaching_needed_close=(4, 4, 1))
     row = ConfigurationResult(configuration("fixed3"), (first, second))
     passes = row.to_dict()["coaching_passes"]
     assert passes[0] == {"presses": 26, "needed": 20, "noise": 6, "agreeing": 0, "floor": 40,
-                         "floor_needed": 12, "floor_noise": 28, "floor_agreeing": 0, "putbacks": 2}
+                         "floor_needed": 12, "floor_noise": 28, "floor_agreeing": 0, "putbacks": 2,
+                         "needed_close": 9}
     assert [p["needed"] for p in passes] == [20, 13, 13] and [p["putbacks"] for p in passes] == [2, 1, 0]
-    assert "| `fixed3` | 2 | 3 | 29 | 13 | 16 | 0 | 24 | 12 | 12 | 0 | 0 |" in format_table([row])
+    assert "| `fixed3` | 2 | 3 | 29 | 13 | 16 | 0 | 24 | 12 | 12 | 0 | 0 | 5 |" in format_table([row])
     unmeasured = ConfigurationResult(configuration("fixed3"), (first, replace(second, coaching_floor=())))
     assert "floor" not in unmeasured.coaching_passes()[0]
     assert unmeasured.coaching_passes()[0]["needed"] == 20

@@ -16,6 +16,16 @@ def test_a_press_on_the_rule_against_a_step_off_it_is_needed() -> None:
     tally.pressed(L, None, None, L, 2.0)  # no step seen: nothing agreed with the rule
     assert (tally.needed, tally.noise, tally.agreeing) == (2, 0, 0)
     assert tally.needed_at == [1.25, 2.0]
+    assert tally.needed_close == 0
+
+
+def test_needed_presses_within_the_misjudgement_are_counted_apart() -> None:
+    tally = NoiseTally()
+    tally.pressed(L, F, L, L, 1.0, close=True)  # needed, its step within the misjudgement
+    tally.pressed(L, F, L, L, 1.5)  # needed, the step further off
+    tally.pressed(L, None, None, L, 2.0, close=True)  # no step seen: never close
+    tally.pressed(R, F, L, L, 2.5, close=True)  # noise: not a needed press at all
+    assert (tally.needed, tally.needed_close, tally.noise) == (3, 1, 1)
 
 
 def test_a_right_step_the_scene_changed_under_is_agreeing_not_needed() -> None:

@@ -42,6 +42,22 @@ def test_intended_command_follows_the_road() -> None:
     assert teacher.intended(track, track.point_at(track.length - 1.55, -1), -1) == Command.RIGHT
 
 
+def test_a_steps_margin_is_the_misjudgement_that_would_have_pressed_it() -> None:
+    track = builtin_track("training")
+    teacher = Teacher()  # dead band 10 degrees, misjudgement 4
+    pose = track.pose_on_stretch(1, fraction=0.3)
+    assert teacher.margin_deg(track, pose, 1, Command.FORWARD) == 0.0  # the rule says it
+    assert teacher.margin_deg(track, pose, 1, Command.LEFT) == pytest.approx(10.0, abs=0.5)
+    turned = Pose(pose.x, pose.y, pose.heading + math.radians(12))  # road 12 degrees right
+    assert teacher.intended(track, turned, 1) == Command.RIGHT
+    assert teacher.margin_deg(track, turned, 1, Command.FORWARD) == pytest.approx(2.0, abs=0.5)
+    assert teacher.margin_deg(track, turned, 1, Command.LEFT) == pytest.approx(22.0, abs=0.5)
+    assert teacher.step_judged(track, turned, 1, Command.FORWARD) == (Command.RIGHT, True)
+    assert teacher.step_judged(track, turned, 1, Command.LEFT) == (Command.RIGHT, False)
+    assert teacher.step_judged(track, None, 1, Command.LEFT) == (None, False)  # no step seen
+    assert teacher.step_judged(track, turned, 1, None) == (Command.RIGHT, False)
+
+
 def test_wrong_commands_at_the_configured_rate() -> None:
     track = builtin_track("training")
     pose = track.pose_on_stretch(1, fraction=0.3)

@@ -126,6 +126,7 @@ class SetResult:
     coaching_needed: tuple[int, ...] = ()
     coaching_noise: tuple[int, ...] = ()
     coaching_agreeing: tuple[int, ...] = ()
+    coaching_needed_close: tuple[int, ...] = ()
     coaching_floor: tuple[int, ...] = ()
     floor_needed: tuple[int, ...] = ()
     floor_noise: tuple[int, ...] = ()
@@ -171,12 +172,14 @@ _FROM_SESSION = (
     "label_agreement", "demonstration_presses", "cases_refused", "coaching_needed", "coaching_noise",
     "coaching_agreeing", "coaching_floor", "floor_needed", "floor_noise", "floor_agreeing",
     "coaching_placements", "needed_at", "looks_off_rule", "coaching_look_s", "help_requests",
+    "coaching_needed_close",
 )
 
 PASS_FIGURES = ("interventions", "coaching_needed", "coaching_noise", "coaching_agreeing", "coaching_floor",
-                "floor_needed", "floor_noise", "floor_agreeing", "coaching_placements")
+                "floor_needed", "floor_noise", "floor_agreeing", "coaching_placements",
+                "coaching_needed_close")
 PASS_NAMES = ("presses", "needed", "noise", "agreeing", "floor", "floor_needed", "floor_noise",
-              "floor_agreeing", "putbacks")
+              "floor_agreeing", "putbacks", "needed_close")
 
 
 @dataclass(frozen=True)
@@ -382,8 +385,9 @@ def format_table(rows: Sequence[ConfigurationResult]) -> str:
     coached = [row for row in rows if row.coaching_passes()]
     if coached:
         lines += ["", "| configuration | sets | pass | presses | needed | noise | agreeing | floor | "
-                  "floor: needed | floor: noise | floor: agreeing | put back |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "floor: needed | floor: noise | floor: agreeing | put back | "
+                  "needed, within the misjudgement |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for row in coached:
             for number, sums in enumerate(row.coaching_passes(), start=1):
                 cells = " | ".join(str(sums.get(name, "—")) for name in PASS_NAMES)

@@ -56,7 +56,9 @@ After the first controller, the operator (a person with a mean reaction time of
 track and pressed where its own judgement differed from the step the rover began:
 {", ".join(map(str, r.interventions))} presses, each held while the judgement agreed.
 Against the noise-free rule at the moment each press reacts to, {", ".join(map(str, r.coaching_needed))}
-were needed (the rover's step was off the rule where it began, the press on it),
+were needed (the rover's step was off the rule where it began, the press on it;
+{", ".join(map(str, r.coaching_needed_close)) or "none"} of them with the step within the person's own
+misjudgement of the rule there),
 {", ".join(map(str, r.coaching_noise))} were noise (the press off the rule) and
 {", ".join(map(str, r.coaching_agreeing))} agreeing (a right step the scene changed under);
 {floor} What a press drives is stored as a correction and the steps the

@@ -63,6 +63,9 @@ class TrainingSetResult:
     coaching_needed: tuple[int, ...] = ()
     coaching_noise: tuple[int, ...] = ()
     coaching_agreeing: tuple[int, ...] = ()
+    # of the needed, those whose step was within the person's misjudgement of the rule
+    # (roverd.sim.noise.NoiseTally.needed_close)
+    coaching_needed_close: tuple[int, ...] = ()
     needed_at: tuple[tuple[float, ...], ...] = ()
     coaching_looks: tuple[int, ...] = ()  # judgements per pass (looks, not presses)
     looks_off_rule: tuple[int, ...] = ()  # of those, the ones that differed from the noise-free rule
@@ -138,6 +141,7 @@ class TrainingSetResult:
         return [{
             "presses": presses,
             "needed": at(self.coaching_needed, i),
+            "needed_close": at(self.coaching_needed_close, i),
             "noise": at(self.coaching_noise, i),
             "agreeing": at(self.coaching_agreeing, i),
             "floor": at(self.coaching_floor, i),

@@ -359,6 +359,7 @@ class _Story:
             coaching_needed=tuple(p.rule.needed for p in passes),
             coaching_noise=tuple(p.rule.noise for p in passes),
             coaching_agreeing=tuple(p.rule.agreeing for p in passes),
+            coaching_needed_close=tuple(p.rule.needed_close for p in passes),
             needed_at=tuple(tuple(p.rule.needed_at) for p in passes),
             coaching_looks=tuple(p.looks for p in passes),
             looks_off_rule=tuple(p.looks_off_rule for p in passes),
