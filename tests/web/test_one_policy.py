@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 from remote_fakes import BOX, BoxFactory, FakeBox, Hub, InstantSleepClock, paired, running_hub
+from test_server import recv_json, send
 from waiting import wait_until
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.typing import Origin
@@ -59,18 +60,6 @@ async def box_connects(factory: BoxFactory) -> FakeBox:
     return await factory.connected(0)
 
 
-async def recv_json(ws: ClientConnection, kind: str, timeout: float = 5.0) -> dict[str, object]:
-    async def wait() -> dict[str, object]:
-        while True:
-            raw = await ws.recv()
-            if isinstance(raw, str):
-                data = json.loads(raw)
-                if data["type"] == kind:
-                    return data  # type: ignore[no-any-return]
-
-    return await asyncio.wait_for(wait(), timeout)
-
-
 async def received(ws: ClientConnection, quiet: float = 0.3) -> list[dict[str, Any]]:
     """Every text message until none came for `quiet` seconds."""
     out: list[dict[str, Any]] = []
@@ -80,10 +69,6 @@ async def received(ws: ClientConnection, quiet: float = 0.3) -> list[dict[str, A
             if isinstance(raw, str):
                 out.append(json.loads(raw))
     return out
-
-
-async def send(ws: ClientConnection, **message: object) -> None:
-    await ws.send(json.dumps({"v": 1, **message}))
 
 
 async def test_web_and_ble_have_exactly_one_driver_at_every_moment() -> None:

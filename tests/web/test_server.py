@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import pytest
 from remote_fakes import FakeClock, Hub, running_hub
-from waiting import wait_until
+from waiting import PATIENCE, wait_until
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.typing import Origin
@@ -72,7 +72,8 @@ async def served() -> AsyncIterator[Served]:
 async def recv_json(
     ws: ClientConnection, kind: str, timeout: float = 5.0, mode: str | None = None
 ) -> dict[str, object]:
-    """The next JSON message of type `kind` (others are skipped; with `mode`, statuses of it)."""
+    """The next JSON message of type `kind` (others are skipped; with `mode`, statuses of it).
+    `timeout` is a hang guard, stretched by PATIENCE as every wait of the suite is."""
 
     async def wait() -> dict[str, object]:
         while True:
@@ -82,7 +83,7 @@ async def recv_json(
                 if data["type"] == kind and (mode is None or data["status"].get("mode") == mode):
                     return data  # type: ignore[no-any-return]
 
-    return await asyncio.wait_for(wait(), timeout)
+    return await asyncio.wait_for(wait(), timeout * PATIENCE)
 
 
 async def send(ws: ClientConnection, **message: object) -> None:
