@@ -119,8 +119,10 @@ async def test_camera_stall_stops_motors_within_the_staleness_and_blocks_until_f
         await asyncio.sleep(3 * CONFIG.drive.decision_interval_s)
         assert "drive" not in [c[0] for c in link.calls[index:]]  # still held, but nothing drives
         fault_seen = stopped_at
-        assert remote.status["camera"]["stale"] is True  # type: ignore[index]
-        assert "camera" in remote.status["faults"]  # type: ignore[operator]
+        # the page is told in the next status it is sent (published on the loop's own schedule)
+        await wait_until(lambda: remote.status["camera"]["stale"] is True  # type: ignore[index]
+                         and "camera" in remote.status["faults"],  # type: ignore[operator]
+                         2, "a status with the stale camera")
         camera.paused = False
         await wait_until(lambda: "camera" not in runtime.machine.faults, 2, "fault cleared")
         await wait_until(lambda: "drive" in link.after(fault_seen), 2, "held drive resumes")
@@ -152,7 +154,9 @@ async def test_link_loss_stops_motors_within_a_watchdog_tick_and_rejects_drive(t
         # nothing drove once the loss was seen (a step begun in the moment of the loss, before the
         # watchdog's tick could see it, is a loaded machine's; the stop follows it within the tick)
         assert "drive" not in link.after(stopped_at)
-        assert remote.status["link"] == {"connected": False, "detail": "unplugged"}
+        # the page is told in the next status it is sent (published on the loop's own schedule)
+        down = {"connected": False, "detail": "unplugged"}
+        await wait_until(lambda: remote.status.get("link") == down, 2, "a status with the link down")
         link.connected = True
         await wait_until(lambda: "link" not in runtime.machine.faults, 2, "link back")
 
@@ -172,7 +176,7 @@ async def test_estop_latches_and_only_reset_clears_it(tmp_path: Path) -> None:
         await asyncio.sleep(0.3)
         assert "drive" not in link.after(pressed)
         assert runtime.machine.mode.value == "estop"
-        assert remote.status["estop"] is True
+        await wait_until(lambda: remote.status["estop"] is True, 2, "a status with the e-stop")
         remote.send(rm.Reset("c1"))
         await wait_until(lambda: not runtime.machine.estop, 1.0, "reset")
         assert runtime.machine.mode.value == "idle"
