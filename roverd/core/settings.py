@@ -176,10 +176,10 @@ class LearningConfig(Section):
     turn_until_road_starts: bool = True
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
-    # Off for now: with answers held and ask_quiet_steps = 4 it keeps the success on the
-    # validation and the testing loop with 51 % of the presses and 52 % of the looking, a hair
-    # from halving them, and every other roverd-profile figure was measured with the person
-    # who watches every step (docs/experiment.md).
+    # Off for now: with answers held and ask_quiet_steps = 4 it keeps the 97 % on the testing
+    # loop but, with the sharp-corner rules, needs 55-62 % of the presses and 49-54 % of the
+    # looking (not half), and every other roverd-profile figure was measured with the person
+    # who watches every step (docs/experiment.md, "Asking for help").
     ask_for_help: bool = False
     ask_signal: Signal = "novelty"
     ask_threshold: float = Field(0.5, ge=0.0, le=1.0)

@@ -106,14 +106,7 @@ class Teacher:
     def margin_deg(self, track: Track, pose: Pose, direction: int, command: Command) -> float:
         """How many degrees the noise-free rule's angle at `pose` is from the angles where the
         rule says `command` (0 where it does): the misjudgement a person would need to press it."""
-        angle, band = self._angle_to_target(track, pose, direction), self.params.tolerance
-        if command == Command.LEFT:
-            off = band - angle
-        elif command == Command.RIGHT:
-            off = angle + band
-        else:
-            off = abs(angle) - band
-        return math.degrees(max(0.0, off))
+        return self._margin_deg(self._angle_to_target(track, pose, direction), command)
 
     def step_judged(
         self, track: Track, began: Pose | None, direction: int, step: Command | None
@@ -122,9 +115,19 @@ class Teacher:
         is within the person's misjudgement of it there (`margin_deg` up to `params.noise`)."""
         if began is None:
             return None, False
-        close = step is not None and self.margin_deg(track, began, direction, step) <= math.degrees(
-            self.params.noise)
-        return self.intended(track, began, direction), close
+        angle = self._angle_to_target(track, began, direction)
+        close = step is not None and self._margin_deg(angle, step) <= math.degrees(self.params.noise)
+        return self._choose(angle), close
+
+    def _margin_deg(self, angle: float, command: Command) -> float:
+        band = self.params.tolerance
+        if command == Command.LEFT:
+            off = band - angle
+        elif command == Command.RIGHT:
+            off = angle + band
+        else:
+            off = abs(angle) - band
+        return math.degrees(max(0.0, off))
 
     def _choose(self, error: float) -> Command:
         if error > self.params.tolerance:
