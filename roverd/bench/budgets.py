@@ -46,8 +46,8 @@ BUDGETS: dict[str, tuple[Budget, ...]] = {
     ),
     "decide": (
         Budget("fixed10.outputs_ms", DECIDE_MS, "ms", "deciding a frame, fixed10, the outputs alone"),
-        Budget("fixed10.decided_ms", DECIDE_MS, "ms", "the shipped decider's decision (the road ahead too)"),
-        Budget("fixed10.margin_novelty_ms", DECIDE_MS, "ms", "the same with its margin and novelty"),
+        Budget("fixed10.decided_ms", DECIDE_MS, "ms", "a decision as the daemon makes it"),
+        Budget("fixed10.margin_novelty_ms", DECIDE_MS, "ms", "the outputs with their margin and novelty"),
         Budget("fixed10.all_signals_ms", DECIDE_MS, "ms", "the same with the best few's vote too"),
     ),
     "loop_lag": (

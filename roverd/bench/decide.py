@@ -13,7 +13,8 @@ import numpy as np
 from roverd.bench.budgets import DECIDE_MS
 from roverd.bench.core import _world
 from roverd.core.cases import CaseTable, RegionValues
-from roverd.core.confidence import Familiar, Judge, Voters, best_genomes
+from roverd.core.confidence import VOTING_SIGNALS, Familiar, Judge, Voters, best_genomes
+from roverd.core.controller import Decider
 from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout
 from roverd.core.settings import LearningConfig
@@ -33,8 +34,9 @@ def _ms(fn: Callable[[], object], calls: int = 300) -> tuple[float, float]:
 
 def bench_decide(seed: int = 0, generations: int = 200, voters: int = 5) -> dict[str, Any]:
     """Per-frame cost of deciding for fixed10 and static32: the outputs alone
-    (`Controller.outputs`), the shipped decider's decision (the road ahead too), and
-    `Judge.assess` with `voters` voters and the case values."""
+    (`Controller.outputs`), a decision as the daemon makes it with the shipped settings
+    (`Judge.assess` as `Asking.judge` builds it, the decider), and `Judge.assess` with the
+    margin and novelty, and with `voters` voters too."""
     library, cases, frames = _world(seed)
     frame = frames[1]
     table = CaseTable(library.integrals_from_cells(list(cases.cells())), cases.labels)
@@ -48,13 +50,23 @@ def bench_decide(seed: int = 0, generations: int = 200, voters: int = 5) -> dict
         crowd = Voters.of(layout, best_genomes(state.population, state.fitness, voters))
         inputs = RegionValues(table, layout).inputs(controller.coords[None].astype(np.float64))[0]
         alone = _ms(partial(controller.outputs, frame))
-        # what the control loop does for a decision: the shipped [learning] decider, the road
-        # ahead included (turn_until_road)
-        decided = _ms(partial(LearningConfig().decider(controller).decide, frame))
+        familiar = Familiar.of(controller.coords, inputs)
+        # what the control loop does for a decision with the shipped [learning]: its Judge (the
+        # vote only when ask_signal reads it; the road ahead for turn_until_road), the decider
+        learning = LearningConfig()
+        shipped = Judge(controller, crowd if learning.ask_signal in VOTING_SIGNALS else None, familiar,
+                        road=learning.turn_until_road > 0)
+        decider = learning.decider(controller)
+
+        def as_the_daemon(judge: Judge = shipped, decider: Decider = decider) -> None:
+            assessment = judge.assess(frame)
+            decider.choose(assessment.outputs, assessment.road_ahead)
+
+        decided = _ms(as_the_daemon)
         row: dict[str, Any] = {"outputs_ms": alone[0], "outputs_p10_ms": alone[1],
                                "decided_ms": decided[0], "decided_p10_ms": decided[1],
+                               "decided_signal": learning.ask_signal,
                                "distinct_voter_boxes": len(crowd.unique_boxes)}
-        familiar = Familiar.of(controller.coords, inputs)
         for what, judge in (("margin_novelty", Judge(controller, None, familiar)),
                             ("all_signals", Judge(controller, crowd, familiar))):
             judged = _ms(partial(judge.assess, frame))
@@ -69,7 +81,8 @@ def print_decide(result: dict[str, Any]) -> None:
           f"budget {result['budget_ms']:g} ms for 10 regions):")
     for name in ("fixed10", "static32"):
         r = result[name]
-        print(f"  {name:<9} outputs {r['outputs_ms']:.2f} / {r['outputs_p10_ms']:.2f}; the decider "
+        print(f"  {name:<9} outputs {r['outputs_ms']:.2f} / {r['outputs_p10_ms']:.2f}; as the daemon "
+              f"decides ({r['decided_signal']}, the road ahead) "
               f"{r['decided_ms']:.2f} / {r['decided_p10_ms']:.2f}; + margin and novelty "
               f"{r['margin_novelty_ms']:.2f} / {r['margin_novelty_p10_ms']:.2f}; + agreement "
               f"{r['all_signals_ms']:.2f} / {r['all_signals_p10_ms']:.2f} "

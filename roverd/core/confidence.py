@@ -33,6 +33,9 @@ from roverd.errors import InputError
 
 Signal: TypeAlias = Literal["margin", "agreement", "novelty", "combined"]
 SIGNALS: tuple[Signal, ...] = ("margin", "agreement", "novelty", "combined")
+# The signals that read the best few's vote: the vote costs a product per voter and their
+# boxes (35 distinct for fixed10's 5), so a decision judged by another signal goes without it.
+VOTING_SIGNALS: frozenset[Signal] = frozenset({"agreement", "combined"})
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -206,12 +209,14 @@ class Confidence:
 @dataclass(frozen=True)
 class Assessment:
     """One frame judged: the controller's outputs and region values, the voters' commands
-    (None: no voters) and the frame's familiarity (None: no case values for these regions)."""
+    (None: no voters), the frame's familiarity (None: no case values for these regions) and
+    the road ahead (`Controller.road_ahead`; None: not read)."""
 
     outputs: FloatArray
     values: npt.NDArray[np.float32]
     votes: npt.NDArray[np.int64] | None
     familiarity: float | None
+    road_ahead: float | None = None
 
     def confidence(self, chosen: int) -> Confidence:
         """How sure the decision for `chosen` (the command the decider drives) is."""
@@ -221,11 +226,13 @@ class Assessment:
 
 @dataclass(frozen=True)
 class Judge:
-    """What a decision is judged with: the controller, and the voters and case values there are."""
+    """What a decision is judged with: the controller, and the voters and case values there are;
+    `road`: also read the road ahead (the decider's `turn_until_road`)."""
 
     controller: Controller
     voters: Voters | None = None
     familiar: Familiar | None = None
+    road: bool = False
 
     @functools.cached_property
     def _models(self) -> npt.NDArray[np.float32]:
@@ -234,7 +241,8 @@ class Judge:
 
     def assess(self, frame_bgr: ImageArray) -> Assessment:
         """The controller's outputs on one frame (exactly `Controller.outputs`), its region
-        values, the voters' commands and the frame's familiarity."""
+        values, the voters' commands, the frame's familiarity and the road ahead: all a
+        decision reads of the frame."""
         c = self.controller
         if getattr(c.outputs, "__func__", None) is Controller.outputs:  # the net on the values, once
             values = c.region_values(frame_bgr)
@@ -250,4 +258,5 @@ class Judge:
         familiarity = None
         if self.familiar is not None and self.familiar.matches(c):
             familiarity = self.familiar.familiarity(values)
-        return Assessment(outputs, values, votes, familiarity)
+        road_ahead = c.road_ahead(frame_bgr) if self.road else None
+        return Assessment(outputs, values, votes, familiarity, road_ahead)

@@ -10,7 +10,7 @@ import numpy.typing as npt
 
 from roverd.app.daemon.shared import Daemon
 from roverd.core import mode_events
-from roverd.core.confidence import Assessment, Judge
+from roverd.core.confidence import VOTING_SIGNALS, Assessment, Judge
 from roverd.core.controller import Controller
 
 VALUES_KEPT = 8  # the region values of the newest decisions, by frame (for `case_stored`)
@@ -27,14 +27,18 @@ class Asking:
         self._values: OrderedDict[int, npt.NDArray[np.float32]] = OrderedDict()
 
     def judge(self, controller: Controller) -> Judge:
-        """What the next decision is judged with: the controller, the lineage's best few and the
-        cases' region values (each only when it fits this controller)."""
+        """What the next decision is judged with: the controller, the lineage's best few (only
+        when `[learning] ask_signal` reads their vote), the cases' region values (only when
+        they fit this controller) and the road ahead (when the decider reads it)."""
         s = self.daemon.state
         familiar = s.familiar if s.familiar is not None and s.familiar.matches(controller) else None
+        learning = self.daemon.config.learning
+        voters = s.voters if learning.ask_signal in VOTING_SIGNALS else None
         judge = self._judge
-        if (judge is None or judge.controller is not controller or judge.voters is not s.voters
+        if (judge is None or judge.controller is not controller or judge.voters is not voters
                 or judge.familiar is not familiar):
-            judge = self._judge = Judge(controller, s.voters, familiar)  # its road models kept
+            # its road models kept; the road ahead read for the decider's turn_until_road
+            judge = self._judge = Judge(controller, voters, familiar, road=learning.turn_until_road > 0)
         return judge
 
     def decided(self, assessment: Assessment, command: int, seq: int) -> bool:

@@ -27,7 +27,6 @@ from roverd.core.case_frames import thumbnail
 from roverd.core.cases import TrainingCases
 from roverd.core.coaching import PressTally
 from roverd.core.commands import Command
-from roverd.core.confidence import Assessment
 from roverd.core.controller import Controller
 from roverd.errors import RoverError
 from roverd.ports import CameraSettings, Frame, FrameArray
@@ -396,15 +395,9 @@ class ControlLoop:
             if controller is not None:
                 # Algorithm 1, the net, the confidence and the road ahead (read by the decider's
                 # turn_until_road) cost ~1 ms here, several on a Pi: off the loop, in one hop.
-                judge = self.asking.judge(controller)
-                reads_road = d.config.learning.turn_until_road > 0
-
-                def assess(image: FrameArray) -> tuple[Assessment, float | None]:
-                    return judge.assess(image), controller.road_ahead(image) if reads_road else None
-
-                assessment, road = await asyncio.to_thread(assess, frame.image)
+                assessment = await asyncio.to_thread(self.asking.judge(controller).assess, frame.image)
                 if interruptions == self._interruptions:
-                    command = self._choose(controller, assessment.outputs, frame, road)
+                    command = self._choose(controller, assessment.outputs, frame, assessment.road_ahead)
                     seq = frame.seq
                     sure = self.asking.decided(assessment, int(command), seq)
                 else:  # the machine no longer waits for it: the fresh decider must not see it
