@@ -22,9 +22,11 @@ After a "go on" (`ask_quiet_after="go on"`) or any answer ("answer") the next
 `ask_quiet_steps` decisions are driven without asking (an unsure one is then no approval:
 nobody looked at it); a press still takes any of them over, and a stop, a fault, a mode
 change or the end of watching ends the quiet as it drops a question.
-Without `ask_silent_approvals` a rover that asks takes no step nobody objected to for an
-approval (the person relies on the questions and does not watch every step): only "go on"
-approves, and a press within the lag still relabels a step as a correction.
+Without `ask_forward` the rover asks only about a turn: an unsure forward step is driven
+without asking (and is then no approval either). Without `ask_silent_approvals` a rover that
+asks takes no step nobody objected to for an approval (the person relies on the questions
+and does not watch every step): only "go on" approves, and a press within the lag still
+relabels a step as a correction.
 
 Supervised autonomy (`needs_watcher=True`, the daemon): Autonomous needs a person watching
 (SupervisionChanged). When none is left the rover stops and the mode goes to Idle saying
@@ -120,6 +122,7 @@ class ModeMachine:
         ask_quiet_steps: int = 0,
         ask_quiet_after: QuietAfter = "go on",
         ask_silent_approvals: bool = True,
+        ask_forward: bool = True,
     ) -> None:
         for name, value in (("approval_window_s", approval_window_s),
                             ("approval_margin_s", approval_margin_s), ("press_lag_s", press_lag_s),
@@ -134,13 +137,15 @@ class ModeMachine:
         self.labels = Labeller(press_lag_s)  # which command each teaching step's case takes
         self.needs_watcher = needs_watcher
         self.question: tuple[Command, int | None] | None = None  # (command, frame) asked about
-        self.questions = {"asked": 0, "press": 0, "go on": 0, "quiet": 0}  # asked, answered how;
-        # "quiet": unsure decisions driven without asking after an answer
+        self.questions = {"asked": 0, "press": 0, "go on": 0, "quiet": 0, "forward": 0}
+        # asked, answered how; "quiet": unsure decisions driven without asking after an answer;
+        # "forward": unsure forward steps driven without asking (`ask_forward` off)
         self.ask_quiet_steps = ask_quiet_steps
         if ask_quiet_after not in ("go on", "answer"):
             raise InputError(f"ask_quiet_after {ask_quiet_after!r}: use \"go on\" or \"answer\"")
         self.ask_quiet_after = ask_quiet_after
         self.ask_silent_approvals = ask_silent_approvals
+        self.ask_forward = ask_forward  # False: an unsure forward step is driven without asking
         self.quiet = 0  # decisions still to drive without asking (after an answer)
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
         self.interventions = 0
@@ -474,12 +479,15 @@ class ModeMachine:
         quiet = asks and self.quiet > 0
         if quiet:
             self.quiet -= 1
-        if asks and not sure and not quiet:  # stand still and ask
+        unsure = asks and not sure
+        forward_unasked = unsure and not quiet and not self.ask_forward and command == Command.FORWARD
+        if unsure and not quiet and not forward_unasked:  # stand still and ask
             self.question = (command, seq)
             self.questions["asked"] += 1
             return [*self.labels.ask(command, now, seq), Asked(command, seq)]
-        unasked = asks and not sure  # driven in the quiet after an answer: nobody approved it
-        self.questions["quiet"] += int(unasked)
+        unasked = unsure  # driven in the quiet after an answer, or a forward step: nobody approved it
+        self.questions["quiet"] += int(unasked and not forward_unasked)
+        self.questions["forward"] += int(forward_unasked)
         return self._begin_step(command, now, decided=True, frame_seq=seq, approvable=not unasked)
 
     def _go_on(self, frame: int, now: float) -> list[Effect]:

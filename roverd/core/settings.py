@@ -191,6 +191,9 @@ class LearningConfig(Section):
     # Whether a rover that asks takes a step nobody objected to for an approval, as one that
     # does not ask does (false: only "go on" approves; the person no longer watches every step).
     ask_silent_approvals: bool = True
+    # Whether an unsure forward step is asked about too (false: only a turn is; an unsure
+    # forward step is driven unasked, and is no approval). docs/experiment.md, "Asking about turns only".
+    ask_forward: bool = True
     ask_voters: int = Field(5, ge=1, le=100)  # the lineage's best few who vote (agreement)
 
     def decider(self, controller: Controller) -> Decider:
@@ -250,7 +253,7 @@ def mode_machine(drive: DriveConfig, learning: LearningConfig, *, needs_watcher:
         press_lag_s=learning.press_lag_s, ask_for_help=learning.ask_for_help and learning.coaching,
         whole_step=drive.whole_step_per_press,
         ask_quiet_steps=learning.ask_quiet_steps, ask_quiet_after=learning.ask_quiet_after,
-        ask_silent_approvals=learning.ask_silent_approvals,
+        ask_silent_approvals=learning.ask_silent_approvals, ask_forward=learning.ask_forward,
     )
 
 

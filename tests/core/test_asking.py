@@ -19,10 +19,10 @@ TIMING = ev.DriveTiming(step_s=0.3, interval_s=0.5, turn_step_s=0.15)
 
 
 def asking(ask: bool = True, lag: float = 0.6, watcher: bool = False, quiet: int = 0,
-           silent: bool = True, after: QuietAfter = "answer") -> ModeMachine:
+           silent: bool = True, after: QuietAfter = "answer", forward: bool = True) -> ModeMachine:
     m = ModeMachine(TIMING, has_controller=True, cases_ready=True, coaching=True, approval_window_s=5.0,
                     press_lag_s=lag, ask_for_help=ask, needs_watcher=watcher, ask_quiet_steps=quiet,
-                    ask_quiet_after=after, ask_silent_approvals=silent)
+                    ask_quiet_after=after, ask_silent_approvals=silent, ask_forward=forward)
     if watcher:
         m.handle(ev.SupervisionChanged(True, "page"), 0.0)
     assert ev.RequestDecision() in m.handle(ev.ModeRequested(Mode.AUTONOMOUS), 0.0)
@@ -142,6 +142,19 @@ def test_an_unsure_step_driven_in_the_quiet_is_no_approval() -> None:
     assert _decide(m, L, 9, 2.0) == [ev.Asked(L, 9)]
 
 
+def test_without_ask_forward_an_unsure_forward_step_is_driven_unasked_and_unapproved() -> None:
+    m = asking(forward=False)
+    assert m.handle(ev.Decided(F, 7, sure=False), 0.05) == [ev.Drive(F)]
+    effects = [e for t in (0.4, 0.6, 1.0, 2.0) for e in m.tick(t)]  # past any approval's time
+    assert not any(isinstance(e, ev.RecordCase) for e in effects)  # nobody looked at it
+    assert m.labels.dropped["unapproved"] == 1
+    assert m.questions["forward"] == 1 and m.questions["asked"] == 0 and m.questions["quiet"] == 0
+    assert ev.RequestDecision() in effects
+    assert m.handle(ev.Decided(L, 8, sure=False), 2.05) == [ev.Asked(L, 8)]  # a turn is asked about
+    assert asking(forward=False).handle(ev.Decided(F, 9, sure=True), 0.05) == [ev.Drive(F)]
+    assert asking().handle(ev.Decided(F, 9, sure=False), 0.05) == [ev.Asked(F, 9)]  # the default asks
+
+
 def test_a_press_in_the_quiet_takes_the_step_over_and_relabels_it() -> None:
     m = asking(quiet=3)
     m.handle(ev.Decided(L, 7, sure=False), 0.05)
@@ -217,13 +230,15 @@ steps = st.lists(st.tuples(st.sampled_from(["unsure", "sure", "press", "go_on", 
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(steps, st.sampled_from([0.0, 0.6]), st.sampled_from([0, 2]), st.sampled_from(["go on", "answer"]))
+@given(steps, st.sampled_from([0.0, 0.6]), st.sampled_from([0, 2]), st.sampled_from(["go on", "answer"]),
+       st.booleans())
 def test_every_question_ends_stored_or_dropped_and_counted(
-        script: list[Step], lag: float, quiet: int, after: QuietAfter) -> None:
+        script: list[Step], lag: float, quiet: int, after: QuietAfter, forward: bool) -> None:
     """Invariant 1 of roverd.core.labels with questions: begun == stored + dropped + waiting,
     and a question's case is on its own frame, `asked` by a press or an approval by "go on";
-    in the quiet after an answer no question is asked and no unsure step is approved."""
-    m = asking(lag=lag, quiet=quiet, after=after)
+    in the quiet after an answer no question is asked and no unsure step is approved, nor,
+    without `ask_forward`, an unsure forward step (which is never asked about)."""
+    m = asking(lag=lag, quiet=quiet, after=after, forward=forward)
     unsure: set[int] = set()
     t, seq = 0.0, 0
     effects: list[ev.Effect] = []
@@ -236,10 +251,11 @@ def test_every_question_ends_stored_or_dropped_and_counted(
             quiet_before = m.quiet
             out = m.handle(ev.Decided(command, seq, sure=what == "sure"), t)
             if ev.Asked(command, seq) in out:
-                assert quiet_before == 0
+                assert quiet_before == 0 and (forward or command != Command.FORWARD)
                 asked[seq] = command
             elif what == "unsure":
-                assert quiet_before > 0 and ev.Drive(command) in out
+                assert (quiet_before > 0 or (not forward and command == Command.FORWARD))
+                assert ev.Drive(command) in out
                 unsure.add(seq)
             effects += out
         elif what == "press":
