@@ -23,7 +23,8 @@ After a "go on" (`ask_quiet_after="go on"`) or any answer ("answer") the next
 nobody looked at it); a press still takes any of them over, and a stop, a fault, a mode
 change or the end of watching ends the quiet as it drops a question.
 Without `ask_forward` the rover asks only about a turn: an unsure forward step is driven
-without asking (and is then no approval either). Without `ask_silent_approvals` a rover that
+as a sure one is (an approval when nobody objects; the forward steps it doubts are nearly
+always right, docs/experiment.md). Without `ask_silent_approvals` a rover that
 asks takes no step nobody objected to for an approval (the person relies on the questions
 and does not watch every step): only "go on" approves, and a press within the lag still
 relabels a step as a correction.
@@ -139,13 +140,13 @@ class ModeMachine:
         self.question: tuple[Command, int | None] | None = None  # (command, frame) asked about
         self.questions = {"asked": 0, "press": 0, "go on": 0, "quiet": 0, "forward": 0}
         # asked, answered how; "quiet": unsure decisions driven without asking after an answer;
-        # "forward": unsure forward steps driven without asking (`ask_forward` off)
+        # "forward": unsure forward steps driven as sure ones (`ask_forward` off)
         self.ask_quiet_steps = ask_quiet_steps
         if ask_quiet_after not in ("go on", "answer"):
             raise InputError(f"ask_quiet_after {ask_quiet_after!r}: use \"go on\" or \"answer\"")
         self.ask_quiet_after = ask_quiet_after
         self.ask_silent_approvals = ask_silent_approvals
-        self.ask_forward = ask_forward  # False: an unsure forward step is driven without asking
+        self.ask_forward = ask_forward  # False: an unsure forward step is driven as a sure one
         self.quiet = 0  # decisions still to drive without asking (after an answer)
         self.watched = not needs_watcher  # a person watches (always, unless supervision is on)
         self.interventions = 0
@@ -485,8 +486,8 @@ class ModeMachine:
             self.question = (command, seq)
             self.questions["asked"] += 1
             return [*self.labels.ask(command, now, seq), Asked(command, seq)]
-        unasked = unsure  # driven in the quiet after an answer, or a forward step: nobody approved it
-        self.questions["quiet"] += int(unasked and not forward_unasked)
+        unasked = unsure and not forward_unasked  # driven in the quiet after an answer: nobody approved it
+        self.questions["quiet"] += int(unasked)
         self.questions["forward"] += int(forward_unasked)
         return self._begin_step(command, now, decided=True, frame_seq=seq, approvable=not unasked)
 

@@ -192,7 +192,7 @@ class LearningConfig(Section):
     # does not ask does (false: only "go on" approves; the person no longer watches every step).
     ask_silent_approvals: bool = True
     # Whether an unsure forward step is asked about too (false: only a turn is; an unsure
-    # forward step is driven unasked, and is no approval). docs/experiment.md, "Asking about turns only".
+    # forward step is driven as a sure one). docs/experiment.md, "Asking about turns only".
     ask_forward: bool = True
     ask_voters: int = Field(5, ge=1, le=100)  # the lineage's best few who vote (agreement)
 

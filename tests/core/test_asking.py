@@ -142,15 +142,16 @@ def test_an_unsure_step_driven_in_the_quiet_is_no_approval() -> None:
     assert _decide(m, L, 9, 2.0) == [ev.Asked(L, 9)]
 
 
-def test_without_ask_forward_an_unsure_forward_step_is_driven_unasked_and_unapproved() -> None:
+def test_without_ask_forward_an_unsure_forward_step_is_driven_as_a_sure_one() -> None:
     m = asking(forward=False)
-    assert m.handle(ev.Decided(F, 7, sure=False), 0.05) == [ev.Drive(F)]
-    effects = [e for t in (0.4, 0.6, 1.0, 2.0) for e in m.tick(t)]  # past any approval's time
-    assert not any(isinstance(e, ev.RecordCase) for e in effects)  # nobody looked at it
-    assert m.labels.dropped["unapproved"] == 1
-    assert m.questions["forward"] == 1 and m.questions["asked"] == 0 and m.questions["quiet"] == 0
-    assert ev.RequestDecision() in effects
-    assert m.handle(ev.Decided(L, 8, sure=False), 2.05) == [ev.Asked(L, 8)]  # a turn is asked about
+    assert m.handle(ev.Decided(L, 7, sure=False), 0.05) == [ev.Asked(L, 7)]  # a turn is asked about
+    m.handle(ev.DriveHeld(R), 1.0)  # a press answer: a person corrected just now
+    m.handle(ev.Released("up"), 1.05)
+    assert _decide(m, F, 8, 1.5) == [ev.Drive(F)]  # an unsure forward step: driven unasked
+    effects = [e for t in (2.0, 2.6, 3.0, 4.0) for e in m.tick(t)]  # past any approval's time
+    assert ev.RecordCase(F, "approval", 8) in effects  # nobody objected: as a sure step
+    assert m.labels.dropped["unapproved"] == 0
+    assert (m.questions["forward"], m.questions["asked"], m.questions["quiet"]) == (1, 1, 0)
     assert asking(forward=False).handle(ev.Decided(F, 9, sure=True), 0.05) == [ev.Drive(F)]
     assert asking().handle(ev.Decided(F, 9, sure=False), 0.05) == [ev.Asked(F, 9)]  # the default asks
 
@@ -236,8 +237,8 @@ def test_every_question_ends_stored_or_dropped_and_counted(
         script: list[Step], lag: float, quiet: int, after: QuietAfter, forward: bool) -> None:
     """Invariant 1 of roverd.core.labels with questions: begun == stored + dropped + waiting,
     and a question's case is on its own frame, `asked` by a press or an approval by "go on";
-    in the quiet after an answer no question is asked and no unsure step is approved, nor,
-    without `ask_forward`, an unsure forward step (which is never asked about)."""
+    in the quiet after an answer no question is asked and no unsure step is approved; without
+    `ask_forward` an unsure forward step is never asked about."""
     m = asking(lag=lag, quiet=quiet, after=after, forward=forward)
     unsure: set[int] = set()
     t, seq = 0.0, 0
@@ -253,8 +254,9 @@ def test_every_question_ends_stored_or_dropped_and_counted(
             if ev.Asked(command, seq) in out:
                 assert quiet_before == 0 and (forward or command != Command.FORWARD)
                 asked[seq] = command
+            elif what == "unsure" and quiet_before == 0:  # a forward step, ask_forward off
+                assert not forward and command == Command.FORWARD and ev.Drive(command) in out
             elif what == "unsure":
-                assert (quiet_before > 0 or (not forward and command == Command.FORWARD))
                 assert ev.Drive(command) in out
                 unsure.add(seq)
             effects += out
