@@ -176,10 +176,10 @@ class LearningConfig(Section):
     turn_until_road_starts: bool = True
     # In coached Autonomous a decision less sure than `ask_threshold` by `ask_signal` stops the
     # rover and asks the person (roverd.core.confidence; docs/experiment.md, "Asking for help").
-    # Off for now: with answers held and ask_quiet_steps = 4 it keeps the 97 % on the testing
-    # loop but, with the sharp-corner rules, needs 55-62 % of the presses and 49-54 % of the
-    # looking (not half), and every other roverd-profile figure was measured with the person
-    # who watches every step (docs/experiment.md, "Asking for help").
+    # Off for now: with answers held, ask_quiet_steps = 4 and ask_forward = false it keeps the
+    # 97 % on the testing loop with under half the looking, and fixed10@300 with 48 % of the
+    # presses, but static32 needs 54 %; and every other roverd-profile figure was measured with
+    # the person who watches every step (docs/experiment.md, "Asking about turns only").
     ask_for_help: bool = False
     ask_signal: Signal = "novelty"
     ask_threshold: float = Field(0.5, ge=0.0, le=1.0)
