@@ -19,6 +19,8 @@ import pytest
 from test_browser import OUTPUT, TEST_CONFIG, Daemon, _require_chromium, browser, counter, hold, phone_page  # noqa: F401
 from test_browser_teaching import hold_until, poll
 
+from roverd.app.logs import parse_line
+
 pytestmark = pytest.mark.timeout(300)
 ROAD, CASES = 4, 4  # the libraries' bounds here
 SMALL = TEST_CONFIG + f"""
@@ -145,7 +147,12 @@ def test_a_restored_controller_is_announced_as_restored(tmp_path: Path, browser:
         poll(page, lambda: any(page.evaluate("() => window.__routine")), "the first scoring", 60.0)
         first_line = next(text for text in page.evaluate("() => window.__routine") if text)
         restored_line = f"the restored controller (generation {generation}), scored on"
-        assert first_line.startswith(restored_line), first_line
-        assert "new controller" not in first_line + notice(page)
+        # the daemon's first swap after the restart is the restored controller, scored again
+        swaps = [parse_line(line)["line"] for line in list(second.lines) if "controller_swapped" in line]
+        assert swaps and swaps[0].startswith(restored_line), swaps
+        # the page shows the newest routine line: that one, unless a loaded machine swapped
+        # again (a chunk of 5 generations takes milliseconds) before a status went out
+        assert first_line.startswith(restored_line) or first_line in swaps[1:], (first_line, swaps)
+        assert "new controller" not in swaps[0] + notice(page)
     finally:
         second.stop()

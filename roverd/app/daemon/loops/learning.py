@@ -59,8 +59,6 @@ class Learning:
         d.state.familiar = result.familiar  # the cases' values under its regions (the worker's)
         d.events.put_nowait(mode_events.ControllerChanged(True))
         d.state.history.swap(result.generation, result.best_fitness, time.time())
-        d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
-              previous=previous.fitness if previous is not None else None)
         # no generation evolved since the one in use: the same lineage's best, scored on the
         # cases now (a restored controller's first chunk, or new cases): not a new controller
         rescored = previous is not None and result.generation <= previous.provenance.get("generation", -1)
@@ -68,6 +66,10 @@ class Learning:
         d.state.routine = swap_line(result.generation, result.best_fitness,
                                     sum(cases.counts) + sum(cases.coached_counts),
                                     rescored=rescored, restored=previous is self.restored)
+        # the routine line too: the status carries only the newest, so a swap straight after
+        # another is on the page for less than a status interval, and the journal keeps it
+        d.log("controller_swapped", generation=result.generation, fitness=result.best_fitness,
+              previous=previous.fitness if previous is not None else None, line=d.state.routine)
         self.mark(CONTROLLER_FILE)
         self.mark(HISTORY_FILE)
 
