@@ -13,7 +13,7 @@ import numpy as np
 from roverd.bench.budgets import DECIDE_MS
 from roverd.bench.core import _world
 from roverd.core.cases import CaseTable, RegionValues
-from roverd.core.confidence import VOTING_SIGNALS, Familiar, Judge, Voters, best_genomes
+from roverd.core.confidence import Familiar, Judge, Voters, best_genomes
 from roverd.core.controller import Decider
 from roverd.core.evolve import Evolution, GAParams
 from roverd.core.regions import RegionLayout
@@ -51,11 +51,10 @@ def bench_decide(seed: int = 0, generations: int = 200, voters: int = 5) -> dict
         inputs = RegionValues(table, layout).inputs(controller.coords[None].astype(np.float64))[0]
         alone = _ms(partial(controller.outputs, frame))
         familiar = Familiar.of(controller.coords, inputs)
-        # what the control loop does for a decision with the shipped [learning]: its Judge (the
-        # vote only when ask_signal reads it; the road ahead for turn_until_road), the decider
+        # what the control loop does for a decision with the shipped [learning]: its Judge and
+        # its decider, as `Asking.judge` and the control loop take them
         learning = LearningConfig()
-        shipped = Judge(controller, crowd if learning.ask_signal in VOTING_SIGNALS else None, familiar,
-                        road=learning.turn_until_road > 0)
+        shipped = learning.judge(controller, crowd, familiar)
         decider = learning.decider(controller)
 
         def as_the_daemon(judge: Judge = shipped, decider: Decider = decider) -> None:

@@ -481,15 +481,15 @@ class ModeMachine:
         if quiet:
             self.quiet -= 1
         unsure = asks and not sure
-        forward_unasked = unsure and not quiet and not self.ask_forward and command == Command.FORWARD
-        if unsure and not quiet and not forward_unasked:  # stand still and ask
-            self.question = (command, seq)
-            self.questions["asked"] += 1
-            return [*self.labels.ask(command, now, seq), Asked(command, seq)]
-        unasked = unsure and not forward_unasked  # driven in the quiet after an answer: nobody approved it
-        self.questions["quiet"] += int(unasked)
-        self.questions["forward"] += int(forward_unasked)
-        return self._begin_step(command, now, decided=True, frame_seq=seq, approvable=not unasked)
+        if unsure and not quiet:
+            if self.ask_forward or command != Command.FORWARD:  # stand still and ask
+                self.question = (command, seq)
+                self.questions["asked"] += 1
+                return [*self.labels.ask(command, now, seq), Asked(command, seq)]
+            self.questions["forward"] += 1  # an unsure forward step, driven as a sure one
+            return self._begin_step(command, now, decided=True, frame_seq=seq)
+        self.questions["quiet"] += int(unsure)  # driven in the quiet after an answer: nobody approved it
+        return self._begin_step(command, now, decided=True, frame_seq=seq, approvable=not unsure)
 
     def _go_on(self, frame: int, now: float) -> list[Effect]:
         """"Go on": drive the command asked about (an approval if the page showed its frame)."""

@@ -19,6 +19,7 @@ from roverd.core.vision import HistogramSpec
 
 if TYPE_CHECKING:
     from roverd.core.cases import TrainingCases
+    from roverd.core.confidence import Familiar, Judge, Voters
     from roverd.core.controller import Controller, Decider
     from roverd.core.mode_events import DriveTiming
     from roverd.core.modes import ModeMachine
@@ -201,6 +202,16 @@ class LearningConfig(Section):
         return controller.decider(self.hysteresis, self.reversal_forward, self.reversal_forward_every,
                                   self.turn_until_road, self.turn_until_road_steps,
                                   self.turn_until_road_starts)
+
+    def judge(self, controller: Controller, voters: Voters | None = None,
+              familiar: Familiar | None = None) -> Judge:
+        """What a decision with `controller` is judged with under these settings: the lineage's
+        best few only when `ask_signal` reads their vote (it costs a product per voter and their
+        boxes), the cases' values, and the road ahead when the decider reads it."""
+        from roverd.core.confidence import VOTING_SIGNALS, Judge
+
+        return Judge(controller, voters if self.ask_signal in VOTING_SIGNALS else None, familiar,
+                     road=self.turn_until_road > 0)
 
 
 WheelSpeeds = tuple[Annotated[int, Field(ge=-255, le=255)], Annotated[int, Field(ge=-255, le=255)]]

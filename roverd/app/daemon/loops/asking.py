@@ -10,7 +10,7 @@ import numpy.typing as npt
 
 from roverd.app.daemon.shared import Daemon
 from roverd.core import mode_events
-from roverd.core.confidence import VOTING_SIGNALS, Assessment, Judge
+from roverd.core.confidence import Assessment, Judge
 from roverd.core.controller import Controller
 
 VALUES_KEPT = 8  # the region values of the newest decisions, by frame (for `case_stored`)
@@ -32,13 +32,12 @@ class Asking:
         they fit this controller) and the road ahead (when the decider reads it)."""
         s = self.daemon.state
         familiar = s.familiar if s.familiar is not None and s.familiar.matches(controller) else None
-        learning = self.daemon.config.learning
-        voters = s.voters if learning.ask_signal in VOTING_SIGNALS else None
-        judge = self._judge
-        if (judge is None or judge.controller is not controller or judge.voters is not voters
-                or judge.familiar is not familiar):
-            # its road models kept; the road ahead read for the decider's turn_until_road
-            judge = self._judge = Judge(controller, voters, familiar, road=learning.turn_until_road > 0)
+        judge = self.daemon.config.learning.judge(controller, s.voters, familiar)
+        kept = self._judge
+        if (kept is not None and kept.controller is controller and kept.voters is judge.voters
+                and kept.familiar is familiar):
+            return kept  # its road models kept
+        self._judge = judge
         return judge
 
     def decided(self, assessment: Assessment, command: int, seq: int) -> bool:
